@@ -1,0 +1,122 @@
+"""Pure functions on mesh arrays: normals, areas, barycentric coordinates."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "barycentric_coordinates",
+    "per_vertex_values",
+    "triangle_areas",
+    "triangle_normals",
+    "vertex_normals",
+]
+
+
+def _cross(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    a, b, c = (points[triangles[:, k]] for k in range(3))
+    return np.cross(b - a, c - a)
+
+
+def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Area of each triangle.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    triangles : (m, 3) int
+
+    Returns
+    -------
+    (m,) float64, in the square of the points' unit.
+    """
+    return 0.5 * np.linalg.norm(_cross(points, triangles), axis=1)
+
+
+def _normalise(vectors: np.ndarray) -> np.ndarray:
+    norm = np.linalg.norm(vectors, axis=1, keepdims=True)
+    return np.divide(vectors, norm, out=np.zeros_like(vectors), where=norm > 0)
+
+
+def triangle_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(m, 3) unit normals, right-hand rule on the corner order; zero when degenerate."""
+    return _normalise(_cross(points, triangles))
+
+
+def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(n, 3) unit vertex normals: area-weighted mean of the adjacent triangles' normals.
+
+    Vertices in no triangle get a zero normal.
+    """
+    cross = _cross(points, triangles)  # length = 2 x area: area weighting for free
+    accumulated = np.zeros((len(points), 3))
+    for k in range(3):
+        np.add.at(accumulated, triangles[:, k], cross)
+    return _normalise(accumulated)
+
+
+def barycentric_coordinates(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates of points with respect to triangles, in 2D or 3D.
+
+    Parameters
+    ----------
+    points : (p, d) float
+        Query points, one per triangle.
+    corners : (p, 3, d) float
+        Triangle corners ``a, b, c``.
+
+    Returns
+    -------
+    (p, 3) float64
+        ``(wa, wb, wc)`` summing to 1; for 3D points off the plane, those of the
+        point's orthogonal projection onto it. NaN for degenerate triangles.
+
+    Examples
+    --------
+    >>> barycentric_coordinates(np.array([[0.25, 0.25]]),
+    ...                         np.array([[[0, 0], [1, 0], [0, 1]]], float))
+    array([[0.5 , 0.25, 0.25]])
+    """
+    points = np.asarray(points, dtype=np.float64)
+    corners = np.asarray(corners, dtype=np.float64)
+    a = corners[:, 0]
+    v0, v1, v2 = corners[:, 1] - a, corners[:, 2] - a, points - a
+    d00 = np.einsum("ij,ij->i", v0, v0)
+    d01 = np.einsum("ij,ij->i", v0, v1)
+    d11 = np.einsum("ij,ij->i", v1, v1)
+    d20 = np.einsum("ij,ij->i", v2, v0)
+    d21 = np.einsum("ij,ij->i", v2, v1)
+    denom = d00 * d11 - d01 * d01
+    with np.errstate(divide="ignore", invalid="ignore"):
+        wb = (d11 * d20 - d01 * d21) / denom
+        wc = (d00 * d21 - d01 * d20) / denom
+    return np.stack([1.0 - wb - wc, wb, wc], axis=1)
+
+
+def per_vertex_values(
+    triangles: np.ndarray, triangles_attr: np.ndarray, values: np.ndarray, n_points: int
+) -> np.ndarray | None:
+    """Collapse a per-corner attribute to per-vertex when every vertex has one value.
+
+    Parameters
+    ----------
+    triangles : (m, 3) int
+        Vertex index of each corner.
+    triangles_attr : (m, 3) int
+        Index into ``values`` of each corner.
+    values : (k, c) float
+    n_points : int
+
+    Returns
+    -------
+    (n_points, c) float64 or None
+        None when some vertex has corners with different values (a seam). Vertices in no
+        triangle get NaN.
+    """
+    out = np.full((n_points, values.shape[1]), np.nan)
+    flat_v = triangles.ravel()
+    flat_a = values[triangles_attr.ravel()]
+    out[flat_v] = flat_a
+    if not np.array_equal(out[flat_v], flat_a):
+        return None
+    return out
