@@ -18,9 +18,14 @@ def as_frozen(value, name: str, *, dtype, shape: tuple, finite: bool = False) ->
     ``shape`` holds ints for fixed sizes and ``None`` for free ones. Raises ``ValueError``
     naming ``name`` when the shape does not match or (``finite=True``) a value is NaN/inf.
     """
-    array = np.asarray(value)
-    if np.issubdtype(np.dtype(dtype), np.integer) and array.size and not np.issubdtype(
-        array.dtype, np.integer
+    if isinstance(value, np.ndarray) and not value.flags.writeable and value.dtype == dtype:
+        array = value  # already validated and frozen (e.g. shared by dataclasses.replace)
+    else:
+        array = np.asarray(value)
+    if (
+        np.issubdtype(np.dtype(dtype), np.integer)
+        and array.size
+        and not np.issubdtype(array.dtype, np.integer)
     ):
         raise ValueError(f"{name} must hold integers, got {array.dtype}")
     array = np.asarray(array, dtype=dtype)
@@ -32,7 +37,7 @@ def as_frozen(value, name: str, *, dtype, shape: tuple, finite: bool = False) ->
     if finite and not np.isfinite(array).all():
         bad = int(np.flatnonzero(~np.isfinite(array).all(axis=-1))[0]) if array.ndim > 1 else 0
         raise ValueError(f"{name} holds NaN or inf (first at row {bad})")
-    return frozen(array)
+    return array if not array.flags.writeable else frozen(array)
 
 
 def check_indices(indices: np.ndarray, count: int, name: str, of: str) -> None:

@@ -89,7 +89,9 @@ class Landmarks:
         if self.space not in ("image", "mesh"):
             raise ValueError(f"space must be 'image' or 'mesh', got {self.space!r}")
         dim = 2 if self.space == "image" else 3
-        points = as_frozen(self.points, "landmark points", dtype=np.float64, shape=(None, dim))
+        points = as_frozen(
+            self.points, "landmark points", dtype=np.float64, shape=(None, dim), finite=True
+        )
         object.__setattr__(self, "points", points)
         n = len(points)
         groups = dict(self.groups) or dict(_SCHEME_GROUPS.get(n, {"all": np.arange(n)}))

@@ -75,6 +75,7 @@ class TexturedMesh:
         points = as_frozen(self.points, "points", dtype=np.float64, shape=(None, 3), finite=True)
         set_(self, "points", points)
         n = len(points)
+        shares_triangles = self.triangles_uv is self.triangles  # per-vertex uv: keep sharing
         triangles = as_frozen(self.triangles, "triangles", dtype=np.int64, shape=(None, 3))
         check_indices(triangles, n, "triangle vertex", "vertices")
         set_(self, "triangles", triangles)
@@ -84,7 +85,7 @@ class TexturedMesh:
         else:
             uv = as_frozen(self.uv, "uv", dtype=np.float64, shape=(None, 2), finite=True)
             set_(self, "uv", uv)
-            if self.triangles_uv is None:
+            if self.triangles_uv is None or shares_triangles:
                 if len(uv) != n:
                     raise ValueError(
                         f"per-vertex uv needs one row per vertex ({n}), got {len(uv)};"
@@ -101,14 +102,20 @@ class TexturedMesh:
             texture = np.asarray(self.texture)
             if texture.dtype != np.uint8:
                 raise ValueError(f"texture must be uint8 RGB, got {texture.dtype}")
-            set_(self, "texture", as_frozen(texture, "texture", dtype=np.uint8, shape=(None, None, 3)))
+            set_(
+                self,
+                "texture",
+                as_frozen(texture, "texture", dtype=np.uint8, shape=(None, None, 3)),
+            )
         if self.colours is not None:
             colours = np.asarray(self.colours)
             if colours.dtype != np.uint8:
                 raise ValueError(f"colours must be uint8 RGB, got {colours.dtype}")
             set_(self, "colours", as_frozen(colours, "colours", dtype=np.uint8, shape=(n, 3)))
         if self.normals is not None:
-            normals = as_frozen(self.normals, "normals", dtype=np.float64, shape=(n, 3), finite=True)
+            normals = as_frozen(
+                self.normals, "normals", dtype=np.float64, shape=(n, 3), finite=True
+            )
             set_(self, "normals", normals)
         if self.landmarks is not None and self.landmarks.space != "mesh":
             raise ValueError("mesh landmarks must have space='mesh'")
@@ -163,7 +170,10 @@ class TexturedMesh:
             return False
         if self.triangles_uv is self.triangles:
             return True
-        return ops.per_vertex_values(self.triangles, self.triangles_uv, self.uv, self.n_points) is not None
+        return (
+            ops.per_vertex_values(self.triangles, self.triangles_uv, self.uv, self.n_points)
+            is not None
+        )
 
     def per_vertex_uv(self) -> np.ndarray | None:
         """(n, 2) texture coordinate of each vertex when there are no seams, else None.
@@ -181,7 +191,9 @@ class TexturedMesh:
         return np.stack([self.points.min(axis=0), self.points.max(axis=0)])
 
     # -- new meshes --------------------------------------------------------------------
-    def with_points(self, points: np.ndarray, *, landmarks: Landmarks | None = None) -> TexturedMesh:
+    def with_points(
+        self, points: np.ndarray, *, landmarks: Landmarks | None = None
+    ) -> TexturedMesh:
         """The same topology, texture and colours on new vertex positions.
 
         File normals are dropped (they no longer match); landmarks are replaced by
@@ -191,7 +203,11 @@ class TexturedMesh:
         points = np.asarray(points, dtype=np.float64)
         if points.shape != self.points.shape:
             raise ValueError(f"points must have shape {self.points.shape}, got {points.shape}")
-        if landmarks is None and self.landmarks is not None and self.landmarks.vertex_indices is not None:
+        if (
+            landmarks is None
+            and self.landmarks is not None
+            and self.landmarks.vertex_indices is not None
+        ):
             landmarks = self.landmarks.with_points(points[self.landmarks.vertex_indices])
         return replace(self, points=points, normals=None, landmarks=landmarks)
 

@@ -1,0 +1,185 @@
+"""The ``morphable`` command line: thin wrappers that parse arguments and call the library.
+
+Every failure caused by input (a bad file, a missing folder) ends the program with exit
+code 1 and one line ``morphable: error: <file>: <problem>`` on standard error.
+"""
+
+from __future__ import annotations
+
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from morphable.errors import MorphableError
+
+app = typer.Typer(
+    name="morphable",
+    help="Build 3D Morphable Face Models from raw textured face scans.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+_out = Console()
+_err = Console(stderr=True)
+
+
+@contextmanager
+def _progress(description: str):
+    """A rich progress bar; yields a ``progress(done, total)`` callback."""
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=_err, transient=False) as bar:
+        task = bar.add_task(description, total=None)
+
+        def update(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        yield update
+
+
+def _summary_table(dataset, summaries) -> Table:
+    table = Table(title=f"{dataset.root}  ({dataset.layout} layout, {len(dataset)} scans)")
+    for column in (
+        "scan",
+        "subject",
+        "emotion",
+        "vertices",
+        "triangles",
+        "texture",
+        "extent mm (x×y×z)",
+        "rim/hole edges",
+    ):
+        table.add_column(
+            column, justify="left" if column in ("scan", "subject", "emotion") else "right"
+        )
+    for s in summaries:
+        if not s.ok:
+            table.add_row(
+                s.scan.id,
+                s.scan.subject,
+                s.scan.emotion,
+                f"[red]error: {s.error}[/red]",
+                "",
+                "",
+                "",
+                "",
+            )
+            continue
+        texture = "none" if s.texture_size is None else "{}×{}".format(*s.texture_size)
+        extent = "×".join(f"{v:.0f}" for v in s.extent_mm)
+        table.add_row(
+            s.scan.id,
+            s.scan.subject,
+            s.scan.emotion,
+            f"{s.n_points:,}",
+            f"{s.n_triangles:,}",
+            texture,
+            extent,
+            f"{s.boundary_edges:,}",
+        )
+    return table
+
+
+def _summarise(root: Path) -> int:
+    from morphable.dataset import find_scans, summarise
+
+    dataset = find_scans(root)
+    with _progress("reading scans") as progress:
+        summaries = summarise(dataset, progress=progress)
+    _out.print(_summary_table(dataset, summaries))
+    bad = [s for s in summaries if not s.ok]
+    good = [s for s in summaries if s.ok]
+    if good:
+        points = np.array([s.n_points for s in good])
+        _out.print(
+            f"{len(good)} scans read, {len(dataset.subjects)} subjects, emotions "
+            f"{', '.join(dataset.emotions)}; vertices per scan {points.min():,}–{points.max():,}"
+            f" (mean {points.mean():,.0f})"
+        )
+    if bad:
+        _out.print(f"[red]{len(bad)} scan(s) could not be read[/red]")
+    return len(bad)
+
+
+@app.command()
+def info(dataset: Annotated[Path, typer.Argument(help="Dataset folder.")]) -> None:
+    """List the scans a folder holds (layout, subject, emotion, size), bad ones flagged."""
+    _summarise(dataset)
+
+
+@app.command()
+def synth(
+    out: Annotated[Path, typer.Argument(help="Output folder (BU-4DFE layout).")],
+    subjects: Annotated[int, typer.Option(min=1, help="Number of subjects.")] = 10,
+    emotions: Annotated[str, typer.Option(help="Comma-separated emotions.")] = "neutral,happy,sad",
+    seed: Annotated[int, typer.Option(help="Random seed: same seed, same files.")] = 0,
+    prior: Annotated[
+        str, typer.Option(help="'procedural' (built in) or an ICT-FaceKit .npz file.")
+    ] = "procedural",
+    format: Annotated[str, typer.Option("--format", help="obj, wrl or mixed.")] = "obj",
+) -> None:
+    """Synthesise textured scans with known ground-truth correspondence."""
+    from morphable.synth import synthesise_dataset
+
+    names = tuple(e.strip().lower() for e in emotions.split(",") if e.strip())
+    with _progress("synthesising scans") as progress:
+        paths = synthesise_dataset(
+            out,
+            subjects=subjects,
+            emotions=names,
+            seed=seed,
+            prior=prior,
+            format=format,
+            progress=progress,
+        )
+    _out.print(f"wrote {len(paths)} scans under {out}")
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option(help="Where to write the demo dataset.")] = Path(
+        "morphable-demo"
+    ),
+    subjects: Annotated[int, typer.Option(min=1)] = 4,
+    seed: Annotated[int, typer.Option()] = 0,
+) -> None:
+    """The main job on built-in data: synthesise a small dataset and summarise it."""
+    from morphable.synth import synthesise_dataset
+
+    scans = out / "scans"
+    with _progress("synthesising scans") as progress:
+        synthesise_dataset(
+            scans,
+            subjects=subjects,
+            emotions=("neutral", "happy", "sad"),
+            seed=seed,
+            prior="procedural",
+            format="mixed",
+            progress=progress,
+        )
+    bad = _summarise(scans)
+    if bad:
+        raise MorphableError(f"{bad} synthesised scan(s) could not be read back")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``morphable`` program."""
+    try:
+        app(args=argv, prog_name="morphable")
+    except MorphableError as error:
+        _err.print(f"morphable: error: {error}", markup=False, highlight=False, soft_wrap=True)
+        sys.exit(1)
+    except OSError as error:  # permissions, disk full, ...: the OS message names the file
+        _err.print(f"morphable: error: {error}", markup=False, highlight=False, soft_wrap=True)
+        sys.exit(1)
