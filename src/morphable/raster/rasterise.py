@@ -91,6 +91,12 @@ def _edge_frame(px, py, qx, qy):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _before(px, py, qx, qy):
+    """Lexicographic order of points by (x, y)."""
+    return px < qx or (px == qx and py < qy)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _owns_ties(px, py, qx, qy):
     """Tie rule for the directed edge p -> q of a positively oriented triangle.
 
@@ -131,10 +137,20 @@ def _rasterise_kernel(screen, triangles, perspective, cull, tri_buf, bary_buf, d
             continue
         if cull and area > 0.0:
             continue
-        # Orient positively: swap b and c, and swap their weights back on output.
-        flip = area < 0.0
-        if flip:
-            bx, by, bz, cx, cy, cz = cx, cy, cz, bx, by, bz
+        # Canonical corner order, independent of how the triangle lists its corners
+        # (so duplicated faces give bit-identical depths and z-ties go to the lower
+        # index): sort lexicographically by (x, y), then orient positively by swapping
+        # the last two. sa, sb, sc remember which output slot each corner's weight
+        # goes to.
+        sa, sb, sc = 0, 1, 2
+        if _before(bx, by, ax, ay):
+            ax, ay, az, sa, bx, by, bz, sb = bx, by, bz, sb, ax, ay, az, sa
+        if _before(cx, cy, bx, by):
+            bx, by, bz, sb, cx, cy, cz, sc = cx, cy, cz, sc, bx, by, bz, sb
+        if _before(bx, by, ax, ay):
+            ax, ay, az, sa, bx, by, bz, sb = bx, by, bz, sb, ax, ay, az, sa
+        if (bx - ax) * (cy - ay) - (by - ay) * (cx - ax) < 0.0:
+            bx, by, bz, sb, cx, cy, cz, sc = cx, cy, cz, sc, bx, by, bz, sb
 
         # Pixel bounding box, clamped to the image (in float first: no int overflow).
         fx0 = max(min(ax, bx, cx), 0.0)
@@ -175,31 +191,25 @@ def _rasterise_kernel(screen, triangles, perspective, cull, tri_buf, bary_buf, d
                 total = e0 + e1 + e2
                 if not total > 0.0:  # a sliver whose rounding disagrees with its area
                     continue
-                wa = e0 / total
                 wb = e1 / total
                 wc = e2 / total
+                wa = 1.0 - wb - wc
                 if perspective:
                     # 1/z is affine in screen space; the 3D weights are b_k / z_k.
-                    ua = wa * qa
-                    ub = wb * qb
-                    uc = wc * qc
-                    inv = ua + ub + uc
+                    inv = qa + wb * (qb - qa) + wc * (qc - qa)
                     z = 1.0 / inv
-                    wa = ua / inv
-                    wb = ub / inv
-                    wc = uc / inv
+                    wb = wb * qb * z
+                    wc = wc * qc * z
+                    wa = 1.0 - wb - wc
                 else:
-                    z = wa * az + wb * bz + wc * cz
+                    # Plane form: exact for a constant depth.
+                    z = az + wb * (bz - az) + wc * (cz - az)
                 if z < depth_buf[j, i]:  # strict: the lower triangle index wins ties
                     depth_buf[j, i] = z
                     tri_buf[j, i] = t
-                    bary_buf[j, i, 0] = wa
-                    if flip:
-                        bary_buf[j, i, 1] = wc
-                        bary_buf[j, i, 2] = wb
-                    else:
-                        bary_buf[j, i, 1] = wb
-                        bary_buf[j, i, 2] = wc
+                    bary_buf[j, i, sa] = wa
+                    bary_buf[j, i, sb] = wb
+                    bary_buf[j, i, sc] = wc
 
 
 def _check_size(value: int, name: str) -> int:
