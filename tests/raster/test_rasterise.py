@@ -439,3 +439,27 @@ def test_backface_culling_with_perspective_camera():
     assert facing[plain.triangle[plain.mask]].all()
     only_back = rasterise(screen, triangles[~facing], 80, 60, cull_backfaces=True)
     assert not only_back.mask.any()
+
+
+def test_real_face_seen_from_front(ict_model_path):
+    # The ICT-FaceKit neutral head (counter-clockwise outwards, open at the neck and
+    # mouth): frontal renders are the same with and without culling, show front faces
+    # only, and carry a landmark vertex's pixel back to that vertex (the landmark stage).
+    with np.load(ict_model_path) as data:
+        points = data["neutral"].astype(np.float64)
+        triangles = data["triangles"].astype(np.int64)
+        landmarks = data["landmarks68"].astype(np.int64)
+    width, height = 320, 400
+    centre = (points.max(axis=0) + points.min(axis=0)) / 2
+    scale = 0.95 * height / np.ptp(points[:, 1])
+    screen = orthographic_front(points - centre, scale, width, height)
+    plain = rasterise(screen, triangles, width, height)
+    culled = rasterise(screen, triangles, width, height, cull_backfaces=True)
+    assert plain.mask.mean() > 0.3
+    np.testing.assert_array_equal(culled.triangle, plain.triangle)
+    normals = triangle_normals(points, triangles)
+    assert (normals[plain.triangle[plain.mask], 2] > 0).all()
+    xyz = interpolate(plain, points, triangles)
+    nose_tip = landmarks[30]  # iBUG point 31 (1-based): the tip of the nose
+    i, j = np.round(screen[nose_tip, :2]).astype(int)
+    assert np.linalg.norm(xyz[j, i] - points[nose_tip]) < 2.0 / scale  # within 2 pixels
