@@ -218,7 +218,7 @@ def test_several_textures_rejected(tmp_path):
     bare = ("Shape { geometry IndexedFaceSet { coord Coordinate { point [ 0 0 0, 1 0 0, 0 1 0 ] }"
             " coordIndex [ 0 1 2 -1 ] } }\n")
     path.write_text("#VRML V2.0 utf8\n" + a + bare)
-    with pytest.raises(FormatError, match=r"two\.wrl:4: 2 shapes, some with texture coordinates"):
+    with pytest.raises(FormatError, match=r"two\.wrl:5: 2 shapes, some with texture coordinates"):
         vrml.read(path, load_texture=False)
 
 
