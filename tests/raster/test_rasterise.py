@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from morphable.geometry.ops import barycentric_coordinates, triangle_normals
 from morphable.raster import RasterBuffers, interpolate, rasterise
@@ -198,6 +200,28 @@ def test_fan_around_vertex_covers_once(rng):
         on_spoke = (e[0] > 0) & (((e[1] == 0) & (e[2] > 0)) | ((e[2] == 0) & (e[1] > 0)))
         strictly_inside |= inside | on_spoke
     assert (counts[strictly_inside] == 1).all()
+
+
+quarter_pixels = st.integers(-12, 100).map(lambda k: k * 0.25)  # exact in binary
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(quarter_pixels, quarter_pixels), min_size=4, max_size=4))
+def test_shared_edge_property(corners):
+    # Two triangles on opposite sides of a shared edge p0-p1, in both windings: the
+    # pixels they cover are those of the brute-force rule, each exactly once.
+    p = np.array(corners)
+    d = p[1] - p[0]
+    s2, s3 = cross2(d, p[2] - p[0]), cross2(d, p[3] - p[0])
+    if s2 == 0 or s3 == 0 or np.sign(s2) == np.sign(s3):
+        return
+    screen = np.column_stack([p, np.ones(4)])
+    triangles = np.array([[0, 1, 2], [1, 0, 3]])
+    counts = coverage_counts(screen, triangles, 24, 20)
+    assert counts.max() <= 1
+    expected = brute_force_coverage(p[[0, 1, 2]], 24, 20).astype(int)
+    expected += brute_force_coverage(p[[1, 0, 3]], 24, 20)
+    np.testing.assert_array_equal(counts, expected)
 
 
 @pytest.mark.parametrize("alternate", [False, True])

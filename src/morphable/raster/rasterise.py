@@ -3,11 +3,13 @@
 The rasteriser turns triangles given in screen space into three per-pixel buffers —
 which triangle is visible, the barycentric weights of its corners at the pixel centre,
 and the depth of the surface there — from which any per-vertex or per-corner attribute
-is interpolated (:func:`interpolate`). The synthetic scanner renders depth and colour
-images with it; the landmark stage renders a textured mesh frontally and maps 2D
-detections back onto the surface through the triangle and barycentric buffers
-(thesis 4.2); dense correspondence rasterises each warped, flattened mesh into a buffer
-of its 3D coordinates (thesis 5.3).
+is interpolated (:func:`interpolate`). It stands in for the thesis's bespoke OpenGL
+renderer (thesis 1.1). The synthetic scanner renders depth and colour images with it;
+the landmark stage renders a textured mesh frontally and maps 2D detections back onto
+the surface through the triangle and barycentric buffers (thesis 3.4 does this through
+the texture coordinates); dense correspondence rasterises each warped, flattened mesh
+into a *coordinate buffer* of its unwarped 3D coordinates, interpolated linearly like
+colour (thesis 5.3.1).
 
 Screen space (:mod:`morphable.geometry.conventions`)
     Points are ``(x, y, depth)``: x right and y down in pixels with pixel centres at
