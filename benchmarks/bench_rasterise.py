@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from morphable.raster import rasterise
+from morphable.raster import interpolate, rasterise
 
 NUMPY_CHUNK = 4_000_000  # candidate (triangle, pixel) pairs per numpy batch
 
@@ -168,6 +168,8 @@ def main() -> None:
         )
         same = np.array_equal(culled.triangle, buffers.triangle)
         print(f"{'  with cull_backfaces':<34} {t_culled * 1e3:7.1f}ms   (image identical: {same})")
+        t_xyz = best_of(lambda b=buffers, p=points, t=triangles: interpolate(b, p, t), args.repeats)
+        print(f"{'  interpolate xyz (coord. buffer)':<34} {t_xyz * 1e3:7.1f}ms")
 
 
 if __name__ == "__main__":

@@ -214,6 +214,28 @@ def _rasterise_kernel(screen, triangles, perspective, cull, tri_buf, bary_buf, d
                     bary_buf[j, i, sc] = wc
 
 
+@numba.njit(cache=True, nogil=True)
+def _interpolate_kernel(tri_buf, bary_buf, rows, values, out):
+    """out[j, i] = sum_k bary[j, i, k] * values[rows[tri[j, i], k]]; NaN where empty."""
+    height, width = tri_buf.shape
+    channels = values.shape[1]
+    for j in range(height):
+        for i in range(width):
+            t = tri_buf[j, i]
+            if t < 0:
+                for c in range(channels):
+                    out[j, i, c] = np.nan
+                continue
+            ra = rows[t, 0]
+            rb = rows[t, 1]
+            rc = rows[t, 2]
+            wa = bary_buf[j, i, 0]
+            wb = bary_buf[j, i, 1]
+            wc = bary_buf[j, i, 2]
+            for c in range(channels):
+                out[j, i, c] = wa * values[ra, c] + wb * values[rb, c] + wc * values[rc, c]
+
+
 def _check_size(value: int, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
@@ -364,12 +386,9 @@ def interpolate(
         raise ValueError(f"triangles must have shape (m, 3), got {triangles.shape}")
     m = len(triangles)
     tri = buffers.triangle
-    mask = tri >= 0
-    visible = tri[mask]
-    if visible.size and visible.max() >= m:
-        raise ValueError(
-            f"buffers reference triangle {visible.max()} but only {m} triangles were given"
-        )
+    top = int(tri.max()) if tri.size else -1
+    if top >= m:
+        raise ValueError(f"buffers reference triangle {top} but only {m} triangles were given")
     if attributes.ndim == 2:
         n_used = int(triangles.max()) + 1 if triangles.size else 0
         if len(attributes) < n_used:
@@ -377,15 +396,23 @@ def interpolate(
                 f"per-vertex attributes have {len(attributes)} rows but triangles index "
                 f"vertex {n_used - 1}"
             )
-        corners = attributes[triangles[visible]]  # (p, 3, c)
+        rows = np.ascontiguousarray(triangles, dtype=np.int64)
+        values = np.ascontiguousarray(attributes)
     elif attributes.ndim == 3:
         if attributes.shape[:2] != (m, 3):
             raise ValueError(
                 f"per-corner attributes must have shape ({m}, 3, c), got {attributes.shape}"
             )
-        corners = attributes[visible]
+        rows = np.arange(3 * m, dtype=np.int64).reshape(m, 3)
+        values = np.ascontiguousarray(attributes.reshape(3 * m, attributes.shape[2]))
     else:
         raise ValueError(f"attributes must have shape (n, c) or (m, 3, c), got {attributes.shape}")
-    out = np.full((*tri.shape, attributes.shape[-1]), np.nan)
-    out[mask] = np.einsum("pk,pkc->pc", buffers.barycentric[mask], corners)
+    out = np.empty((*tri.shape, values.shape[1]), dtype=np.float64)
+    _interpolate_kernel(
+        np.ascontiguousarray(tri),
+        np.ascontiguousarray(buffers.barycentric, dtype=np.float64),
+        rows,
+        values,
+        out,
+    )
     return out

@@ -81,6 +81,7 @@ def sample_image(image: np.ndarray, pixels: np.ndarray, *, mode: str = "bilinear
     image, scale = _as_image(image)
     pixels = _as_points(pixels, "pixels")
     h, w, c = image.shape
+    flat = image.reshape(h * w, c)
     finite = np.isfinite(pixels).all(axis=1)
     x = np.clip(np.where(finite, pixels[:, 0], 0.0), 0.0, w - 1.0)
     y = np.clip(np.where(finite, pixels[:, 1], 0.0), 0.0, h - 1.0)
@@ -88,18 +89,24 @@ def sample_image(image: np.ndarray, pixels: np.ndarray, *, mode: str = "bilinear
     if mode == "nearest":
         xi = np.minimum(np.floor(x + 0.5).astype(np.intp), w - 1)
         yi = np.minimum(np.floor(y + 0.5).astype(np.intp), h - 1)
-        out = image[yi, xi].astype(np.float64)
+        out = flat[yi * w + xi].astype(np.float64)
     else:
-        # Lower corner at most w - 2 (h - 2) so that x = w - 1 has weight 1 on x1 = w - 1.
-        x0 = np.minimum(np.floor(x).astype(np.intp), max(w - 2, 0))
-        y0 = np.minimum(np.floor(y).astype(np.intp), max(h - 2, 0))
-        x1 = np.minimum(x0 + 1, w - 1)
-        y1 = np.minimum(y0 + 1, h - 1)
+        # x, y >= 0 here, so truncation is floor. The lower corner is at most w - 2
+        # (h - 2) so that x = w - 1 gets weight 1 on the last column.
+        x0 = np.minimum(x.astype(np.intp), max(w - 2, 0))
+        y0 = np.minimum(y.astype(np.intp), max(h - 2, 0))
         fx = (x - x0)[:, None]
         fy = (y - y0)[:, None]
-        top = image[y0, x0] * (1.0 - fx) + image[y0, x1] * fx
-        bottom = image[y1, x0] * (1.0 - fx) + image[y1, x1] * fx
-        out = top * (1.0 - fy) + bottom * fy
+        step_x = 1 if w > 1 else 0
+        step_y = w if h > 1 else 0
+        i00 = y0 * w + x0
+        v00 = flat[i00].astype(np.float64)
+        v10 = flat[i00 + step_x].astype(np.float64)
+        v01 = flat[i00 + step_y].astype(np.float64)
+        v11 = flat[i00 + step_x + step_y].astype(np.float64)
+        top = v00 + (v10 - v00) * fx
+        bottom = v01 + (v11 - v01) * fx
+        out = top + (bottom - top) * fy
     if scale != 1.0:
         out = out / scale
     out[~finite] = np.nan
