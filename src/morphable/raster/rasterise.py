@@ -23,7 +23,11 @@ Coverage
     shared by two triangles covers each pixel centre on it exactly once: no gaps, no
     double coverage. The edge functions are evaluated from the edge's endpoints in a
     canonical order, so both triangles sharing an edge get exactly opposite values and
-    the rule holds in floating point, not only in exact arithmetic.
+    the rule holds in floating point, not only in exact arithmetic. (Around a vertex
+    shared by several triangles the sides of a pixel centre within rounding error of
+    the vertex are decided edge by edge; for coordinates on a binary grid such as
+    integers or quarter pixels all tests are exact.) Coordinates beyond about 1e150
+    overflow the edge functions and such triangles are skipped.
 
 Facing
     A triangle counter-clockwise seen from outside (the conventions' winding), viewed
@@ -34,7 +38,7 @@ Facing
     a viewer on +z): in pixels ``c`` lands at ``y = -1``, and
     ``(bx - ax)(cy - ay) - (by - ay)(cx - ax) = 1 * -1 - 0 = -1``. With
     ``cull_backfaces=True`` triangles with positive signed area (facing away) are
-    dropped.
+    dropped. A projection that mirrors the image (x left, or y up) reverses this.
 """
 
 from __future__ import annotations
@@ -57,7 +61,8 @@ class RasterBuffers:
         Index of the visible triangle, -1 where no triangle covers the pixel.
     barycentric : (h, w, 3) float64
         Weights of the visible triangle's corners ``(a, b, c)`` (in the order of the
-        ``triangles`` array) at the pixel centre, summing to 1; perspective-correct
+        ``triangles`` array) at the pixel centre, summing to 1 (each >= 0 up to
+        rounding, about 1e-16); perspective-correct
         when rasterised with ``perspective=True``. 0 where empty.
     depth : (h, w) float64
         Depth of the visible surface in the units of the screen points' depth, +inf
