@@ -222,6 +222,40 @@ def test_fast_and_slow_paths_agree_on_large_regular_file(tmp_path, rng):
         np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
 
 
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_fast_path_matches_per_line_parser(data):
+    """Random layouts (spacing, tabs, CRLF, comments, negative indices, polygons): the bulk
+    parser either declines or agrees exactly with the per-line reference parser."""
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    n = data.draw(st.integers(3, 8))
+    gap = lambda: data.draw(st.sampled_from([" ", "  ", "\t", " \t"]))  # noqa: E731
+    eol = data.draw(st.sampled_from(["\n", "\r\n"]))
+    form = data.draw(st.sampled_from(["{v}", "{v}/{t}", "{v}//{n}", "{v}/{t}/{n}"]))
+    lines = []
+    for _ in range(n):
+        xyz = gap().join(repr(float(c)) for c in rng.normal(size=3))
+        lines += [f"v{gap()}{xyz}", f"vt {rng.uniform():.6f} {rng.uniform():.6f}", "vn 0 0 1"]
+        if data.draw(st.booleans()):
+            lines.append("# comment " + gap())
+    for _ in range(data.draw(st.integers(1, 6))):
+        k = data.draw(st.integers(3, min(n, 5)))
+        corners = rng.choice(n, size=k, replace=False) + 1
+        if data.draw(st.booleans()):
+            corners = corners - n - 1  # relative: all n elements precede the faces
+        text = gap().join(form.format(v=c, t=c, n=c) for c in corners)
+        lines.append(f"f{gap()}{text}")
+    raw = (eol.join(lines) + eol).encode()
+    fast = obj._parse_fast(raw)
+    slow = obj._parse_slow("random.obj", raw)
+    if fast is not None:
+        for name in ("v", "vt", "vn", "tri", "tri_vt", "tri_vn"):
+            a, b = getattr(fast, name), getattr(slow, name)
+            assert (a is None) == (b is None), name
+            if a is not None:
+                np.testing.assert_array_equal(a, b, err_msg=name)
+
+
 # -- errors ----------------------------------------------------------------------------------
 TRI = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
 

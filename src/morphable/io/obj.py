@@ -86,7 +86,6 @@ class _Parsed:
     tri_vn: np.ndarray | None
     mtllibs: list = field(default_factory=list)  # [(name bytes, line)]
     used_materials: list = field(default_factory=list)  # [(name, line)] with faces after
-    faces_without_material: bool = False
 
 
 # ---------------------------------------------------------------------------------------
@@ -417,9 +416,6 @@ def _parse_fast(original: bytes) -> _Parsed | None:
         lo, hi = np.searchsorted(face_lines, [i, nxt])
         if hi > lo:
             parsed.used_materials.append((name, _line_of(original, int(starts[i]))))
-    parsed.faces_without_material = bool(len(face_lines)) and (
-        not usemtl or face_lines[0] < usemtl[0][0]
-    )
 
     if len(face_lines) == 0:
         return parsed
@@ -465,7 +461,6 @@ def _parse_slow(path: Path, data: bytes) -> _Parsed:
     v, colour_rows, vt, vn = [], [], [], []
     faces = []  # (line, [(vi, vti|None, vni|None), ...]) with 0-based indices
     mtllibs, used, usemtl_pending = [], [], None
-    faces_without_material = False
     has_colours = None
     face_has_vt = None
     lines = data.splitlines()
@@ -569,8 +564,6 @@ def _parse_slow(path: Path, data: bytes) -> _Parsed:
             if usemtl_pending is not None:
                 used.append(usemtl_pending)
                 usemtl_pending = None
-            elif not used:
-                faces_without_material = True
         elif keyword == b"mtllib":
             mtllibs.append((text.split(None, 1)[1].strip() if args else b"", line_no))
         elif keyword == b"usemtl":
@@ -607,7 +600,6 @@ def _parse_slow(path: Path, data: bytes) -> _Parsed:
         tri_vn=np.array(tri_vn, dtype=np.int64).reshape(-1, 3) if all_vn and faces else None,
         mtllibs=mtllibs,
         used_materials=used,
-        faces_without_material=faces_without_material,
     )
 
 
