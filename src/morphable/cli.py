@@ -147,6 +147,52 @@ def synth(
 
 
 @app.command()
+def correspond(
+    dataset: Annotated[Path, typer.Argument(help="Dataset folder with landmark files.")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Output folder.")],
+    warp: Annotated[
+        str, typer.Option(help="tps (thin-plate spline) or pwa (piecewise affine).")
+    ] = "tps",
+    grid_step: Annotated[float, typer.Option(help="Reference grid spacing, mm.")] = 1.0,
+    texture_size: Annotated[int, typer.Option(help="Registered texture width, pixels.")] = 512,
+    landmarks: Annotated[
+        Path | None, typer.Option(help="Folder of <scan id>.pts files (default: beside scans).")
+    ] = None,
+    landmark_suffix: Annotated[
+        str, typer.Option(help="Landmark file suffix, e.g. .gt.pts for synthetic truth.")
+    ] = ".pts",
+    mask_margin: Annotated[float, typer.Option(help="Grow the face mask by this many mm.")] = 0.0,
+) -> None:
+    """Bring every scan into dense correspondence on one reference topology."""
+    from morphable.correspond.run import CorrespondConfig, correspond_dataset
+    from morphable.dataset import find_scans
+
+    if warp not in ("tps", "pwa"):
+        raise MorphableError(f"--warp must be tps or pwa, got {warp!r}")
+    config = CorrespondConfig(
+        warp=warp,
+        grid_step=grid_step,
+        texture_width=texture_size,
+        mask_margin=mask_margin,
+        landmarks_dir=landmarks,
+        landmark_suffix=landmark_suffix,
+    )
+    data = find_scans(dataset)
+    with _progress("corresponding") as update:
+        result = correspond_dataset(
+            data, out, config, progress=lambda stage, done, total: update(done, total)
+        )
+    coverage = [r["vertex_coverage"] for r in result.registered.values()]
+    _out.print(
+        f"registered {len(result.registered)} scans onto {result.reference.n_points:,} vertices"
+        f" ({len(result.reference.triangles):,} triangles) under {out}; vertex coverage "
+        f"min {min(coverage):.3f}, mean {np.mean(coverage):.3f}"
+    )
+    for scan_id, reason in sorted(result.failed.items()):
+        _err.print(f"skipped {scan_id}: {reason}", markup=False, highlight=False)
+
+
+@app.command()
 def demo(
     out: Annotated[Path, typer.Option(help="Where to write the demo dataset.")] = Path(
         "morphable-demo"
