@@ -1,0 +1,285 @@
+"""Morphable models as statismo / Basel Face Model HDF5 files (format 0.9).
+
+The layout is the one scalismo-faces' ``MoMoIO`` and the BFM 2017/2019 files use, so those
+tools read our models and we read theirs; it is documented in ``docs/model-file-format.md``.
+Units: millimetres for shape, RGB in [0, 1] for colour. Arrays are float32 on disk (read
+back as float64). Writing is atomic; reading is strict and raises
+:class:`~morphable.errors.FormatError` naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from morphable.errors import FormatError
+from morphable.io.atomic import atomic_write
+from morphable.model.model import MorphableModel, SubModel
+
+__all__ = ["write_model_h5", "read_model_h5", "BASIS_TOLERANCE"]
+
+#: largest |B^T B - I| entry accepted for a float32 basis read from a file
+BASIS_TOLERANCE = 1e-3
+_MAJOR, _MINOR = 0, 9
+_SHAPE_REPRESENTER = "gravis::MeshShapeRepresenter"
+_COLOUR_REPRESENTER = "gravis::MeshColorRepresenter"
+_EXTRA = "metadata/morphable"  # our own additions; other tools ignore them
+
+
+def _string(value: str) -> np.bytes_:
+    """Fixed-length ASCII string, as statismo's C++ writer stores strings."""
+    return np.bytes_(value.encode("utf-8"))
+
+
+def _write_submodel(group: h5py.Group, sub: SubModel, name: str, build_time: str) -> None:
+    version = group.create_group("version")
+    version["majorVersion"] = np.int32(_MAJOR)
+    version["minorVersion"] = np.int32(_MINOR)
+    model = group.create_group("model")
+    model["mean"] = sub.mean.astype(np.float32)
+    model["pcaBasis"] = sub.basis.astype(np.float32)
+    model["pcaVariance"] = sub.variances.astype(np.float32)
+    model["noiseVariance"] = np.array([sub.noise_variance], dtype=np.float32)
+    info = group.create_group("modelinfo")
+    info["build-time"] = _string(build_time)
+    info["scores"] = np.zeros((1, 1), dtype=np.float32)
+    rep = group.create_group("representer")
+    rep.attrs["name"] = _string(name)
+    rep.attrs["datasetType"] = _string("POLYGON_MESH")
+    if name == _COLOUR_REPRESENTER:
+        rep["colorspace"] = _string("RGB\0")  # statismo stores the C string terminator
+
+
+def write_model_h5(
+    path: str | os.PathLike, model: MorphableModel, *, build_time: str | None = None
+) -> None:
+    """Write ``model`` as a statismo 0.9 / BFM-layout HDF5 file, atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        Destination (conventionally ``.h5``).
+    model : MorphableModel
+        Written in float32. Shape-only models have no ``/color`` group (scalismo-faces
+        needs one; BFM tooling reading shape only does not).
+    build_time : str, optional
+        Stored in ``modelinfo/build-time``; default: now, ISO 8601 UTC. It is the only
+        part that differs between two writes of the same model, so pass a fixed value
+        for byte-identical, reproducible files (no HDF5 timestamps are stored).
+    """
+    if build_time is None:
+        build_time = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+    path = Path(path)
+    points = model.shape.mean.reshape(-1, 3)
+    with atomic_write(path, "wb") as handle, h5py.File(handle, "w", track_order=True) as f:
+        version = f.create_group("version")
+        version["majorVersion"] = np.int32(_MAJOR)
+        version["minorVersion"] = np.int32(_MINOR)
+        catalog = f.create_group("catalog")
+        entries = [
+            ("MorphableModel", "CUSTOM_MODEL", "/"),
+            ("MorphableModel.shape", "POLYGON_MESH_MODEL", "/shape"),
+        ]
+        if model.colour is not None:
+            entries.append(("MorphableModel.color", "POLYGON_MESH_DATA_MODEL", "/color"))
+        for entry, kind, where in entries:
+            g = catalog.create_group(entry)
+            g["modelType"] = _string(kind)
+            g["modelPath"] = _string(where)
+        parts = [("shape", model.shape, _SHAPE_REPRESENTER)]
+        if model.colour is not None:
+            parts.append(("color", model.colour, _COLOUR_REPRESENTER))
+        for group_name, sub, rep_name in parts:
+            group = f.create_group(group_name)
+            _write_submodel(group, sub, rep_name, build_time)
+            rep = group["representer"]
+            rep["points"] = points.T.astype(np.float32)  # (3, N)
+            rep["cells"] = model.triangles.T.astype(np.int32)  # (3, M)
+        meta = f.create_group("metadata")
+        landmarks = meta.create_group("landmarks")
+        entries_json = []
+        if model.landmark_indices is not None:
+            for name, index in zip(model.landmark_names, model.landmark_indices, strict=True):
+                entries_json.append({"id": name, "coordinates": points[index].tolist()})
+        landmarks["json"] = _string(json.dumps(entries_json))
+        extra = f.create_group(_EXTRA)
+        info = {
+            "n_samples": model.n_samples,
+            "sample_ids": list(model.sample_ids),
+            "sample_subjects": list(model.sample_subjects),
+            "sample_emotions": list(model.sample_emotions),
+            "landmark_vertex_indices": None
+            if model.landmark_indices is None
+            else model.landmark_indices.tolist(),
+        }
+        extra["json"] = _string(json.dumps(info))
+        for group_name, sub, _ in parts:
+            if sub.tangent_normal is not None:
+                extra[f"{group_name}TangentNormal"] = sub.tangent_normal  # float64: exact
+
+
+# -- reading ---------------------------------------------------------------------------------
+def _read_string(path: Path, obj) -> str:
+    value = obj[()] if isinstance(obj, h5py.Dataset) else obj
+    if isinstance(value, np.ndarray):
+        value = value.reshape(-1)[0] if value.size else b""
+    if isinstance(value, bytes | np.bytes_):
+        value = bytes(value).decode("utf-8", errors="replace")
+    if not isinstance(value, str):
+        raise FormatError(path, f"expected a string, found {type(value).__name__}")
+    return value.rstrip("\0")
+
+
+def _dataset(path: Path, f: h5py.File, name: str, *, ndim: int) -> np.ndarray:
+    if name not in f or not isinstance(f[name], h5py.Dataset):
+        raise FormatError(path, f"missing dataset /{name}")
+    data = f[name][()]
+    data = np.asarray(data)
+    if data.dtype.kind not in "fiu":
+        raise FormatError(path, f"/{name} must be numeric, found dtype {data.dtype}")
+    if data.ndim != ndim:
+        raise FormatError(path, f"/{name} must be {ndim}-dimensional, found shape {data.shape}")
+    if data.dtype.kind == "f" and not np.isfinite(data).all():
+        raise FormatError(path, f"/{name} holds NaN or inf")
+    return data
+
+
+def _version(path: Path, f: h5py.File, prefix: str) -> tuple[int, int]:
+    major = f.get(f"{prefix}version/majorVersion")
+    minor = f.get(f"{prefix}version/minorVersion")
+    if major is None or minor is None:
+        return (0, 8) if prefix else (_MAJOR, _MINOR)  # statismo's default for old files
+    return int(np.asarray(major[()]).reshape(-1)[0]), int(np.asarray(minor[()]).reshape(-1)[0])
+
+
+def _read_submodel(path: Path, f: h5py.File, group: str) -> tuple[SubModel, np.ndarray, np.ndarray]:
+    if group not in f:
+        raise FormatError(path, f"missing group /{group}")
+    major, minor = _version(path, f, f"{group}/")
+    if (major, minor) not in ((0, 8), (0, 9)) and major != 1:
+        raise FormatError(path, f"/{group}: unsupported statismo version {major}.{minor}")
+    mean = _dataset(path, f, f"{group}/model/mean", ndim=1).astype(np.float64)
+    basis = _dataset(path, f, f"{group}/model/pcaBasis", ndim=2).astype(np.float64)
+    variances = _dataset(path, f, f"{group}/model/pcaVariance", ndim=1).astype(np.float64)
+    noise = _dataset(path, f, f"{group}/model/noiseVariance", ndim=1).astype(np.float64)
+    points = _dataset(path, f, f"{group}/representer/points", ndim=2).astype(np.float64)
+    cells = _dataset(path, f, f"{group}/representer/cells", ndim=2)
+    if points.shape[0] != 3:
+        raise FormatError(path, f"/{group}/representer/points must be (3, N), found {points.shape}")
+    n = points.shape[1]
+    if cells.shape[0] != 3:
+        raise FormatError(path, f"/{group}/representer/cells must be (3, M), found {cells.shape}")
+    if cells.dtype.kind not in "iu":
+        raise FormatError(path, f"/{group}/representer/cells must hold integers")
+    if mean.shape != (3 * n,):
+        raise FormatError(path, f"/{group}/model/mean must have {3 * n} values, found {mean.size}")
+    if basis.shape[0] != 3 * n:
+        raise FormatError(
+            path, f"/{group}/model/pcaBasis must be ({3 * n}, K), found {basis.shape}"
+        )
+    k = basis.shape[1]
+    if variances.shape != (k,):
+        raise FormatError(
+            path, f"/{group}/model/pcaVariance must have {k} values, found {variances.size}"
+        )
+    if np.any(variances < 0):
+        raise FormatError(path, f"/{group}/model/pcaVariance holds negative variances")
+    if noise.size != 1 or noise[0] < 0:
+        raise FormatError(path, f"/{group}/model/noiseVariance must be one value >= 0")
+    if (major, minor) == (0, 8):  # old statismo: columns are U sqrt(lambda)
+        norms = np.linalg.norm(basis, axis=0)
+        basis = basis / np.where(norms > 0, norms, 1.0)
+    error = float(np.abs(basis.T @ basis - np.eye(k)).max()) if k else 0.0
+    if error > BASIS_TOLERANCE:
+        raise FormatError(
+            path, f"/{group}/model/pcaBasis is not orthonormal (|B^T B - I| = {error:.3g})"
+        )
+    if k:  # re-orthonormalise the float32 columns so the in-memory model is exact
+        q, r = np.linalg.qr(basis)
+        basis = q * np.sign(np.diag(r))
+    cells = cells.astype(np.int64)
+    if cells.size and (cells.min() < 0 or cells.max() >= n):
+        raise FormatError(
+            path, f"/{group}/representer/cells: vertex index out of range ({n} points)"
+        )
+    normal_name = f"{_EXTRA}/{group}TangentNormal"
+    normal = None
+    if normal_name in f:
+        normal = _dataset(path, f, normal_name, ndim=1).astype(np.float64)
+        if normal.shape != (3 * n,):
+            raise FormatError(path, f"/{normal_name} must have {3 * n} values")
+    sub = SubModel(mean, basis, variances, float(noise[0]), normal)
+    return sub, points.T, cells.T
+
+
+def read_model_h5(path: str | os.PathLike) -> MorphableModel:
+    """Read a statismo / BFM-layout morphable model file.
+
+    Reads ``/shape`` and, where present, ``/color`` (an ``/expression`` model, as in BFM
+    2017, is ignored). Landmarks come from our vertex indices where the file has them,
+    else from ``/metadata/landmarks/json`` snapped to the nearest mean-shape vertex.
+
+    Raises
+    ------
+    FormatError
+        Missing dataset or group, wrong shapes, non-orthonormal basis (beyond
+        :data:`BASIS_TOLERANCE`), a file that is not HDF5.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(path, "no such file" if not path.exists() else "not a file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as error:
+        raise FormatError(path, f"not an HDF5 file ({error})") from None
+    with f:
+        shape, points, cells = _read_submodel(path, f, "shape")
+        colour = None
+        if "color" in f:
+            colour, colour_points, _ = _read_submodel(path, f, "color")
+            if colour_points.shape != points.shape:
+                raise FormatError(path, "/color and /shape representers differ in point count")
+        info = {}
+        if f"{_EXTRA}/json" in f:
+            try:
+                info = json.loads(_read_string(path, f[f"{_EXTRA}/json"]))
+            except json.JSONDecodeError as error:
+                raise FormatError(path, f"/{_EXTRA}/json is not JSON ({error})") from None
+        indices, names = None, ()
+        if "metadata/landmarks/json" in f:
+            try:
+                entries = json.loads(_read_string(path, f["metadata/landmarks/json"]) or "[]")
+                names = tuple(str(e["id"]) for e in entries)
+                coords = np.array([e["coordinates"] for e in entries], dtype=np.float64)
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
+                raise FormatError(
+                    path, f"/metadata/landmarks/json: bad landmark list ({error})"
+                ) from None
+            stored = info.get("landmark_vertex_indices")
+            if stored is not None and len(stored) == len(names):
+                indices = np.asarray(stored, dtype=np.int64)
+            elif names:
+                if coords.shape != (len(names), 3):
+                    raise FormatError(path, "/metadata/landmarks/json: coordinates must be 3D")
+                mean_points = shape.mean.reshape(-1, 3)
+                d = ((coords[:, None, :] - mean_points[None]) ** 2).sum(axis=2)
+                indices = np.argmin(d, axis=1)
+        try:
+            return MorphableModel(
+                shape=shape,
+                colour=colour,
+                triangles=cells,
+                landmark_indices=indices,
+                landmark_names=names if indices is not None else (),
+                sample_ids=tuple(info.get("sample_ids", ())),
+                sample_subjects=tuple(info.get("sample_subjects", ())),
+                sample_emotions=tuple(info.get("sample_emotions", ())),
+                n_samples=int(info.get("n_samples", 0)),
+            )
+        except ValueError as error:
+            raise FormatError(path, str(error)) from None
