@@ -1,0 +1,208 @@
+"""68-point iBUG landmarks in an image, with dlib (thesis 3.2-3.3).
+
+The thesis landmarks each texture image with "a cutting edge facial landmarker" and
+then corrects by hand; here that landmarker is dlib's HOG face detector followed by its
+ensemble-of-regression-trees shape predictor (Kazemi & Sullivan 2014) trained on the
+iBUG 300-W 68-point annotations (the ``shape_predictor_68_face_landmarks.dat`` model of
+the ``face-recognition-models`` package).
+
+Pixel convention
+    dlib addresses pixel ``(column c, row r)`` as ``point(c, r)`` and the whole image as
+    ``rectangle(0, 0, w - 1, h - 1)``: pixel centres at integers from 0, the
+    convention of :mod:`morphable.geometry.conventions`, so a part's ``(x(), y())`` is
+    used as it is. The parts are integers (dlib rounds the regression's sub-pixel
+    output), a quantisation error of at most half a pixel per coordinate.
+    ``tests/landmarks/test_detect.py`` checks the convention on a face image: detecting
+    in the horizontally mirrored image and mirroring back with ``x -> (w - 1) - x``
+    (and the iBUG left/right relabelling) reproduces the original points without the
+    half-pixel bias that ``x -> w - x`` would leave.
+
+The model (~100 MB) is loaded on first use, once per :class:`DlibLandmarker` (and one
+shared default instance per process, :func:`default_landmarker`), never at import.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+from morphable.geometry.landmarks import Landmarks
+
+__all__ = [
+    "NO_FACE",
+    "DetectionResult",
+    "DlibLandmarker",
+    "default_landmarker",
+    "detect_landmarks",
+]
+
+#: ``DetectionResult.reason`` when the detector found no face at any tried scale.
+NO_FACE = "no face found"
+#: Upsampling levels tried in turn (0: the image as it is; 1: doubled once), the second
+#: only when the first finds nothing — small faces need it, large ones are slower with it.
+_UPSAMPLE_LEVELS = (0, 1)
+#: Images whose longer side exceeds this are shrunk (by an integer factor) before
+#: detection: dlib's detector is slow on multi-megapixel images and the predictor gains
+#: nothing from more than ~400 px across the face. Landmarks are scaled back.
+_MAX_SIDE = 1600
+
+
+@dataclass(frozen=True)
+class DetectionResult:
+    """The outcome of running the landmarker on one image.
+
+    Attributes
+    ----------
+    landmarks : Landmarks or None
+        68 iBUG points, ``space="image"``, pixels of the input image (x right, y down,
+        centres at integers); None when no face was found.
+    score : float
+        Detector confidence of the chosen face (dlib's SVM margin; > 0 is a detection at
+        the default threshold); NaN when no face was found.
+    box : (left, top, right, bottom) tuple of float or None
+        The face rectangle in input pixels (inclusive pixel indices, dlib's convention).
+    reason : str
+        Empty when a face was found, else why not (:data:`NO_FACE`).
+    upsample : int
+        The upsampling level at which the face was found (-1 when none).
+    n_faces : int
+        Faces found at that level; the highest-scoring one is used.
+    """
+
+    landmarks: Landmarks | None
+    score: float
+    box: tuple[float, float, float, float] | None
+    reason: str
+    upsample: int = -1
+    n_faces: int = 0
+
+    @property
+    def found(self) -> bool:
+        """True when a face (and so 68 landmarks) was found."""
+        return self.landmarks is not None
+
+
+def _default_model_path() -> Path:
+    import face_recognition_models
+
+    return Path(face_recognition_models.pose_predictor_model_location())
+
+
+class DlibLandmarker:
+    """A dlib face detector and 68-point shape predictor, loaded on first use.
+
+    Parameters
+    ----------
+    predictor_path : path-like, optional
+        A dlib ``shape_predictor`` model with the 68 iBUG points; default the one of
+        ``face-recognition-models``.
+
+    Notes
+    -----
+    Thread-safe loading; dlib's detector and predictor calls themselves are used from one
+    thread at a time per instance (a lock guards them).
+    """
+
+    def __init__(self, predictor_path: str | Path | None = None) -> None:
+        self._path = None if predictor_path is None else Path(predictor_path)
+        self._lock = threading.Lock()
+        self._detector = None
+        self._predictor = None
+
+    @property
+    def predictor_path(self) -> Path:
+        """The shape-predictor model file."""
+        return self._path if self._path is not None else _default_model_path()
+
+    def _load(self):
+        if self._predictor is None:
+            import dlib
+
+            path = self.predictor_path
+            if not path.is_file():
+                raise FileNotFoundError(f"{path}: dlib shape predictor model not found")
+            self._detector = dlib.get_frontal_face_detector()
+            self._predictor = dlib.shape_predictor(str(path))
+        return self._detector, self._predictor
+
+    def detect(self, image: np.ndarray) -> DetectionResult:
+        """Find the most confident face and its 68 landmarks.
+
+        Parameters
+        ----------
+        image : (h, w, 3) uint8 RGB or (h, w) uint8 grey
+            Row 0 at the top.
+
+        Returns
+        -------
+        DetectionResult
+            ``found`` False (with ``reason``) when no face is found at the default scale
+            nor after upsampling once.
+
+        Raises
+        ------
+        ValueError
+            The image is not uint8 (h, w) or (h, w, 3).
+        """
+        image = np.asarray(image)
+        if (
+            image.dtype != np.uint8
+            or image.ndim not in (2, 3)
+            or (image.ndim == 3 and image.shape[2] != 3)
+        ):
+            raise ValueError(
+                f"image must be (h, w, 3) or (h, w) uint8, got {image.shape} {image.dtype}"
+            )
+        factor = int(np.ceil(max(image.shape[:2]) / _MAX_SIDE))
+        small = image[::factor, ::factor] if factor > 1 else image
+        small = np.ascontiguousarray(small)
+        with self._lock:
+            detector, predictor = self._load()
+            import dlib
+
+            for level in _UPSAMPLE_LEVELS:
+                boxes, scores, _ = detector.run(small, level, 0.0)
+                if len(boxes):
+                    break
+            else:
+                return DetectionResult(None, float("nan"), None, NO_FACE)
+            best = int(np.argmax(scores))
+            rect = boxes[best]
+            shape = predictor(
+                small, dlib.rectangle(rect.left(), rect.top(), rect.right(), rect.bottom())
+            )
+            parts = np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64)
+        if len(parts) != 68:
+            raise ValueError(f"{self.predictor_path}: model gives {len(parts)} points, not 68")
+        # Pixel centre k of the subsampled image is centre k * factor of the input.
+        parts *= factor
+        box = tuple(
+            float(v) * factor for v in (rect.left(), rect.top(), rect.right(), rect.bottom())
+        )
+        return DetectionResult(Landmarks(parts), float(scores[best]), box, "", level, len(boxes))
+
+
+@cache
+def default_landmarker() -> DlibLandmarker:
+    """The process-wide landmarker with the default model (loaded on first detect)."""
+    return DlibLandmarker()
+
+
+def detect_landmarks(image: np.ndarray, *, landmarker: DlibLandmarker | None = None):
+    """68 iBUG landmarks of the most confident face in ``image``.
+
+    Parameters
+    ----------
+    image : (h, w, 3) or (h, w) uint8
+    landmarker : DlibLandmarker, keyword-only, optional
+        Default :func:`default_landmarker`.
+
+    Returns
+    -------
+    DetectionResult
+    """
+    return (landmarker or default_landmarker()).detect(image)

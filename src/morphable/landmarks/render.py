@@ -1,0 +1,362 @@
+"""Frontal renders of a scan for landmark detection, and the way back to its surface.
+
+When a scan's texture is not a frontal photograph — a UV atlas, a stitched multi-camera
+texture in which no face detector finds a face, or no texture at all — the landmark
+stage renders the textured mesh with an orthographic camera looking at the face,
+detects the 68 points in that image, and carries each 2D detection back to the scan
+through the render's triangle and barycentric buffers: to a 3D point on the surface and,
+through the triangle's per-corner texture coordinates, to a texture pixel.
+
+Camera (:mod:`morphable.geometry.conventions`)
+    The view direction ``f`` is a unit vector in the mesh frame pointing from the face
+    towards the camera (``+z`` for a scan facing the viewer). The image x axis is
+    ``r = normalise(y_hint x f)`` (the subject's left ear for ``f = +z``, ``y_hint`` the
+    mesh's +y, or +z when ``f`` is nearly vertical), the image up axis ``u = f x r``;
+    pixel ``x = (p . r - r_min) * scale + margin``, ``y = (u_max - p . u) * scale +
+    margin`` (y down), depth ``-p . f`` (smaller is nearer). Orthographic, so the
+    barycentric weights of a pixel are those of the 3D triangle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from morphable.geometry.conventions import uv_to_pixel
+from morphable.geometry.mesh import TexturedMesh
+from morphable.landmarks.texture_to_mesh import _closest_on_triangles, _inside_weights
+from morphable.raster import RasterBuffers, interpolate, rasterise, sample_texture
+
+__all__ = [
+    "FrontalView",
+    "SurfacePoints",
+    "map_to_surface",
+    "render_frontal",
+    "texture_projection_r2",
+    "view_direction",
+]
+
+#: Default size of the longer side of a render, pixels: dlib's 68-point model is trained
+#: on faces ~100-300 px across; a face filling ~500 px is detected at the first scale.
+DEFAULT_SIZE = 640
+#: Empty border around the face, as a fraction of the render size, so the detector sees
+#: the whole head outline.
+_MARGIN = 0.1
+#: Background colour of renders (RGB), a mid grey that the face outline stands out from.
+_BACKGROUND = (96, 96, 96)
+#: Lambertian shading of untextured meshes: ambient + diffuse * max(n . f, 0).
+_AMBIENT, _DIFFUSE = 0.25, 0.75
+#: Pixel neighbourhood searched for the triangle under a sub-pixel position (radius).
+_SEARCH_RADIUS = 2
+#: Barycentric tolerance for "inside" a screen triangle.
+_INSIDE_EPS = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class FrontalView:
+    """An orthographic render of a mesh and its camera.
+
+    Attributes
+    ----------
+    image : (h, w, 3) uint8
+        The render, row 0 at the top.
+    buffers : RasterBuffers
+        Triangle-id, barycentric and depth buffers of the render.
+    screen : (n, 3) float64
+        Each vertex in screen space ``(x, y, depth)``: pixels, depth in mm.
+    rotation : (3, 3) float64
+        Rows ``r``, ``u``, ``f`` (image right, image up, towards the camera), mesh frame.
+    scale : float
+        Pixels per millimetre.
+    origin : (2,) float64
+        ``(r_min, u_max)`` of the mesh in mm, mapped to pixel ``(margin, margin)``.
+    margin : float
+        Border in pixels.
+    """
+
+    image: np.ndarray
+    buffers: RasterBuffers
+    screen: np.ndarray
+    rotation: np.ndarray
+    scale: float
+    origin: np.ndarray
+    margin: float
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """(p, 3) mesh-frame points (mm) to (p, 2) render pixels ``(x, y)``."""
+        cam = np.asarray(points, dtype=np.float64) @ self.rotation.T
+        x = (cam[:, 0] - self.origin[0]) * self.scale + self.margin
+        y = (self.origin[1] - cam[:, 1]) * self.scale + self.margin
+        return np.stack([x, y], axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class SurfacePoints:
+    """Render pixels carried back onto the mesh surface.
+
+    Attributes
+    ----------
+    points : (p, 3) float64
+        Surface points, mm, mesh frame.
+    triangle : (p,) int64
+        Triangle holding each point.
+    barycentric : (p, 3) float64
+        Weights of that triangle's corners.
+    texture_pixels : (p, 2) float64 or None
+        The points' texture coordinates as texture-image pixels (None without texture
+        coordinates or image).
+    distance_px : (p,) float64
+        0 where the pixel position lies on a visible triangle; otherwise the render
+        distance to the nearest visible triangle whose closest point was used.
+    """
+
+    points: np.ndarray
+    triangle: np.ndarray
+    barycentric: np.ndarray
+    texture_pixels: np.ndarray | None
+    distance_px: np.ndarray
+
+    @property
+    def on_surface(self) -> np.ndarray:
+        """(p,) bool: positions that fell on a visible triangle."""
+        return self.distance_px == 0.0
+
+
+def view_direction(mesh: TexturedMesh) -> np.ndarray:
+    """The direction a face scan faces: its area-weighted mean triangle normal.
+
+    For an open, roughly frontal face surface the normals of the forehead, cheeks and
+    chin average to the direction the face looks in, whatever the scanner frame; a
+    closed or degenerate mesh (mean normal near zero) falls back to ``+z``.
+
+    Returns
+    -------
+    (3,) float64
+        Unit vector in the mesh frame, from the face towards a frontal viewer.
+
+    Examples
+    --------
+    >>> plane = TexturedMesh(points=[[0, 0, 0], [1, 0, 0], [0, 1, 0]], triangles=[[0, 1, 2]])
+    >>> view_direction(plane)
+    array([0., 0., 1.])
+    """
+    a, b, c = (mesh.points[mesh.triangles[:, k]] for k in range(3))
+    total = np.cross(b - a, c - a).sum(axis=0)  # area-weighted (x 2)
+    norm = np.linalg.norm(total)
+    area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1).sum()
+    if area2 == 0.0 or norm < 0.1 * area2:
+        return np.array([0.0, 0.0, 1.0])
+    return total / norm
+
+
+def _camera(direction: np.ndarray) -> np.ndarray:
+    f = np.asarray(direction, dtype=np.float64)
+    f = f / np.linalg.norm(f)
+    hint = np.array([0.0, 1.0, 0.0]) if abs(f[1]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    r = np.cross(hint, f)
+    r /= np.linalg.norm(r)
+    u = np.cross(f, r)
+    return np.stack([r, u, f])
+
+
+def render_frontal(
+    mesh: TexturedMesh,
+    *,
+    direction: np.ndarray | str = "auto",
+    size: int = DEFAULT_SIZE,
+    shading: bool | None = None,
+) -> FrontalView:
+    """Render a mesh orthographically, looking at its face.
+
+    Parameters
+    ----------
+    mesh : TexturedMesh
+        Coloured by its texture when it has one, else by its vertex colours, else grey.
+    direction : (3,) float, "auto" or "z", keyword-only
+        From the face towards the camera, mesh frame. ``"auto"`` (default):
+        :func:`view_direction`; ``"z"``: ``+z``.
+    size : int, keyword-only
+        Pixels along the longer side of the image, margin included.
+    shading : bool, keyword-only, optional
+        Multiply colours by headlight Lambertian shading. Default: only for meshes
+        with neither texture nor colours (a texture carries its own lighting).
+
+    Returns
+    -------
+    FrontalView
+
+    Raises
+    ------
+    ValueError
+        The mesh has no triangles, zero extent, or the size is too small.
+    """
+    if mesh.n_triangles == 0:
+        raise ValueError("cannot render a mesh without triangles")
+    if size < 16:
+        raise ValueError(f"render size must be at least 16 px, got {size}")
+    if isinstance(direction, str):
+        if direction == "auto":
+            direction = view_direction(mesh)
+        elif direction == "z":
+            direction = np.array([0.0, 0.0, 1.0])
+        else:
+            raise ValueError(f"direction must be 'auto', 'z' or a 3-vector, got {direction!r}")
+    rotation = _camera(direction)
+    used = np.unique(mesh.triangles)
+    cam = mesh.points @ rotation.T
+    lo = cam[used].min(axis=0)
+    hi = cam[used].max(axis=0)
+    extent = hi[:2] - lo[:2]
+    if not np.all(extent > 0):
+        raise ValueError("mesh has zero extent across the view")
+    margin = _MARGIN * size
+    scale = (size - 2.0 * margin) / float(extent.max())
+    width = int(np.ceil(extent[0] * scale + 2.0 * margin))
+    height = int(np.ceil(extent[1] * scale + 2.0 * margin))
+    origin = np.array([lo[0], hi[1]])
+    screen = np.stack(
+        [
+            (cam[:, 0] - origin[0]) * scale + margin,
+            (origin[1] - cam[:, 1]) * scale + margin,
+            -cam[:, 2],
+        ],
+        axis=1,
+    )
+    buffers = rasterise(screen, mesh.triangles, width, height, cull_backfaces=True)
+    mask = buffers.mask
+    colour = np.empty((height, width, 3))
+    colour[:] = np.asarray(_BACKGROUND) / 255.0
+    if mesh.has_texture:
+        uv = interpolate(buffers, mesh.corner_uv, mesh.triangles)
+        colour[mask] = sample_texture(mesh.texture, uv[mask])
+    elif mesh.colours is not None:
+        colour[mask] = interpolate(buffers, mesh.colours / 255.0, mesh.triangles)[mask]
+    else:
+        colour[mask] = 0.8
+    if shading is None:
+        shading = not mesh.has_texture and mesh.colours is None
+    if shading:
+        normals = interpolate(buffers, mesh.vertex_normals, mesh.triangles)[mask]
+        lambert = np.clip(normals @ rotation[2], 0.0, None) / np.maximum(
+            np.linalg.norm(normals, axis=1), 1e-12
+        )
+        colour[mask] *= (_AMBIENT + _DIFFUSE * lambert)[:, None]
+    image = np.clip(np.rint(colour * 255.0), 0, 255).astype(np.uint8)
+    return FrontalView(image, buffers, screen, rotation, float(scale), origin, float(margin))
+
+
+def map_to_surface(view: FrontalView, mesh: TexturedMesh, pixels: np.ndarray) -> SurfacePoints:
+    """Carry sub-pixel render positions back to the mesh surface.
+
+    Each position is located in the visible triangle whose screen projection contains
+    it (searched among the triangles visible within ``_SEARCH_RADIUS`` pixels of it, the
+    nearest in depth where several contain it); its barycentric weights in that screen
+    triangle are exact 3D weights (orthographic camera). A position on no visible
+    triangle gets the closest point of the nearest visible triangle, with its distance.
+
+    Parameters
+    ----------
+    view : FrontalView
+        From :func:`render_frontal` of ``mesh``.
+    mesh : TexturedMesh
+    pixels : (p, 2) float
+        Render positions ``(x, y)``, pixel centres at integers.
+
+    Returns
+    -------
+    SurfacePoints
+
+    Raises
+    ------
+    ValueError
+        The render shows no surface at all.
+    """
+    pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+    tri_buf = view.buffers.triangle
+    height, width = tri_buf.shape
+    visible_pixels = np.argwhere(tri_buf >= 0)  # (q, 2) rows (y, x)
+    if not len(visible_pixels):
+        raise ValueError("the render shows no surface")
+    corners2d = view.screen[mesh.triangles][:, :, :2]  # (m, 3, 2)
+    depth = view.screen[:, 2]
+    n = len(pixels)
+    triangle = np.zeros(n, dtype=np.int64)
+    weights = np.zeros((n, 3))
+    distance = np.zeros(n)
+    for k, p in enumerate(pixels):
+        cx, cy = int(np.rint(p[0])), int(np.rint(p[1]))
+        ys = slice(max(cy - _SEARCH_RADIUS, 0), max(min(cy + _SEARCH_RADIUS + 1, height), 0))
+        xs = slice(max(cx - _SEARCH_RADIUS, 0), max(min(cx + _SEARCH_RADIUS + 1, width), 0))
+        candidates = np.unique(tri_buf[ys, xs])
+        candidates = candidates[candidates >= 0]
+        if not len(candidates):
+            # Far from the surface: the triangles at the nearest visible pixel.
+            nearest = visible_pixels[np.argmin(((visible_pixels - p[::-1]) ** 2).sum(axis=1))]
+            candidates = np.array([tri_buf[nearest[0], nearest[1]]])
+        w = _inside_weights(p, corners2d[candidates])
+        inside = np.all(w >= -_INSIDE_EPS, axis=1) & np.isfinite(w).all(axis=1)
+        if inside.any():
+            hits = candidates[inside]
+            hit_w = w[inside]
+            z = np.einsum("hk,hk->h", hit_w, depth[mesh.triangles[hits]])
+            best = int(np.argmin(z))
+            triangle[k] = hits[best]
+            weights[k] = np.clip(hit_w[best], 0.0, None)
+            weights[k] /= weights[k].sum()
+        else:
+            cw, cd = _closest_on_triangles(p, corners2d[candidates])
+            best = int(np.argmin(cd))
+            triangle[k] = candidates[best]
+            weights[k] = cw[best]
+            distance[k] = cd[best]
+    points = np.einsum("pk,pkd->pd", weights, mesh.points[mesh.triangles[triangle]])
+    texture_pixels = None
+    if mesh.uv is not None and mesh.texture is not None:
+        uv = np.einsum("pk,pkd->pd", weights, mesh.corner_uv[triangle])
+        h, w = mesh.texture.shape[:2]
+        texture_pixels = uv_to_pixel(uv, w, h)
+    return SurfacePoints(points, triangle, weights, texture_pixels, distance)
+
+
+def texture_projection_r2(mesh: TexturedMesh, direction: np.ndarray | str = "auto") -> float:
+    """How well an affine map of the frontal view explains the texture coordinates.
+
+    A texture that is a frontal photograph (a projective texture) has UVs that are
+    close to an affine function of the vertices' frontal ``(r, u)`` position; a UV atlas
+    (charts laid out side by side, mirrored halves, a cylindrical unwrap with a seam)
+    does not. Used to skip detection in atlases, where a detector could "find" a face in
+    a distorted image.
+
+    Parameters
+    ----------
+    mesh : TexturedMesh
+        With texture coordinates.
+    direction : as for :func:`render_frontal`
+
+    Returns
+    -------
+    float
+        Coefficient of determination ``1 - SS_res / SS_tot`` of the least-squares fit
+        ``uv ~ A (r, u) + b`` over all triangle corners: 1 for an exact frontal
+        projection, near 0 (or negative) for an atlas.
+
+    Examples
+    --------
+    >>> pts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.3]], float)
+    >>> square = TexturedMesh(points=pts, triangles=[[0, 1, 2], [0, 2, 3]], uv=pts[:, :2])
+    >>> round(texture_projection_r2(square, "z"), 6)
+    1.0
+    """
+    if mesh.uv is None:
+        raise ValueError("mesh has no texture coordinates")
+    if isinstance(direction, str):
+        direction = view_direction(mesh) if direction == "auto" else np.array([0.0, 0, 1])
+    rotation = _camera(direction)
+    xy = (mesh.points[mesh.triangles.ravel()] @ rotation.T)[:, :2]
+    uv = mesh.corner_uv.reshape(-1, 2)
+    design = np.column_stack([xy, np.ones(len(xy))])
+    coef, *_ = np.linalg.lstsq(design, uv, rcond=None)
+    residual = ((design @ coef - uv) ** 2).sum()
+    total = ((uv - uv.mean(axis=0)) ** 2).sum()
+    return 1.0 if total == 0.0 else float(1.0 - residual / total)

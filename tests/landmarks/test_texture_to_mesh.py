@@ -1,0 +1,192 @@
+"""Texture landmarks to mesh landmarks: barycentric (exact, seams) and nearest (thesis 3.4)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from morphable.geometry.conventions import pixel_to_uv, uv_to_pixel
+from morphable.geometry.landmarks import Landmarks
+from morphable.geometry.mesh import TexturedMesh
+from morphable.landmarks.texture_to_mesh import (
+    STATUS_OFF_SURFACE,
+    STATUS_OK,
+    texture_to_mesh,
+)
+
+W, H = 400, 300  # texture image size
+
+
+def seamed_mesh(n: int = 24) -> TexturedMesh:
+    """A curved grid whose left and right halves are separate UV charts.
+
+    The column of vertices at x = 0 is shared by both halves in 3D but has two texture
+    coordinates (a seam): the left chart occupies u in [0.05, 0.45] and the right chart
+    u in [0.55, 0.95], mirrored, so the texture layout is an atlas.
+    """
+    xs = np.linspace(-1.0, 1.0, 2 * n + 1)
+    ys = np.linspace(-1.0, 1.0, n + 1)
+    gx, gy = np.meshgrid(xs, ys)
+    gz = 0.3 * np.cos(1.5 * gx) * np.cos(gy) + 0.05 * gx * gy
+    points = np.column_stack([gx.ravel(), gy.ravel(), gz.ravel()]) * 50.0
+    cols = len(xs)
+
+    def vid(r, c):
+        return r * cols + c
+
+    triangles, corner_uv = [], []
+    uv_of = {}
+
+    def uv_index(r, c, chart):
+        key = (r, c, chart)
+        if key not in uv_of:
+            x, y = xs[c], ys[r]
+            v = 0.1 + 0.8 * (y + 1) / 2
+            u = 0.05 + 0.4 * (x + 1) if chart == 0 else 0.95 - 0.4 * x
+            uv_of[key] = (len(uv_of), (u, v))
+        return uv_of[key][0]
+
+    for r in range(len(ys) - 1):
+        for c in range(cols - 1):
+            chart = 0 if c < n else 1
+            quad = [(r, c), (r, c + 1), (r + 1, c + 1), (r + 1, c)]
+            for tri in ([0, 1, 2], [0, 2, 3]):
+                corners = [quad[k] for k in tri]
+                triangles.append([vid(*rc) for rc in corners])
+                corner_uv.append([uv_index(*rc, chart) for rc in corners])
+    uv = np.zeros((len(uv_of), 2))
+    for index, coord in uv_of.values():
+        uv[index] = coord
+    texture = np.zeros((H, W, 3), np.uint8)
+    return TexturedMesh(points, np.array(triangles), uv, np.array(corner_uv), texture)
+
+
+def test_barycentric_recovers_surface_points_exactly_across_a_seam(rng):
+    mesh = seamed_mesh()
+    assert not mesh.has_per_vertex_uv  # really seamed
+    tri = rng.integers(0, mesh.n_triangles, size=200)
+    w = rng.dirichlet(np.ones(3), size=200)
+    # Include points exactly on the seam column (a corner weight of 0 along x = 0).
+    truth = np.einsum("pk,pkd->pd", w, mesh.points[mesh.triangles[tri]])
+    uv = np.einsum("pk,pkd->pd", w, mesh.corner_uv[tri])
+    pixels = uv_to_pixel(uv, W, H)
+    mapped = texture_to_mesh(mesh, Landmarks(pixels))
+    assert mapped.landmarks.space == "mesh" and mapped.method == "barycentric"
+    assert all(s == STATUS_OK for s in mapped.status)
+    np.testing.assert_allclose(mapped.landmarks.points, truth, atol=1e-9)
+    np.testing.assert_array_equal(mapped.distance_px, 0.0)
+    # The weights re-evaluate to the same points on the mesh.
+    again = np.einsum(
+        "pk,pkd->pd", mapped.barycentric, mesh.points[mesh.triangles[mapped.triangle]]
+    )
+    np.testing.assert_allclose(again, truth, atol=1e-9)
+
+
+def test_seam_vertices_map_to_the_same_3d_point_from_both_charts():
+    mesh = seamed_mesh()
+    seam_y = (-0.5, 0.0, 0.37)
+    pixels = []
+    for y in seam_y:
+        v = 0.1 + 0.8 * (y + 1) / 2
+        pixels.append(uv_to_pixel(np.array([[0.45, v]]), W, H)[0])  # left chart edge
+        pixels.append(uv_to_pixel(np.array([[0.95, v]]), W, H)[0])  # right chart edge
+    mapped = texture_to_mesh(mesh, Landmarks(np.array(pixels)))
+    p = mapped.landmarks.points
+    np.testing.assert_allclose(p[0::2], p[1::2], atol=1e-9)
+    np.testing.assert_allclose(p[:, 0], 0.0, atol=1e-9)
+
+
+def test_points_off_the_uv_layout_are_flagged_with_a_fallback():
+    mesh = seamed_mesh()
+    gap = uv_to_pixel(np.array([[0.50, 0.5], [0.47, 0.2], [0.99, 0.99]]), W, H)
+    mapped = texture_to_mesh(mesh, Landmarks(gap))
+    assert mapped.status == (STATUS_OFF_SURFACE,) * 3
+    assert mapped.off_surface.all()
+    # Distances are the pixel gaps to the nearest chart.
+    np.testing.assert_allclose(mapped.distance_px[:2], [0.05 * W, 0.02 * W], rtol=1e-6)
+    # The fallback lies on the surface (on the nearest triangle's boundary).
+    corners = mesh.points[mesh.triangles[mapped.triangle]]
+    again = np.einsum("pk,pkd->pd", mapped.barycentric, corners)
+    np.testing.assert_allclose(again, mapped.landmarks.points, atol=1e-9)
+    assert np.all(mapped.barycentric >= 0)
+
+
+def pixel_mesh(pixels: np.ndarray, triangles) -> TexturedMesh:
+    """A mesh whose vertices sit at the given texture pixels (3D = pixel, z = index)."""
+    uv = pixel_to_uv(pixels, 32, 32)
+    points = np.column_stack([pixels, np.arange(len(pixels))])
+    return TexturedMesh(points, np.array(triangles), uv, texture=np.zeros((32, 32, 3), np.uint8))
+
+
+def test_nearest_assigns_each_landmark_its_nearest_vertex():
+    verts = np.array([[2.0, 2.0], [20.0, 3.0], [5.0, 25.0], [28.0, 28.0]])
+    mesh = pixel_mesh(verts, [[0, 1, 2], [1, 3, 2]])
+    lms = np.array([[3.0, 1.0], [19.0, 6.0], [27.0, 25.0]])
+    mapped = texture_to_mesh(mesh, Landmarks(lms), method="nearest")
+    np.testing.assert_array_equal(mapped.landmarks.vertex_indices, [0, 1, 3])
+    np.testing.assert_allclose(mapped.landmarks.points, mesh.points[[0, 1, 3]])
+    np.testing.assert_allclose(
+        mapped.distance_px, np.linalg.norm(lms - verts[[0, 1, 3]], axis=1), rtol=1e-12
+    )
+
+
+def test_nearest_tie_rule_moves_the_landmark_with_the_nearer_second_neighbour():
+    # Vertex A = 0 at (10, 10); B = 1 at (14, 10); C = 2 at (10, 20).
+    verts = np.array([[10.0, 10.0], [14.0, 10.0], [10.0, 20.0]])
+    mesh = pixel_mesh(verts, [[0, 1, 2]])
+    # L0 at (10, 12): nearest A (2), second B (sqrt 20 = 4.47).
+    # L1 at (11, 10): nearest A (1), second B (3): nearer second neighbour -> moves to B.
+    lms = np.array([[10.0, 12.0], [11.0, 10.0]])
+    mapped = texture_to_mesh(mesh, Landmarks(lms), method="nearest")
+    np.testing.assert_array_equal(mapped.landmarks.vertex_indices, [0, 1])
+    # Mirror the roles (L1 first): the same landmark moves, whatever its index.
+    mapped = texture_to_mesh(mesh, Landmarks(lms[::-1]), method="nearest")
+    np.testing.assert_array_equal(mapped.landmarks.vertex_indices, [1, 0])
+
+
+def test_nearest_tie_rule_disagrees_with_keep_the_nearest():
+    # A = 0 at (10, 10), B = 1 at (16, 10), C = 2 at (10, 13).
+    # L0 at (10, 11.2): 1.2 from A (nearest claimant), second C at 1.8.
+    # L1 at (12.5, 10): 2.5 from A, second B at 3.5.
+    # The thesis moves the landmark with the nearer second neighbour: L0 -> C, although
+    # L0 is nearer A. (Total error: 1.8 + 2.5 = 4.3 < 1.2 + 3.5 = 4.7.)
+    verts = np.array([[10.0, 10.0], [16.0, 10.0], [10.0, 13.0]])
+    mesh = pixel_mesh(verts, [[0, 1, 2]])
+    lms = np.array([[10.0, 11.2], [12.5, 10.0]])
+    mapped = texture_to_mesh(mesh, Landmarks(lms), method="nearest")
+    np.testing.assert_array_equal(mapped.landmarks.vertex_indices, [2, 0])
+
+
+def test_nearest_three_way_conflict_resolves_to_distinct_vertices(rng):
+    verts = np.array([[10.0, 10.0], [13.0, 10.0], [10.0, 14.0], [6.0, 10.0], [20.0, 20.0]])
+    mesh = pixel_mesh(verts, [[0, 1, 2], [0, 2, 3], [1, 4, 2]])
+    lms = np.array([[10.5, 10.0], [10.0, 10.8], [9.4, 10.0]])  # all nearest to vertex 0
+    mapped = texture_to_mesh(mesh, Landmarks(lms), method="nearest")
+    vi = mapped.landmarks.vertex_indices
+    assert len(set(vi.tolist())) == 3
+    # Seconds: L0 -> 1 (2.5), L1 -> 2 (3.2), L2 -> 3 (3.4): L2 (farthest) keeps 0.
+    np.testing.assert_array_equal(vi, [1, 2, 0])
+
+
+def test_nearest_uses_the_nearer_uv_of_a_seam_vertex():
+    mesh = seamed_mesh(8)
+    # Right at the seam vertex on the right chart: the vertex is found through its
+    # second texture coordinate.
+    v = 0.1 + 0.8 * (0.0 + 1) / 2
+    px = uv_to_pixel(np.array([[0.95, v], [0.45, v]]), W, H) + [[0.3, 0.0], [-0.3, 0.0]]
+    mapped = texture_to_mesh(mesh, Landmarks(px[:1]), method="nearest")
+    seam_vertex = mapped.landmarks.vertex_indices[0]
+    np.testing.assert_allclose(mesh.points[seam_vertex, :2], [0.0, 0.0], atol=1e-9)
+    other = texture_to_mesh(mesh, Landmarks(px[1:]), method="nearest")
+    assert other.landmarks.vertex_indices[0] == seam_vertex
+
+
+def test_bad_inputs():
+    mesh = seamed_mesh(4)
+    with pytest.raises(ValueError, match="method"):
+        texture_to_mesh(mesh, Landmarks(np.zeros((2, 2))), method="closest")
+    with pytest.raises(ValueError, match="space"):
+        texture_to_mesh(mesh, Landmarks(np.zeros((2, 3)), "mesh"))
+    bare = TexturedMesh(mesh.points, mesh.triangles)
+    with pytest.raises(ValueError, match="texture coordinates"):
+        texture_to_mesh(bare, Landmarks(np.zeros((2, 2))))
