@@ -20,7 +20,7 @@ from morphable.model.pca import fit_pca
 __all__ = ["OutlierRanking", "OutlierScreen", "rank_outliers", "screen_outliers"]
 
 #: default subspace: the fewest leading components explaining this share of the variance
-DEFAULT_VARIANCE_FRACTION = 0.9
+DEFAULT_VARIANCE_FRACTION = 0.99
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ def _default_components(model: SubModel, k: int) -> int:
     count = int(np.searchsorted(cumulative, DEFAULT_VARIANCE_FRACTION)) + 1
     # with every component the whitened norms of centred training data are all equal
     # (each face's leverage is (k - 1) / k), so keep the subspace well below k - 1
-    return max(1, min(count, model.n_components, (k - 1) // 2))
+    return max(1, min(count, model.n_components, (k - 1) // 3))
 
 
 def rank_outliers(
@@ -72,8 +72,8 @@ def rank_outliers(
     data : (k, N, 3) or (k, 3N) float
         The faces to score, in the model's units and vertex order.
     n_components : int, optional
-        Leading components to score on. Default: the fewest explaining 90 % of the
-        variance, at most ``(k - 1) // 2``.
+        Leading components to score on. Default: the fewest explaining 99 % of the
+        variance, at most ``(k - 1) // 3``.
 
     Returns
     -------
