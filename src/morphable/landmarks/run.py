@@ -26,9 +26,11 @@ stem — so ``F001/Happy/000.wrl`` gives ``F001/Happy/000.pts``)
     The mesh landmarks, one row per point: ``index, name, x, y, z`` (mm, scan frame),
     ``triangle, w0, w1, w2`` (the surface point as barycentric weights of a triangle of
     the scan, so it can be re-evaluated on the mesh or a deformation of it),
-    ``vertex`` (the vertex for ``"nearest"``, else -1), ``status`` (``ok``,
-    ``ambiguous``, ``off_surface``). Comment lines starting ``#`` give the scan id,
-    source and mapping. Read back with :func:`read_mesh_landmarks`.
+    ``status`` (``ok``, ``ambiguous``, ``off_surface``), ``source`` (``texture``,
+    ``render``, ``manual``), ``group`` (``;``-separated group names) and, for the
+    ``"nearest"`` mapping, ``vertex``. It is a landmark CSV of
+    :mod:`morphable.io.landmarks` (``read_landmarks`` reads it); see also
+    :func:`read_mesh_landmarks`.
 ``landmarks_qa.csv``, ``landmarks_qa.json``
     The QA report, worst first, at ``out`` (or the dataset root).
 
@@ -253,12 +255,12 @@ def is_manual(pts_path: Path) -> bool:
     return pts_path.with_name(pts_path.name + MANUAL_SUFFIX).exists()
 
 
-_MESH_COLUMNS = ("index", "name", "x", "y", "z", "triangle", "w0", "w1", "w2", "vertex", "status")
+_MESH_COLUMNS = (
+    "index", "name", "x", "y", "z", "group", "triangle", "w0", "w1", "w2", "status", "source",
+)  # fmt: skip
 
 
-def write_mesh_landmarks(
-    path: Path, result: MeshLandmarking, *, scan_id: str = "", mapping: str = ""
-) -> Path:
+def write_mesh_landmarks(path: Path, result: MeshLandmarking) -> Path:
     """Write mesh landmarks as ``<base>.mesh.csv`` (format in the module docstring)."""
     lm = result.mesh_landmarks
     if lm is None:
@@ -268,28 +270,22 @@ def write_mesh_landmarks(
         if lm.n_points in _SCHEMES
         else tuple(f"p{i}" for i in range(lm.n_points))
     )
+    membership = [[] for _ in range(lm.n_points)]
+    for group, idx in lm.groups.items():
+        for i in idx.tolist():
+            membership[i].append(group)
+    with_vertex = bool(len(result.vertex)) and int(result.vertex.min()) >= 0
     buffer = io.StringIO()
-    buffer.write(f"# scan: {scan_id}\n# source: {result.source}\n# mapping: {mapping}\n")
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(_MESH_COLUMNS)
+    writer.writerow(_MESH_COLUMNS + (("vertex",) if with_vertex else ()))
     for i in range(lm.n_points):
-        x, y, z = lm.points[i]
         w = result.barycentric[i]
-        writer.writerow(
-            [
-                i,
-                names[i],
-                repr(float(x)),
-                repr(float(y)),
-                repr(float(z)),
-                int(result.triangle[i]),
-                repr(float(w[0])),
-                repr(float(w[1])),
-                repr(float(w[2])),
-                int(result.vertex[i]),
-                result.status[i],
-            ]
-        )
+        row = [i, names[i], *(repr(float(v)) for v in lm.points[i]), ";".join(membership[i])]
+        row += [int(result.triangle[i]), *(repr(float(v)) for v in w)]
+        row += [result.status[i], result.source]
+        if with_vertex:
+            row.append(int(result.vertex[i]))
+        writer.writerow(row)
     with atomic_write(path, "w", newline="") as handle:
         handle.write(buffer.getvalue())
     return Path(path)
@@ -298,46 +294,27 @@ def write_mesh_landmarks(
 def read_mesh_landmarks(path: str | Path) -> Landmarks:
     """Read a ``.mesh.csv`` written by :func:`write_mesh_landmarks`.
 
+    The file is a landmark CSV of :mod:`morphable.io.landmarks` (``x, y, z, group``
+    and, for ``"nearest"``, ``vertex`` columns; the other columns are extra), so
+    :func:`morphable.io.landmarks.read_landmarks` reads it too.
+
     Returns
     -------
     Landmarks
-        ``space="mesh"`` (mm), the 68 or 112 scheme's groups, ``vertex_indices`` when
-        every point sits on a vertex.
+        ``space="mesh"`` (mm), with the scheme's groups; ``vertex_indices`` for
+        ``"nearest"`` landmarks.
 
     Raises
     ------
     FormatError
-        Missing columns, a malformed number, or indices out of order (names the line).
+        Names the file (and line) when it is malformed.
     """
-    path = Path(path)
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as error:
-        raise FormatError(path, f"unreadable ({error})") from None
-    rows = [(n, line) for n, line in enumerate(lines, start=1) if not line.startswith("#")]
-    if not rows:
-        raise FormatError(path, "no header row")
-    header_line, header = rows[0]
-    columns = next(csv.reader([header]))
-    missing = [c for c in ("index", "x", "y", "z", "vertex") if c not in columns]
-    if missing:
-        raise FormatError(path, f"missing column(s) {', '.join(missing)}", line=header_line)
-    points, vertices = [], []
-    for expected, (n, line) in enumerate(rows[1:]):
-        values = dict(zip(columns, next(csv.reader([line])), strict=False))
-        try:
-            index = int(values["index"])
-            points.append([float(values[c]) for c in ("x", "y", "z")])
-            vertices.append(int(values["vertex"]))
-        except (KeyError, ValueError, TypeError):
-            raise FormatError(path, "malformed row", line=n) from None
-        if index != expected:
-            raise FormatError(path, f"index {index}, expected {expected}", line=n)
-    if not points:
-        raise FormatError(path, "no landmarks")
-    groups = SCHEME_112_GROUPS if len(points) == 112 else {}
-    vertex = np.array(vertices) if min(vertices) >= 0 else None
-    return Landmarks(np.array(points), "mesh", groups, vertex_indices=vertex)
+    from morphable.io.landmarks import read_csv
+
+    lm = read_csv(path)
+    if lm.space != "mesh":
+        raise FormatError(path, "mesh landmarks need x, y and z columns")
+    return lm
 
 
 @dataclass(frozen=True, eq=False)
@@ -388,6 +365,8 @@ def _landmark_scan(
             if not paths["pts"].is_file():
                 raise FormatError(paths["pts"], "marked as corrected by hand but missing")
             given = read_landmarks(paths["pts"])
+            if given.n_points == 112:
+                given = Landmarks(given.points, "image", SCHEME_112_GROUPS)
         result = landmark_mesh(
             mesh,
             scheme=scheme,
@@ -404,7 +383,7 @@ def _landmark_scan(
     if result.texture_landmarks is not None and not manual:
         write_landmarks(paths["pts"], result.texture_landmarks)
         files.append(paths["pts"])
-    write_mesh_landmarks(paths["mesh"], result, scan_id=scan.id, mapping=mapping)
+    write_mesh_landmarks(paths["mesh"], result)
     files.append(paths["mesh"])
     return ScanLandmarks(
         scan.id,

@@ -1,0 +1,95 @@
+"""QA ranks broken landmark sets first and writes a readable report."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+
+from morphable.geometry.landmarks import Landmarks
+from morphable.landmarks.qa import ScanLandmarks, qa_report, shape_residuals, write_qa_report
+
+
+def random_rotation(rng, dim):
+    q, r = np.linalg.qr(rng.normal(size=(dim, dim)))
+    q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:
+        q[:, 0] *= -1
+    return q
+
+
+def batch(rng, n=20, dim=3, noise=0.01):
+    mean = rng.normal(size=(68, dim)) * 50
+    shapes = []
+    for _ in range(n):
+        s = mean + rng.normal(scale=noise * 50, size=mean.shape)
+        shapes.append(rng.uniform(0.5, 2) * s @ random_rotation(rng, dim).T + rng.normal(size=dim))
+    return shapes
+
+
+def test_residuals_ignore_similarity_transforms(rng):
+    shapes = batch(rng, noise=0.0)
+    residuals, mean = shape_residuals(shapes)
+    np.testing.assert_allclose(residuals, 0.0, atol=1e-9)
+    assert abs(np.sqrt((mean**2).sum(axis=1).mean()) - 1) < 1e-12
+
+
+def test_a_corrupted_landmark_set_ranks_first(rng):
+    shapes = batch(rng)
+    results = [
+        ScanLandmarks(f"s{i:02d}", mesh_landmarks=Landmarks(s, "mesh"), source="texture")
+        for i, s in enumerate(shapes)
+    ]
+    broken = shapes[7].copy()
+    broken[36:48] = broken[36:48][::-1]  # the eyes swapped left/right
+    broken[:17] += rng.normal(scale=20, size=(17, 3))  # the jaw on the wrong structure
+    results[7] = ScanLandmarks("s07", mesh_landmarks=Landmarks(broken, "mesh"), source="texture")
+    report = qa_report(results)
+    assert report[0].scan_id == "s07" and report[0].flagged
+    assert "outlier" in report[0].reasons[0]
+    assert report[0].robust_z > 3.5
+    assert not any(e.flagged for e in report[1:])
+
+
+def test_failures_and_off_surface_points_are_reported(rng):
+    shapes = batch(rng, dim=2)
+    results = [
+        ScanLandmarks(f"s{i:02d}", texture_landmarks=Landmarks(s), source="texture")
+        for i, s in enumerate(shapes)
+    ]
+    results.append(ScanLandmarks("nofound", error="texture: no face found"))
+    status = ("ok",) * 60 + ("off_surface",) * 8
+    results[3] = ScanLandmarks("s03", Landmarks(shapes[3]), source="texture", status=status)
+    report = qa_report(results)
+    assert report[0].scan_id == "nofound" and report[0].reasons == ("texture: no face found",)
+    assert report[1].scan_id == "s03" and "8 point(s) off" in report[1].reasons[-1]
+    assert report[1].n_off_surface == 8
+
+
+def test_small_batches_are_not_outlier_tested(rng):
+    shapes = batch(rng, n=3)
+    shapes[0] = rng.normal(size=(68, 3))
+    results = [
+        ScanLandmarks(f"s{i}", mesh_landmarks=Landmarks(s, "mesh"), source="render")
+        for i, s in enumerate(shapes)
+    ]
+    report = qa_report(results)
+    assert not any(e.flagged for e in report)
+    assert report[0].scan_id == "s0"  # still ranked by residual
+
+
+def test_report_writers(rng, tmp_path):
+    shapes = batch(rng, n=6)
+    results = [
+        ScanLandmarks(f"s{i}", mesh_landmarks=Landmarks(s, "mesh"), source="texture")
+        for i, s in enumerate(shapes)
+    ]
+    results.append(ScanLandmarks("bad", error="FormatError: x.obj:3: truncated"))
+    report = qa_report(results)
+    rows = list(csv.DictReader((write_qa_report(tmp_path / "qa.csv", report)).open()))
+    assert [r["scan_id"] for r in rows] == [e.scan_id for e in report]
+    assert rows[0]["flagged"] == "True" and rows[0]["residual"] == ""
+    data = json.loads(write_qa_report(tmp_path / "qa.json", report).read_text())
+    assert data[0]["reasons"] == ["FormatError: x.obj:3: truncated"]
+    assert data[1]["residual"] is not None
