@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -114,10 +115,14 @@ def write_eos_model(path: str | os.PathLike, model: MorphableModel) -> None:
 
     colour = pca(model.colour) if model.colour is not None else mm.PcaModel()
     eos_model = mm.MorphableModel(shape_model=pca(model.shape), color_model=colour)
-    # eos writes by file name: let it write the temporary file atomic_write opened, which
-    # is then renamed over ``path`` (or removed if save_model raises)
+    # eos writes by file name: save into a private temporary folder, then copy the bytes
+    # through atomic_write so ``path`` never holds a half-written file
+    with tempfile.TemporaryDirectory(prefix="morphable-eos-") as scratch:
+        scratch_file = Path(scratch) / "model.bin"
+        mm.save_model(eos_model, str(scratch_file))
+        data = scratch_file.read_bytes()
     with atomic_write(path, "wb") as handle:
-        mm.save_model(eos_model, handle.name)
+        handle.write(data)
 
 
 def write_mean_and_extremes(

@@ -76,7 +76,11 @@ def write_model_h5(
         build_time = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     path = Path(path)
     points = model.shape.mean.reshape(-1, 3)
-    with atomic_write(path, "wb") as handle, h5py.File(handle, "w", track_order=True) as f:
+    # the file is built in memory (HDF5 "core" driver; through a Python file object h5py is
+    # ~10x slower) and its image written in one piece through atomic_write
+    with h5py.File(
+        f"{path.name}.in-memory", "w", driver="core", backing_store=False, track_order=True
+    ) as f:
         version = f.create_group("version")
         version["majorVersion"] = np.int32(_MAJOR)
         version["minorVersion"] = np.int32(_MINOR)
@@ -121,6 +125,10 @@ def write_model_h5(
         for group_name, sub, _ in parts:
             if sub.tangent_normal is not None:
                 extra[f"{group_name}TangentNormal"] = sub.tangent_normal  # float64: exact
+        f.flush()
+        image = f.id.get_file_image()
+    with atomic_write(path, "wb") as handle:
+        handle.write(image)
 
 
 # -- reading ---------------------------------------------------------------------------------
