@@ -1,0 +1,371 @@
+"""Procedural skin albedo: a seeded solid texture laid out by the 68 iBUG landmarks.
+
+The albedo of a synthetic subject is a function of the *template-frame* position of a
+surface point (where the point sits on the prior's neutral mean face, mm, canonical frame),
+so it can be evaluated per vertex or per rendered pixel and moves with the skin under any
+identity or expression. Regions (brows, lips, eyes with sclera / iris / pupil, nostrils,
+hair) are placed from the template landmarks in the x-y plane, restricted to the front of
+the head; skin tone, blotches and fine noise vary per subject.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+__all__ = ["SkinAlbedo", "sample_albedo"]
+
+# Skin-tone palette, light to dark (linear-ish RGB in [0, 1]).
+_SKIN_PALETTE = np.array(
+    [
+        [0.92, 0.75, 0.65],
+        [0.80, 0.60, 0.47],
+        [0.63, 0.44, 0.31],
+        [0.40, 0.26, 0.18],
+    ]
+)
+_HAIR_PALETTE = np.array(
+    [
+        [0.05, 0.04, 0.035],
+        [0.16, 0.10, 0.06],
+        [0.32, 0.22, 0.13],
+        [0.55, 0.42, 0.26],
+    ]
+)
+_IRIS_PALETTE = np.array(
+    [
+        [0.28, 0.16, 0.08],  # brown
+        [0.14, 0.08, 0.04],  # dark brown
+        [0.30, 0.42, 0.55],  # blue
+        [0.32, 0.40, 0.22],  # green
+        [0.40, 0.30, 0.15],  # hazel
+    ]
+)
+_SCLERA = np.array([0.90, 0.86, 0.82])
+_PUPIL = np.array([0.02, 0.02, 0.02])
+_MOUTH_INTERIOR = np.array([0.22, 0.07, 0.07])
+_NOSTRIL = np.array([0.12, 0.06, 0.05])
+_FRONT_DEPTH = 30.0  # mm behind a region's landmarks that still counts as "in front"
+
+
+def _smoothstep(edge0: float, edge1: float, x: np.ndarray) -> np.ndarray:
+    t = np.clip((x - edge0) / (edge1 - edge0), 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def _segment_distance(xy: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """(p,) distance of points ``xy`` (p, 2) to an open polyline (k, 2)."""
+    best = np.full(len(xy), np.inf)
+    for a, b in zip(polyline[:-1], polyline[1:], strict=True):
+        ab = b - a
+        t = np.clip(((xy - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        d = np.hypot(*(xy - (a + t[:, None] * ab)).T)
+        np.minimum(best, d, out=best)
+    return best
+
+
+def _inside(xy: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """(p,) bool: even-odd point-in-polygon test of ``xy`` (p, 2) in a closed polygon."""
+    inside = np.zeros(len(xy), dtype=bool)
+    x, y = xy[:, 0], xy[:, 1]
+    for a, b in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
+        crosses = (a[1] > y) != (b[1] > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xc = a[0] + (y - a[1]) * (b[0] - a[0]) / (b[1] - a[1])
+        inside ^= crosses & (x < xc)
+    return inside
+
+
+def _polygon_mask(xy: np.ndarray, polygon: np.ndarray, soft: float) -> np.ndarray:
+    """(p,) soft inside-mask in [0, 1]: 1 inside, 0 beyond ``soft`` mm outside."""
+    d = _segment_distance(xy, np.vstack([polygon, polygon[:1]]))
+    signed = np.where(_inside(xy, polygon), -d, d)
+    return np.clip(0.5 - signed / soft, 0.0, 1.0)
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _waves(points, freq, phase, amp):
+    """(p, c) ``Σ_k amp_k sin(2π f_k·p + φ_k)``: a smooth random field (random Fourier
+    features); ``freq`` (k, 3) cycles/mm, ``phase`` (k,), ``amp`` (k, c)."""
+    out = np.zeros((points.shape[0], amp.shape[1]))
+    two_pi = 2.0 * np.pi
+    for i in range(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        for k in range(freq.shape[0]):
+            s = np.sin(two_pi * (freq[k, 0] * x + freq[k, 1] * y + freq[k, 2] * z) + phase[k])
+            for c in range(amp.shape[1]):
+                out[i, c] += amp[k, c] * s
+    return out
+
+
+def _near(xy: np.ndarray, region: np.ndarray, margin: float) -> np.ndarray:
+    """Indices of points ``xy`` within ``margin`` mm of the bounding box of ``region``."""
+    lo = region.min(axis=0) - margin
+    hi = region.max(axis=0) + margin
+    return np.flatnonzero(((xy >= lo) & (xy <= hi)).all(axis=1))
+
+
+@dataclass(frozen=True, eq=False)
+class SkinAlbedo:
+    """One subject's albedo as a function of template-frame position.
+
+    Parameters
+    ----------
+    landmarks : (68, 3) float64
+        The prior's template landmarks, mm, canonical frame (region layout).
+    skin : (3,) float64
+        Base skin RGB in [0, 1].
+    hair : (3,) float64
+        Brow, lash and scalp-hair RGB.
+    iris : (3,) float64
+        Iris RGB.
+    lip_tint : (3,) float64
+        Multiplier of the skin colour on the lips.
+    brow_width : float
+        Half-height of the brows, mm.
+    hairline : float
+        Height of the frontal hairline above the brows' top, mm.
+    blotch_freq, fine_freq : (k, 3) float64
+        Spatial frequencies (cycles/mm) of the low-frequency blotches and of fine noise.
+    blotch_phase, fine_phase : (k,) float64
+    blotch_amp : (k, 3) float64
+        Per-wave RGB amplitude of the blotches (relative).
+    fine_amp : (k,) float64
+        Per-wave luminance amplitude of the fine noise (relative).
+    """
+
+    landmarks: np.ndarray
+    skin: np.ndarray
+    hair: np.ndarray
+    iris: np.ndarray
+    lip_tint: np.ndarray
+    brow_width: float
+    hairline: float
+    blotch_freq: np.ndarray
+    blotch_phase: np.ndarray
+    blotch_amp: np.ndarray
+    fine_freq: np.ndarray
+    fine_phase: np.ndarray
+    fine_amp: np.ndarray
+
+    def _front(self, points: np.ndarray, indices: slice | list[int]) -> np.ndarray:
+        """(p,) bool: in front of (not far behind) the landmarks ``indices``."""
+        return points[:, 2] > self.landmarks[indices, 2].min() - _FRONT_DEPTH
+
+    def hair_density(self, points: np.ndarray) -> np.ndarray:
+        """(p,) scalp-hair coverage in [0, 1] at template-frame ``points`` (p, 3)."""
+        points = np.asarray(points, dtype=np.float64)
+        lm = self.landmarks
+        brow_top = lm[17:27, 1].max()
+        x, y, z = points.T
+        front_line = brow_top + self.hairline + 0.004 * x**2
+        ear_level = lm[0, 1] + 5.0
+        # blend from a frontal hairline (z > 0) to hair down to ear level at the back
+        back = _smoothstep(lm[0, 2], lm[0, 2] - 40.0, z)
+        line = front_line * (1.0 - back) + ear_level * back
+        return _smoothstep(line, line + 4.0, y)
+
+    def colour(self, points: np.ndarray) -> np.ndarray:
+        """RGB albedo at template-frame positions.
+
+        Parameters
+        ----------
+        points : (p, 3) float
+            Template-frame positions, mm (e.g. barycentric combinations of the prior's
+            template vertices).
+
+        Returns
+        -------
+        (p, 3) float64 in [0, 1].
+        """
+        points = np.ascontiguousarray(points, dtype=np.float64)
+        blotch = _waves(points, self.blotch_freq, self.blotch_phase, self.blotch_amp)
+        return self._compose(points, blotch)
+
+    def colour_on_surface(
+        self, template: np.ndarray, corners: np.ndarray, barycentric: np.ndarray
+    ) -> np.ndarray:
+        """RGB albedo at surface points given by triangle corners and barycentrics.
+
+        As :meth:`colour` at ``Σ_k barycentric[:, k] template[corners[:, k]]``, except that
+        the low-frequency blotches are evaluated at the vertices and interpolated (they
+        vary over centimetres, far more slowly than the triangles), which is much faster
+        for many points.
+
+        Parameters
+        ----------
+        template : (n, 3) float
+            Template vertex positions, mm.
+        corners : (p, 3) int
+            Vertex indices of each point's triangle.
+        barycentric : (p, 3) float
+            Barycentric coordinates of each point.
+
+        Returns
+        -------
+        (p, 3) float64 in [0, 1].
+        """
+        template = np.ascontiguousarray(template, dtype=np.float64)
+        corners = np.asarray(corners, dtype=np.int64)
+        barycentric = np.asarray(barycentric, dtype=np.float64)
+        points = np.einsum("pk,pkd->pd", barycentric, template[corners])
+        used, inverse = np.unique(corners, return_inverse=True)
+        at_vertices = _waves(template[used], self.blotch_freq, self.blotch_phase, self.blotch_amp)
+        blotch = np.einsum("pk,pkd->pd", barycentric, at_vertices[inverse.reshape(corners.shape)])
+        return self._compose(points, blotch)
+
+    def _compose(self, points: np.ndarray, blotch: np.ndarray) -> np.ndarray:
+        lm = self.landmarks
+        xy = points[:, :2]
+        rgb = np.broadcast_to(self.skin, points.shape).copy()
+
+        # blotches (redness, pigment), fine skin-texture noise, cheeks
+        rgb *= 1.0 + blotch
+        fine = _waves(points, self.fine_freq, self.fine_phase, self.fine_amp[:, None])[:, 0]
+        rgb *= (1.0 + fine)[:, None]
+        for eye in (slice(36, 42), slice(42, 48)):
+            centre = lm[eye].mean(axis=0)[:2] + np.array([0.0, -28.0])
+            at = _near(xy, centre[None], 40.0)
+            at = at[self._front(points[at], eye)]
+            d2 = ((xy[at] - centre) ** 2).sum(axis=1)
+            cheek = 0.10 * np.exp(-d2 / (2 * 14.0**2))
+            rgb[at] *= 1.0 + cheek[:, None] * np.array([0.3, -0.5, -0.4])
+
+        # lips and the dark mouth line between them
+        at = _near(xy, lm[48:60, :2], 2.0)
+        at = at[self._front(points[at], slice(48, 68))]
+        pxy, prgb = xy[at], rgb[at]
+        lips = _polygon_mask(pxy, lm[48:60, :2], 1.2)
+        prgb = prgb * (1.0 - lips[:, None]) + (prgb * self.lip_tint) * lips[:, None]
+        inner = np.vstack(
+            [lm[60], (lm[61] + lm[67]) / 2, (lm[62] + lm[66]) / 2, (lm[63] + lm[65]) / 2, lm[64]]
+        )
+        mouth_line = np.clip(1.0 - _segment_distance(pxy, inner[:, :2]) / 0.9, 0.0, 1.0)
+        prgb += mouth_line[:, None] * (_MOUTH_INTERIOR - prgb)
+        rgb[at] = prgb
+
+        # nostrils: dark ellipses under the nose
+        for a, b in ((31, 33), (35, 33)):
+            centre = 0.55 * lm[a, :2] + 0.45 * lm[b, :2] + np.array([0.0, 2.0])
+            at = _near(xy, centre[None], 5.0)
+            at = at[self._front(points[at], slice(31, 36))]
+            r2 = ((xy[at, 0] - centre[0]) / 3.2) ** 2 + ((xy[at, 1] - centre[1]) / 1.8) ** 2
+            nostril = np.clip(1.5 - r2, 0.0, 1.0) * 0.85
+            rgb[at] += nostril[:, None] * (_NOSTRIL - rgb[at])
+
+        # brows, with strand-like modulation
+        for brow in (slice(17, 22), slice(22, 27)):
+            line = lm[brow, :2] + np.array([0.0, 1.0])
+            at = _near(xy, line, self.brow_width + 1.5)
+            at = at[self._front(points[at], brow)]
+            pxy = xy[at]
+            density = _smoothstep(
+                self.brow_width + 1.0, self.brow_width - 1.0, _segment_distance(pxy, line)
+            )
+            strands = 0.75 + 0.25 * np.sin(
+                2.0 * np.pi * (1.3 * pxy[:, 0] + 0.4 * pxy[:, 1]) + 3.0 * np.sin(0.9 * pxy[:, 1])
+            )
+            amount = 0.9 * density * strands
+            rgb[at] += amount[:, None] * (self.hair - rgb[at])
+
+        # scalp hair
+        hair = self.hair_density(points)
+        at = np.flatnonzero(hair > 0.0)
+        rgb[at] += (0.95 * hair[at])[:, None] * (self.hair * (1.0 + 4.0 * fine[at, None]) - rgb[at])
+
+        # eyes: sclera, iris, pupil, and the lash line along the upper lid
+        for eye, upper in ((slice(36, 42), [36, 37, 38, 39]), (slice(42, 48), [42, 43, 44, 45])):
+            corners = lm[eye, :2]
+            at = _near(xy, corners, 3.0)
+            at = at[self._front(points[at], eye)]
+            pxy, prgb = xy[at], rgb[at]
+            centre = corners.mean(axis=0)
+            width = np.linalg.norm(corners[3] - corners[0])
+            opening = _polygon_mask(pxy, centre + 1.08 * (corners - centre), 0.6)
+            offset = pxy - centre
+            r = np.hypot(offset[:, 0], offset[:, 1])
+            iris_r, pupil_r = 0.21 * width, 0.075 * width
+            limbus = _smoothstep(iris_r - 0.6, iris_r + 0.2, r)
+            radial = 1.0 + 0.15 * np.sin(np.arctan2(offset[:, 1], offset[:, 0]) * 23.0)
+            eye_rgb = (1.0 - limbus)[:, None] * self.iris * radial[:, None]
+            eye_rgb += limbus[:, None] * _SCLERA
+            pupil = _smoothstep(pupil_r + 0.3, pupil_r - 0.3, r)
+            eye_rgb += pupil[:, None] * (_PUPIL - eye_rgb)
+            prgb += opening[:, None] * (eye_rgb - prgb)
+            lash_line = lm[upper, :2] + np.array([0.0, 0.3])
+            lash = np.clip(1.0 - _segment_distance(pxy, lash_line) / 0.8, 0.0, 1.0)
+            prgb += (0.8 * lash)[:, None] * (0.6 * self.hair - prgb)
+            rgb[at] = prgb
+
+        return np.clip(rgb, 0.0, 1.0)
+
+    def vertex_colours(self, points: np.ndarray) -> np.ndarray:
+        """(n, 3) uint8 albedo of template vertices ``points`` (n, 3)."""
+        return np.round(self.colour(points) * 255.0).astype(np.uint8)
+
+
+def sample_albedo(landmarks: np.ndarray, rng: np.random.Generator) -> SkinAlbedo:
+    """A random subject's albedo.
+
+    Parameters
+    ----------
+    landmarks : (68, 3) float
+        Template-frame iBUG landmarks of the prior, mm.
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    SkinAlbedo
+
+    Examples
+    --------
+    >>> from morphable.synth.procedural import procedural_prior
+    >>> prior = procedural_prior()
+    >>> lm = prior.topology.points[prior.topology.landmarks]
+    >>> albedo = sample_albedo(lm, np.random.default_rng(1))
+    >>> rgb = albedo.colour(lm)
+    >>> rgb.shape, bool(((0 <= rgb) & (rgb <= 1)).all())
+    ((68, 3), True)
+    """
+    landmarks = np.asarray(landmarks, dtype=np.float64)
+    if landmarks.shape != (68, 3):
+        raise ValueError(f"landmarks must have shape (68, 3), got {landmarks.shape}")
+
+    def palette(colours: np.ndarray, t: float) -> np.ndarray:
+        position = t * (len(colours) - 1)
+        i = min(int(position), len(colours) - 2)
+        return colours[i] + (position - i) * (colours[i + 1] - colours[i])
+
+    skin = palette(_SKIN_PALETTE, rng.random()) * (1.0 + rng.normal(0.0, 0.03, 3))
+    hair = palette(_HAIR_PALETTE, rng.random() ** 1.5) * (1.0 + rng.normal(0.0, 0.05, 3))
+    iris = _IRIS_PALETTE[rng.integers(len(_IRIS_PALETTE))] * (1.0 + rng.normal(0.0, 0.08, 3))
+    lip_tint = np.array([0.95, 0.62, 0.66]) * (1.0 + rng.normal(0.0, 0.04, 3))
+
+    def directions(k: int) -> np.ndarray:
+        v = rng.standard_normal((k, 3))
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+    kb, kf = 16, 16
+    blotch_freq = directions(kb) * rng.uniform(1 / 40.0, 1 / 8.0, (kb, 1))
+    blotch_amp = rng.normal(0.0, 1.0, (kb, 1)) * np.array([0.012, 0.016, 0.016]) + rng.normal(
+        0.0, 0.006, (kb, 3)
+    )
+    fine_freq = directions(kf) * rng.uniform(0.3, 1.5, (kf, 1))
+    fine_amp = rng.normal(0.0, 0.007, kf)
+    return SkinAlbedo(
+        landmarks=landmarks,
+        skin=np.clip(skin, 0.05, 1.0),
+        hair=np.clip(hair, 0.0, 1.0),
+        iris=np.clip(iris, 0.0, 1.0),
+        lip_tint=lip_tint,
+        brow_width=float(rng.uniform(2.0, 3.5)),
+        hairline=float(rng.uniform(30.0, 50.0)),
+        blotch_freq=blotch_freq,
+        blotch_phase=rng.uniform(0.0, 2.0 * np.pi, kb),
+        blotch_amp=blotch_amp,
+        fine_freq=fine_freq,
+        fine_phase=rng.uniform(0.0, 2.0 * np.pi, kf),
+        fine_amp=fine_amp,
+    )

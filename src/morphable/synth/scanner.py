@@ -1,0 +1,413 @@
+"""A pseudo-3D scanner in the manner of BU-4DFE's: one frontal pinhole camera, depth from a
+z-buffer, a new grid topology per scan, and a colour photograph as the texture.
+
+Frames
+    The subject's shape arrives in the prior's canonical frame. The scanner poses it,
+    ``p_scan = R @ p + t`` (``R`` from Euler angles in the order of
+    :mod:`morphable.geometry.conventions`), and the scan is written in that *scan frame*:
+    canonical axes (x to the image right, y up, z towards the camera), mm, the camera
+    centre at ``camera_centre`` looking along -z. A scan-frame point ``(X, Y, Z)`` is seen at
+    pixel ``x = cx + f (X - Cx) / (Cz - Z)``, ``y = cy - f (Y - Cy) / (Cz - Z)`` (pixel
+    centres at integers, y down).
+
+Scanning (one call of :func:`scan`)
+    1. Rasterise the posed true mesh with perspective-correct barycentrics
+       (:func:`morphable.raster.rasterise`), so each pixel's visible surface point is an
+       exact barycentric combination of its true triangle's corners.
+    2. Render the photograph: the subject's albedo (a function of template-frame position)
+       under a random directional light (ambient + Lambert + a weak Blinn-Phong highlight)
+       over a noisy background.
+    3. Keep a pixel of the vertex grid (every ``step``-th pixel) unless it sees nothing, sees
+       the surface at a grazing angle (``normal · view < grazing_cos``), sees hair, or
+       falls in one of a few random blob holes.
+    4. Each kept pixel becomes a vertex: the surface point moved along its camera ray by
+       Gaussian depth noise. Two triangles per 2 x 2 block of kept pixels, dropping those
+       across depth discontinuities; unreferenced vertices are removed. Texture
+       coordinates point at each vertex's pixel of the photograph.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from morphable.geometry import TexturedMesh
+from morphable.geometry.conventions import pixel_to_uv
+from morphable.geometry.ops import triangle_normals, vertex_normals
+from morphable.raster import rasterise
+from morphable.synth.albedo import SkinAlbedo
+from morphable.synth.priors import FaceTopology
+
+__all__ = ["Pose", "ScanTruth", "ScannerConfig", "SyntheticScan", "euler_to_rotation", "scan"]
+
+
+def euler_to_rotation(pitch: float, yaw: float, roll: float) -> np.ndarray:
+    """Rotation matrix ``Rz(roll) @ Ry(yaw) @ Rx(pitch)`` (radians), conventions' signs.
+
+    Positive pitch tips the nose (+z) up towards +y, positive yaw turns it towards +x,
+    positive roll turns +y towards -x (counter-clockwise seen from the camera).
+
+    Examples
+    --------
+    >>> np.round(euler_to_rotation(np.pi / 2, 0.0, 0.0) @ [0.0, 0.0, 1.0], 6)
+    array([0., 1., 0.])
+    >>> np.round(euler_to_rotation(0.0, np.pi / 2, 0.0) @ [0.0, 0.0, 1.0], 6)
+    array([1., 0., 0.])
+    """
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    cr, sr = np.cos(roll), np.sin(roll)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cp, sp], [0.0, -sp, cp]])
+    ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
+    rz = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
+    return rz @ ry @ rx
+
+
+@dataclass(frozen=True)
+class ScannerConfig:
+    """Camera, pose and imperfection settings of the simulated scanner.
+
+    Parameters
+    ----------
+    width, height : int
+        Photograph (texture) size, pixels.
+    focal : float
+        Focal length, pixels.
+    camera_centre : (float, float, float)
+        Camera centre in the scan frame, mm (it looks along -z).
+    step : int
+        One vertex per ``step`` x ``step`` pixels of the photograph.
+    depth_noise : float
+        Standard deviation of the noise along each camera ray, mm.
+    grazing_cos : float
+        Pixels whose true surface normal makes ``normal · view`` below this are holes.
+    max_yaw, max_pitch, max_roll : float
+        Pose angles are uniform in ``±max``, degrees.
+    max_offset : (float, float, float)
+        Translation is uniform in ``±max_offset``, mm.
+    blob_holes : (int, int)
+        The number of random blob holes is uniform in this inclusive range.
+    blob_radius : (float, float)
+        Their radii, pixels of the photograph.
+    discontinuity : float
+        Triangles whose corners' camera depths differ by more than this many grid
+        spacings (mm at that depth) are dropped.
+    hair_holes : bool
+        Drop pixels on scalp hair (structured-light scanners fail there).
+    """
+
+    width: int = 640
+    height: int = 800
+    focal: float = 1300.0
+    camera_centre: tuple[float, float, float] = (0.0, 0.0, 650.0)
+    step: int = 2
+    depth_noise: float = 0.2
+    grazing_cos: float = 0.2
+    max_yaw: float = 25.0
+    max_pitch: float = 12.0
+    max_roll: float = 6.0
+    max_offset: tuple[float, float, float] = (10.0, 10.0, 20.0)
+    blob_holes: tuple[int, int] = (1, 4)
+    blob_radius: tuple[float, float] = (4.0, 16.0)
+    discontinuity: float = 4.0
+    hair_holes: bool = True
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """(3, 3) camera matrix ``[[f, 0, cx], [0, -f, cy], [0, 0, 1]]`` acting on
+        ``(X - Cx, Y - Cy, Cz - Z)``."""
+        cx, cy = (self.width - 1) / 2.0, (self.height - 1) / 2.0
+        return np.array([[self.focal, 0.0, cx], [0.0, -self.focal, cy], [0.0, 0.0, 1.0]])
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """(p, 3) pixel ``(x, y)`` and camera depth ``Cz - Z`` (mm) of scan-frame points."""
+        points = np.asarray(points, dtype=np.float64)
+        c = np.asarray(self.camera_centre, dtype=np.float64)
+        depth = c[2] - points[:, 2]
+        cx, cy = (self.width - 1) / 2.0, (self.height - 1) / 2.0
+        x = cx + self.focal * (points[:, 0] - c[0]) / depth
+        y = cy - self.focal * (points[:, 1] - c[1]) / depth
+        return np.stack([x, y, depth], axis=-1)
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A rigid pose ``p_scan = R @ p_canonical + t``.
+
+    Parameters
+    ----------
+    pitch, yaw, roll : float
+        Degrees, conventions' Euler order and signs.
+    translation : (3,) float64
+        mm.
+    """
+
+    pitch: float
+    yaw: float
+    roll: float
+    translation: np.ndarray
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """(3, 3) float64 rotation matrix."""
+        return euler_to_rotation(*np.radians([self.pitch, self.yaw, self.roll]))
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """(n, 3) canonical-frame points to the scan frame."""
+        return np.asarray(points, dtype=np.float64) @ self.rotation.T + self.translation
+
+    @classmethod
+    def sample(cls, config: ScannerConfig, rng: np.random.Generator) -> Pose:
+        """A uniformly random pose within the config's ranges."""
+        pitch, yaw, roll = rng.uniform(-1.0, 1.0, 3) * [
+            config.max_pitch,
+            config.max_yaw,
+            config.max_roll,
+        ]
+        t = rng.uniform(-1.0, 1.0, 3) * np.asarray(config.max_offset)
+        return cls(float(pitch), float(yaw), float(roll), t)
+
+
+@dataclass(frozen=True, eq=False)
+class ScanTruth:
+    """What the scanner knows and the pipeline must find.
+
+    Parameters
+    ----------
+    points : (n, 3) float64
+        The true mesh on the prior's topology, scan frame, mm.
+    triangle : (p,) int64
+        For each scan vertex, the prior triangle it was sampled from.
+    barycentric : (p, 3) float64
+        Its barycentric coordinates in that triangle (3D weights of the true surface
+        point, before noise).
+    noise : (p,) float64
+        The signed depth noise added along the camera ray, mm (positive = away from the
+        camera).
+    pixel : (p, 2) int64
+        The photograph pixel ``(x, y)`` of each scan vertex.
+    landmarks_3d : (68, 3) float64
+        iBUG landmarks on the true mesh, scan frame, mm.
+    landmarks_2d : (68, 2) float64
+        Their projections into the photograph, pixels (0-based, centres at integers).
+    landmarks_visible : (68,) bool
+        False where the landmark is hidden by the head itself (or faces away).
+    pose : Pose
+    """
+
+    points: np.ndarray
+    triangle: np.ndarray
+    barycentric: np.ndarray
+    noise: np.ndarray
+    pixel: np.ndarray
+    landmarks_3d: np.ndarray
+    landmarks_2d: np.ndarray
+    landmarks_visible: np.ndarray
+    pose: Pose
+
+
+@dataclass(frozen=True, eq=False)
+class SyntheticScan:
+    """A simulated raw scan and its ground truth."""
+
+    mesh: TexturedMesh
+    truth: ScanTruth
+
+
+def _background(config: ScannerConfig, rng: np.random.Generator) -> np.ndarray:
+    """(h, w, 3) float photographic backdrop: a vertical gradient with mild noise."""
+    top = rng.uniform(0.25, 0.55, 3)
+    bottom = top * rng.uniform(0.6, 0.9)
+    ramp = np.linspace(0.0, 1.0, config.height)[:, None, None]
+    image = top + (bottom - top) * ramp
+    image = np.broadcast_to(image, (config.height, config.width, 3)).copy()
+    image += rng.normal(0.0, 0.01, (config.height, config.width, 1))
+    return image
+
+
+def _light(rng: np.random.Generator) -> tuple[np.ndarray, float, float, np.ndarray]:
+    """Direction (towards the light), ambient, diffuse strength, RGB tint."""
+    elevation = np.radians(rng.uniform(-10.0, 35.0))
+    azimuth = np.radians(rng.uniform(-40.0, 40.0))
+    direction = np.array(
+        [
+            np.sin(azimuth) * np.cos(elevation),
+            np.sin(elevation),
+            np.cos(azimuth) * np.cos(elevation),
+        ]
+    )
+    ambient = rng.uniform(0.3, 0.5)
+    diffuse = rng.uniform(0.6, 0.8)
+    tint = 1.0 + rng.normal(0.0, 0.03, 3)
+    return direction, ambient, diffuse, tint
+
+
+def scan(
+    points: np.ndarray,
+    topology: FaceTopology,
+    albedo: SkinAlbedo,
+    rng: np.random.Generator,
+    *,
+    config: ScannerConfig | None = None,
+    pose: Pose | None = None,
+) -> SyntheticScan:
+    """Scan a face shape: a textured grid mesh in the scan frame and its ground truth.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        The subject's true shape on ``topology``, canonical frame, mm.
+    topology : FaceTopology
+        The prior's topology (triangles, landmarks; ``topology.points`` is the template
+        at which ``albedo`` is evaluated).
+    albedo : SkinAlbedo
+    rng : numpy.random.Generator
+        Draws, in this order: pose (unless given), light, background, blob holes, noise.
+    config : ScannerConfig, optional
+    pose : Pose, optional
+        A fixed pose instead of a random one.
+
+    Returns
+    -------
+    SyntheticScan
+        ``mesh``: per-vertex UV, texture = the photograph; ``truth``: :class:`ScanTruth`.
+
+    Raises
+    ------
+    ValueError
+        If ``points`` does not match the topology, or the scan sees too little surface.
+    """
+    config = config or ScannerConfig()
+    points = np.asarray(points, dtype=np.float64)
+    if points.shape != topology.points.shape:
+        raise ValueError(f"points must have shape {topology.points.shape}, got {points.shape}")
+    if pose is None:
+        pose = Pose.sample(config, rng)
+    triangles = topology.triangles
+    posed = pose.apply(points)
+    centre = np.asarray(config.camera_centre, dtype=np.float64)
+
+    # 1. visibility: perspective-correct z-buffer of the true surface
+    screen = config.project(posed)
+    buffers = rasterise(screen, triangles, config.width, config.height, perspective=True)
+    tri_img = buffers.triangle
+    covered = tri_img >= 0
+    ys, xs = np.nonzero(covered)
+    tri = tri_img[ys, xs].astype(np.int64)
+    bary = buffers.barycentric[ys, xs]
+    corners = triangles[tri]
+    surface = np.einsum("pk,pkd->pd", bary, posed[corners])
+    template = np.einsum("pk,pkd->pd", bary, topology.points[corners])
+    view = centre - surface
+    view /= np.linalg.norm(view, axis=1, keepdims=True)
+    facing = np.einsum("pd,pd->p", triangle_normals(posed, triangles)[tri], view)
+
+    # 2. the photograph
+    direction, ambient, diffuse, tint = _light(rng)
+    image = _background(config, rng)
+    shading_normals = vertex_normals(posed, triangles)
+    normal = np.einsum("pk,pkd->pd", bary, shading_normals[corners])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    lambert = np.clip(normal @ direction, 0.0, None)
+    half = view + direction
+    half /= np.linalg.norm(half, axis=1, keepdims=True)
+    specular = 0.06 * np.clip(np.einsum("pd,pd->p", normal, half), 0.0, None) ** 24
+    rgb = (
+        albedo.colour_on_surface(topology.points, corners, bary)
+        * (ambient + diffuse * lambert)[:, None]
+        + specular[:, None]
+    )
+    image[ys, xs] = np.clip(rgb * tint, 0.0, 1.0)
+    texture = np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+    # 3. which grid pixels the scanner keeps
+    keep_img = np.zeros(covered.shape, dtype=bool)
+    keep_img[ys, xs] = facing > config.grazing_cos
+    if config.hair_holes:
+        keep_img[ys, xs] &= albedo.hair_density(template) < 0.5
+    n_blobs = int(rng.integers(config.blob_holes[0], config.blob_holes[1] + 1))
+    on_face = np.zeros(covered.shape, dtype=bool)
+    on_face[ys, xs] = topology.face_mask[corners].all(axis=1)
+    face_pixels = np.flatnonzero((keep_img & on_face).ravel())
+    gy, gx = np.mgrid[0 : config.height, 0 : config.width]
+    for _ in range(n_blobs):
+        if not len(face_pixels):
+            break
+        at = face_pixels[rng.integers(len(face_pixels))]
+        by, bx = divmod(int(at), config.width)
+        radius = rng.uniform(*config.blob_radius)
+        aspect = rng.uniform(0.5, 1.0)
+        angle = rng.uniform(0.0, np.pi)
+        lo_y, hi_y = max(by - int(radius) - 1, 0), min(by + int(radius) + 2, config.height)
+        lo_x, hi_x = max(bx - int(radius) - 1, 0), min(bx + int(radius) + 2, config.width)
+        dx = gx[lo_y:hi_y, lo_x:hi_x] - bx
+        dy = gy[lo_y:hi_y, lo_x:hi_x] - by
+        u = dx * np.cos(angle) + dy * np.sin(angle)
+        v = (-dx * np.sin(angle) + dy * np.cos(angle)) / aspect
+        keep_img[lo_y:hi_y, lo_x:hi_x] &= u**2 + v**2 > radius**2
+
+    step = config.step
+    grid_keep = keep_img[::step, ::step]
+    rows, cols = grid_keep.shape
+    node = np.full(grid_keep.shape, -1, dtype=np.int64)
+    node[grid_keep] = np.arange(int(grid_keep.sum()))
+    gys, gxs = np.nonzero(grid_keep)
+    py, px = gys * step, gxs * step
+    # index of each kept grid pixel in the covered-pixel arrays
+    lookup = np.full(covered.shape, -1, dtype=np.int64)
+    lookup[ys, xs] = np.arange(len(ys))
+    sel = lookup[py, px]
+
+    # 4. vertices: surface points moved along their rays by depth noise
+    noise = rng.normal(0.0, config.depth_noise, len(sel))
+    ray = -view[sel]
+    vertices = surface[sel] + noise[:, None] * ray
+    depth = centre[2] - vertices[:, 2]
+
+    a = node[:-1, :-1].ravel()
+    b = node[:-1, 1:].ravel()
+    c = node[1:, :-1].ravel()
+    d = node[1:, 1:].ravel()
+    faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
+    faces = faces[(faces >= 0).all(axis=1)]
+    fd = depth[faces]
+    spacing = step * fd.mean(axis=1) / config.focal
+    faces = faces[(fd.max(axis=1) - fd.min(axis=1)) <= config.discontinuity * spacing]
+    if len(faces) < 100:
+        raise ValueError(f"the scan sees too little surface ({len(faces)} triangles)")
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces.ravel()] = True
+    remap = np.cumsum(used) - 1
+    faces = remap[faces]
+    vertices, noise, sel = vertices[used], noise[used], sel[used]
+    pixels = np.stack([xs[sel], ys[sel]], axis=1)
+
+    mesh = TexturedMesh(
+        points=vertices,
+        triangles=faces,
+        uv=pixel_to_uv(pixels, config.width, config.height),
+        texture=texture,
+    )
+
+    # ground-truth landmarks: projected, with self-occlusion
+    lm3d = posed[topology.landmarks]
+    proj = config.project(lm3d)
+    ix = np.clip(np.round(proj[:, 0]).astype(int), 0, config.width - 1)
+    iy = np.clip(np.round(proj[:, 1]).astype(int), 0, config.height - 1)
+    lm_view = centre - lm3d
+    lm_view /= np.linalg.norm(lm_view, axis=1, keepdims=True)
+    lm_facing = np.einsum("pd,pd->p", shading_normals[topology.landmarks], lm_view) > 0.0
+    visible = (buffers.depth[iy, ix] > proj[:, 2] - 2.0) & lm_facing
+    truth = ScanTruth(
+        points=posed,
+        triangle=tri[sel],
+        barycentric=bary[sel],
+        noise=noise,
+        pixel=pixels,
+        landmarks_3d=lm3d,
+        landmarks_2d=proj[:, :2],
+        landmarks_visible=visible,
+        pose=pose,
+    )
+    return SyntheticScan(mesh=mesh, truth=truth)
