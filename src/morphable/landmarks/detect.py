@@ -12,10 +12,8 @@ Pixel convention
     convention of :mod:`morphable.geometry.conventions`, so a part's ``(x(), y())`` is
     used as it is. The parts are integers (dlib rounds the regression's sub-pixel
     output), a quantisation error of at most half a pixel per coordinate.
-    ``tests/landmarks/test_detect.py`` checks the convention on a face image: detecting
-    in the horizontally mirrored image and mirroring back with ``x -> (w - 1) - x``
-    (and the iBUG left/right relabelling) reproduces the original points without the
-    half-pixel bias that ``x -> w - x`` would leave.
+    (That is dlib's definition, not something a test can measure: a detector's
+    output on a mirrored or padded image moves by more than the half pixel at stake.)
 
 The model (~100 MB) is loaded on first use, once per :class:`DlibLandmarker` (and one
 shared default instance per process, :func:`default_landmarker`), never at import.

@@ -1,0 +1,66 @@
+"""dlib detection: typed no-face result, large-image scaling, a synthetic face."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from morphable.landmarks.detect import NO_FACE, DlibLandmarker, default_landmarker
+
+
+@pytest.fixture(scope="module")
+def landmarker() -> DlibLandmarker:
+    return default_landmarker()
+
+
+@pytest.fixture(scope="module")
+def synthetic_face(tmp_path_factory):
+    """One synthetic photograph and its ground-truth 68 points (needs morphable.synth)."""
+    generate = pytest.importorskip("morphable.synth.generate", reason="morphable.synth absent")
+    from morphable.io.images import read_image
+
+    out = tmp_path_factory.mktemp("synth")
+    (path,) = generate.synthesise_dataset(out, subjects=1, emotions=("neutral",), workers=1)
+    truth = np.load(path.with_name("000.gt.npz"))
+    image = read_image(next(path.parent.glob("000.png")))
+    return image, truth["landmarks_2d"]
+
+
+def test_no_face_is_a_result_not_an_exception(landmarker):
+    result = landmarker.detect(np.full((200, 160, 3), 128, np.uint8))
+    assert not result.found and result.landmarks is None
+    assert result.reason == NO_FACE and np.isnan(result.score) and result.box is None
+
+
+def test_bad_images_are_rejected(landmarker):
+    with pytest.raises(ValueError, match="uint8"):
+        landmarker.detect(np.zeros((10, 10, 3)))
+    with pytest.raises(ValueError, match="uint8"):
+        landmarker.detect(np.zeros((10, 10, 4), np.uint8))
+
+
+def test_missing_model_file_is_named(tmp_path):
+    with pytest.raises(FileNotFoundError, match="missing.dat"):
+        DlibLandmarker(tmp_path / "missing.dat").detect(np.zeros((20, 20), np.uint8))
+
+
+def test_synthetic_face(landmarker, synthetic_face):
+    image, truth = synthetic_face
+    result = landmarker.detect(image)
+    if not result.found:
+        pytest.skip("dlib finds no face in this synthetic photograph (synthesis fidelity)")
+    lm = result.landmarks
+    assert lm.n_points == 68 and lm.space == "image"
+    assert np.all(lm.points == np.rint(lm.points))  # dlib's parts are integer pixels
+    left, top, right, bottom = result.box
+    assert left < lm.points[30, 0] < right and top < lm.points[30, 1] < bottom
+    # Coarse sanity against the ground truth: the right face, not pixel accuracy
+    # (benchmarks/bench_landmarks.py measures that).
+    iod = np.linalg.norm(truth[36] - truth[45])
+    assert np.linalg.norm(lm.points - truth, axis=1).mean() / iod < 0.25
+    # An image above the size limit is detected on a subsampled copy and scaled back:
+    # doubling by pixel repetition gives exactly the original's points, doubled.
+    big = np.repeat(np.repeat(image, 2, axis=0), 2, axis=1)
+    if max(big.shape[:2]) > 1600:
+        doubled = landmarker.detect(big)
+        np.testing.assert_array_equal(doubled.landmarks.points, 2 * lm.points)
