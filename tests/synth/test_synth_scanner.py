@@ -1,0 +1,165 @@
+"""The pseudo-3D scanner: exact ground truth, texture mapping, holes, poses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from morphable.geometry.conventions import uv_to_pixel
+from morphable.raster import sample_texture
+from morphable.synth import Pose, ScannerConfig, procedural_prior, scan
+from morphable.synth.scanner import euler_to_rotation
+
+
+@pytest.fixture(scope="module")
+def prior():
+    return procedural_prior()
+
+
+@pytest.fixture(scope="module")
+def scanned(prior):
+    rng = np.random.default_rng(11)
+    identity = prior.sample_identity(rng)
+    albedo = prior.albedo(rng)
+    points = prior.shape(identity, prior.expression("happy", rng))
+    config = ScannerConfig(blob_holes=(3, 3))
+    return scan(points, prior.topology, albedo, rng, config=config), config
+
+
+def _reconstruct(prior, truth):
+    corners = prior.topology.triangles[truth.triangle]
+    return np.einsum("pk,pkd->pd", truth.barycentric, truth.points[corners])
+
+
+def test_sizes(scanned):
+    result, config = scanned
+    mesh = result.mesh
+    assert 25_000 <= mesh.n_points <= 60_000
+    assert 1.8 * mesh.n_points < mesh.n_triangles < 2.0 * mesh.n_points
+    assert mesh.texture.shape == (config.height, config.width, 3)
+    assert mesh.has_per_vertex_uv
+    assert len(result.truth.triangle) == mesh.n_points
+
+
+def test_ground_truth_reconstructs_every_vertex(prior, scanned):
+    result, config = scanned
+    truth, mesh = result.truth, result.mesh
+    surface = _reconstruct(prior, truth)
+    distance = np.linalg.norm(mesh.points - surface, axis=1)
+    assert distance.max() < 1.0
+    sigma = config.depth_noise
+    assert abs(distance.mean() - sigma * np.sqrt(2 / np.pi)) < 0.1 * sigma
+    np.testing.assert_allclose(distance, np.abs(truth.noise), atol=1e-9)
+    # barycentrics are valid 3D weights, and the true surface point sits on its pixel's
+    # ray (perspective-correct rasterisation): it projects onto the vertex's pixel
+    assert (truth.barycentric > -1e-9).all()
+    np.testing.assert_allclose(truth.barycentric.sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(config.project(surface)[:, :2], truth.pixel, atol=1e-6)
+    # noise is along the ray: the noisy vertex projects to the same pixel
+    np.testing.assert_allclose(config.project(mesh.points)[:, :2], truth.pixel, atol=1e-6)
+
+
+def test_true_mesh_is_the_posed_shape(prior, scanned):
+    result, _ = scanned
+    truth = result.truth
+    pose = truth.pose
+    canonical = (truth.points - pose.translation) @ pose.rotation
+    # rigid: inter-vertex distances equal those of a canonical-frame shape
+    lm = prior.topology.landmarks
+    np.testing.assert_allclose(truth.landmarks_3d, truth.points[lm])
+    d_scan = np.linalg.norm(truth.points[lm[36]] - truth.points[lm[45]])
+    d_can = np.linalg.norm(canonical[lm[36]] - canonical[lm[45]])
+    assert d_scan == pytest.approx(d_can)
+
+
+def test_landmarks_project_onto_their_pixels(scanned):
+    result, config = scanned
+    truth = result.truth
+    np.testing.assert_allclose(config.project(truth.landmarks_3d)[:, :2], truth.landmarks_2d)
+    assert truth.landmarks_visible.sum() >= 60
+    h, w = config.height, config.width
+    assert ((truth.landmarks_2d >= 0) & (truth.landmarks_2d < [w, h])).all()
+
+
+def test_texture_at_vertex_uv_is_its_pixel_colour(scanned):
+    result, config = scanned
+    mesh, truth = result.mesh, result.truth
+    pixels = uv_to_pixel(mesh.uv, config.width, config.height)
+    np.testing.assert_allclose(pixels, truth.pixel, atol=1e-9)
+    sampled = sample_texture(mesh.texture, mesh.uv)
+    expected = mesh.texture[truth.pixel[:, 1], truth.pixel[:, 0]] / 255.0
+    np.testing.assert_allclose(sampled, expected, atol=1e-9)
+    # the face is not background: skin is brighter and redder than a grey backdrop mostly
+    assert (expected[:, 0] > expected[:, 2]).mean() > 0.8
+
+
+def test_scan_triangles_face_the_camera(scanned):
+    result, config = scanned
+    mesh = result.mesh
+    normals = mesh.triangle_normals
+    centroids = mesh.points[mesh.triangles].mean(axis=1)
+    view = np.asarray(config.camera_centre) - centroids
+    assert (np.einsum("md,md->m", normals, view) > 0).mean() > 0.99
+
+
+def test_scan_has_holes(scanned):
+    result, _ = scanned
+    tri = result.mesh.triangles
+    edges = np.sort(tri[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    boundary = unique[counts == 1]
+    n = result.mesh.n_points
+    graph = coo_matrix((np.ones(len(boundary)), (boundary[:, 0], boundary[:, 1])), shape=(n, n))
+    on_boundary = np.unique(boundary)
+    _, labels = connected_components(graph, directed=False)
+    loops = len(np.unique(labels[on_boundary]))
+    assert loops >= 4  # outline + the three blob holes (+ grazing/hair holes)
+
+
+def test_random_poses_within_range():
+    config = ScannerConfig()
+    rng = np.random.default_rng(0)
+    poses = [Pose.sample(config, rng) for _ in range(300)]
+    angles = np.array([[p.pitch, p.yaw, p.roll] for p in poses])
+    assert (np.abs(angles) <= [config.max_pitch, config.max_yaw, config.max_roll]).all()
+    assert (np.abs(angles).max(axis=0) > 0.9 * np.array([12.0, 25.0, 6.0])).all()
+    offsets = np.array([p.translation for p in poses])
+    assert (np.abs(offsets) <= config.max_offset).all()
+    for p in poses[:10]:
+        r = p.rotation
+        np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(r) == pytest.approx(1.0)
+
+
+def test_euler_signs_follow_conventions():
+    nose = np.array([0.0, 0.0, 1.0])
+    assert (euler_to_rotation(0.3, 0.0, 0.0) @ nose)[1] > 0  # pitch up
+    assert (euler_to_rotation(0.0, 0.3, 0.0) @ nose)[0] > 0  # yaw towards +x
+    r = euler_to_rotation(0.1, 0.2, 0.3)
+    rz = euler_to_rotation(0.0, 0.0, 0.3)
+    ry = euler_to_rotation(0.0, 0.2, 0.0)
+    rx = euler_to_rotation(0.1, 0.0, 0.0)
+    np.testing.assert_allclose(r, rz @ ry @ rx)
+
+
+def test_self_occluded_landmarks_are_flagged(prior):
+    rng = np.random.default_rng(2)
+    albedo = prior.albedo(rng)
+    points = prior.topology.points
+    turned = Pose(0.0, 60.0, 0.0, np.zeros(3))
+    result = scan(points, prior.topology, albedo, rng, pose=turned)
+    visible = result.truth.landmarks_visible
+    # nose turned towards +x: the subject's left jaw (iBUG 14-16, +x) goes behind the
+    # face, the right one (iBUG 0-2, -x) turns towards the camera
+    assert not visible[14:17].any()
+    assert visible[:3].all() and visible[30]
+    frontal = scan(points, prior.topology, albedo, rng, pose=Pose(0.0, 0.0, 0.0, np.zeros(3)))
+    assert frontal.truth.landmarks_visible.all()
+
+
+def test_scanner_rejects_wrong_shape(prior):
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="shape"):
+        scan(prior.topology.points[:-1], prior.topology, prior.albedo(rng), rng)
