@@ -59,12 +59,19 @@ def test_failures_and_off_surface_points_are_reported(rng):
         for i, s in enumerate(shapes)
     ]
     results.append(ScanLandmarks("nofound", error="texture: no face found"))
-    status = ("ok",) * 60 + ("off_surface",) * 8
+    status = ("ok",) * 30 + ("off_surface",) * 8 + ("ok",) * 30
     results[3] = ScanLandmarks("s03", Landmarks(shapes[3]), source="texture", status=status)
     report = qa_report(results)
     assert report[0].scan_id == "nofound" and report[0].reasons == ("texture: no face found",)
-    assert report[1].scan_id == "s03" and "8 point(s) off" in report[1].reasons[-1]
+    assert (
+        report[1].scan_id == "s03" and "8 eye/brow/nose/lip point(s) off" in report[1].reasons[-1]
+    )
     assert report[1].n_off_surface == 8
+    # Jaw-outline points off the surface are counted but not flagged.
+    jaw = ("off_surface",) * 5 + ("ok",) * 63
+    results[3] = ScanLandmarks("s03", Landmarks(shapes[3]), source="texture", status=jaw)
+    entry = {e.scan_id: e for e in qa_report(results)}["s03"]
+    assert entry.n_off_surface == 5 and not entry.flagged
 
 
 def test_small_batches_are_not_outlier_tested(rng):

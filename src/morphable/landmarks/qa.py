@@ -10,7 +10,11 @@ goes. A scan is flagged when
   ``z_threshold`` robust standard deviations (``1.4826 x MAD``) above the median. A
   detector that locks onto the wrong structure, or a configuration swapped left/right,
   gives a residual many times the spread of honest expression and identity variation;
-* points fell off the textured surface (``texture_to_mesh`` status ``off_surface``).
+* points of the eyes, brows, nose or outer lips fell off the textured surface
+  (``texture_to_mesh`` status ``off_surface``). Off-surface jaw points (0-16: the face
+  outline, often beyond a scan's grazing edge) and inner-lip points (60-67 and 104-111:
+  over an open mouth's hole) are counted in ``n_off_surface`` but are not a reason on
+  their own — on synthetic BU-4DFE-like scans 7-16 of them per scan are normal.
 
 Shapes are the mesh landmarks (mm) when every judged scan has them, else the texture
 landmarks (pixels); a 112-point set is judged on its first 68 points when the batch
@@ -55,6 +59,9 @@ _MAD_TO_SD = 1.4826
 _MAD_FLOOR = 0.05
 #: Robust mean-shape iterations (align to the median shape, re-take the median).
 _MEAN_ITERATIONS = 5
+#: Points that may legitimately fall off a scan's surface: the jaw outline and the inner
+#: lips (iBUG indices, and the 112-scheme's inner-lip extras).
+_EDGE_POINTS = frozenset(range(0, 17)) | frozenset(range(60, 68)) | frozenset(range(104, 112))
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,6 +109,13 @@ class ScanLandmarks:
     def n_off_surface(self) -> int:
         """Points that fell on no UV triangle."""
         return sum(s == STATUS_OFF_SURFACE for s in self.status)
+
+    @property
+    def n_off_surface_inner(self) -> int:
+        """Off-surface points that should lie on the surface (not jaw, not inner lips)."""
+        return sum(
+            s == STATUS_OFF_SURFACE and i not in _EDGE_POINTS for i, s in enumerate(self.status)
+        )
 
 
 @dataclass(frozen=True)
@@ -243,8 +257,10 @@ def qa_report(
                 f"landmark shape is an outlier: Procrustes residual {residual[r.scan_id]:.3f}"
                 f" is {zi:.1f} robust SD above the batch median"
             )
-        if r.n_off_surface:
-            reasons.append(f"{r.n_off_surface} point(s) off the textured surface")
+        if r.n_off_surface_inner:
+            reasons.append(
+                f"{r.n_off_surface_inner} eye/brow/nose/lip point(s) off the textured surface"
+            )
         entries.append(
             QAEntry(
                 scan_id=r.scan_id,
