@@ -47,6 +47,7 @@ _SCLERA = np.array([0.90, 0.86, 0.82])
 _PUPIL = np.array([0.02, 0.02, 0.02])
 _MOUTH_INTERIOR = np.array([0.22, 0.07, 0.07])
 _NOSTRIL = np.array([0.12, 0.06, 0.05])
+_ONE, _ONE_AMP = np.ones(1), np.ones((1, 2))  # a single unit octave of the noise
 _FRONT_DEPTH = 30.0  # mm behind a region's landmarks that still counts as "in front"
 
 
@@ -85,18 +86,37 @@ def _polygon_mask(xy: np.ndarray, polygon: np.ndarray, soft: float) -> np.ndarra
     return np.clip(0.5 - signed / soft, 0.0, 1.0)
 
 
-@numba.njit(cache=True, nogil=True, fastmath=True)
-def _waves(points, freq, phase, amp):
-    """(p, c) ``Σ_k amp_k sin(2π f_k·p + φ_k)``: a smooth random field (random Fourier
-    features); ``freq`` (k, 3) cycles/mm, ``phase`` (k,), ``amp`` (k, c)."""
-    out = np.zeros((points.shape[0], amp.shape[1]))
-    two_pi = 2.0 * np.pi
-    for i in range(points.shape[0]):
-        x, y, z = points[i, 0], points[i, 1], points[i, 2]
-        for k in range(freq.shape[0]):
-            s = np.sin(two_pi * (freq[k, 0] * x + freq[k, 1] * y + freq[k, 2] * z) + phase[k])
-            for c in range(amp.shape[1]):
-                out[i, c] += amp[k, c] * s
+@numba.njit(cache=True, nogil=True)
+def _value_noise(points, table, scales, offsets, amps):
+    """(p, c) multi-octave 3D value noise at ``points`` (p, 3), mm.
+
+    Octave ``o`` interpolates (smoothstep-weighted trilinear) random lattice values
+    ``table[hash(cell)]`` (``table`` (T, c), ``T`` a power of two) on a lattice of spacing
+    ``scales[o]`` mm shifted by ``offsets[o]`` cells, weighted by ``amps[o]`` (c,). An
+    isotropic, seeded solid texture: smooth within a lattice cell, no plane-wave stripes.
+    """
+    n_points, n_channels = points.shape[0], table.shape[1]
+    mask = table.shape[0] - 1
+    out = np.zeros((n_points, n_channels))
+    for i in range(n_points):
+        for o in range(scales.shape[0]):
+            x = points[i, 0] / scales[o] + offsets[o, 0]
+            y = points[i, 1] / scales[o] + offsets[o, 1]
+            z = points[i, 2] / scales[o] + offsets[o, 2]
+            ix, iy, iz = np.floor(x), np.floor(y), np.floor(z)
+            fx, fy, fz = x - ix, y - iy, z - iz
+            sx = fx * fx * (3.0 - 2.0 * fx)
+            sy = fy * fy * (3.0 - 2.0 * fy)
+            sz = fz * fz * (3.0 - 2.0 * fz)
+            for corner in range(8):
+                dx, dy, dz = corner & 1, (corner >> 1) & 1, (corner >> 2) & 1
+                w = (sx if dx else 1.0 - sx) * (sy if dy else 1.0 - sy) * (sz if dz else 1.0 - sz)
+                h = (int(ix) + dx) * 73856093 + (int(iy) + dy) * 19349663
+                h = (h ^ ((int(iz) + dz) * 83492791)) & 0x7FFFFFFF
+                h = ((h ^ (h >> 13)) * 1274126177) & 0x7FFFFFFF
+                h = h ^ (h >> 16)
+                for c in range(n_channels):
+                    out[i, c] += amps[o, c] * w * table[h & mask, c]
     return out
 
 
@@ -104,7 +124,8 @@ def _near(xy: np.ndarray, region: np.ndarray, margin: float) -> np.ndarray:
     """Indices of points ``xy`` within ``margin`` mm of the bounding box of ``region``."""
     lo = region.min(axis=0) - margin
     hi = region.max(axis=0) + margin
-    return np.flatnonzero(((xy >= lo) & (xy <= hi)).all(axis=1))
+    x, y = xy[:, 0], xy[:, 1]
+    return np.flatnonzero((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -127,13 +148,14 @@ class SkinAlbedo:
         Half-height of the brows, mm.
     hairline : float
         Height of the frontal hairline above the brows' top, mm.
-    blotch_freq, fine_freq : (k, 3) float64
-        Spatial frequencies (cycles/mm) of the low-frequency blotches and of fine noise.
-    blotch_phase, fine_phase : (k,) float64
-    blotch_amp : (k, 3) float64
-        Per-wave RGB amplitude of the blotches (relative).
-    fine_amp : (k,) float64
-        Per-wave luminance amplitude of the fine noise (relative).
+    noise_table : (T, 2) float64
+        Random lattice values (luminance, redness) of the solid noise.
+    noise_scales : (o,) float64
+        Lattice spacing of each noise octave, mm (centimetre blotches to sub-mm grain).
+    noise_offsets : (o, 3) float64
+        Lattice shift of each octave, cells.
+    noise_amps : (o, 2) float64
+        Relative luminance and redness amplitude of each octave.
     """
 
     landmarks: np.ndarray
@@ -143,12 +165,10 @@ class SkinAlbedo:
     lip_tint: np.ndarray
     brow_width: float
     hairline: float
-    blotch_freq: np.ndarray
-    blotch_phase: np.ndarray
-    blotch_amp: np.ndarray
-    fine_freq: np.ndarray
-    fine_phase: np.ndarray
-    fine_amp: np.ndarray
+    noise_table: np.ndarray
+    noise_scales: np.ndarray
+    noise_offsets: np.ndarray
+    noise_amps: np.ndarray
 
     def _front(self, points: np.ndarray, indices: slice | list[int]) -> np.ndarray:
         """(p,) bool: in front of (not far behind) the landmarks ``indices``."""
@@ -181,50 +201,16 @@ class SkinAlbedo:
         (p, 3) float64 in [0, 1].
         """
         points = np.ascontiguousarray(points, dtype=np.float64)
-        blotch = _waves(points, self.blotch_freq, self.blotch_phase, self.blotch_amp)
-        return self._compose(points, blotch)
-
-    def colour_on_surface(
-        self, template: np.ndarray, corners: np.ndarray, barycentric: np.ndarray
-    ) -> np.ndarray:
-        """RGB albedo at surface points given by triangle corners and barycentrics.
-
-        As :meth:`colour` at ``Σ_k barycentric[:, k] template[corners[:, k]]``, except that
-        the low-frequency blotches are evaluated at the vertices and interpolated (they
-        vary over centimetres, far more slowly than the triangles), which is much faster
-        for many points.
-
-        Parameters
-        ----------
-        template : (n, 3) float
-            Template vertex positions, mm.
-        corners : (p, 3) int
-            Vertex indices of each point's triangle.
-        barycentric : (p, 3) float
-            Barycentric coordinates of each point.
-
-        Returns
-        -------
-        (p, 3) float64 in [0, 1].
-        """
-        template = np.ascontiguousarray(template, dtype=np.float64)
-        corners = np.asarray(corners, dtype=np.int64)
-        barycentric = np.asarray(barycentric, dtype=np.float64)
-        points = np.einsum("pk,pkd->pd", barycentric, template[corners])
-        used, inverse = np.unique(corners, return_inverse=True)
-        at_vertices = _waves(template[used], self.blotch_freq, self.blotch_phase, self.blotch_amp)
-        blotch = np.einsum("pk,pkd->pd", barycentric, at_vertices[inverse.reshape(corners.shape)])
-        return self._compose(points, blotch)
-
-    def _compose(self, points: np.ndarray, blotch: np.ndarray) -> np.ndarray:
         lm = self.landmarks
         xy = points[:, :2]
         rgb = np.broadcast_to(self.skin, points.shape).copy()
 
-        # blotches (redness, pigment), fine skin-texture noise, cheeks
-        rgb *= 1.0 + blotch
-        fine = _waves(points, self.fine_freq, self.fine_phase, self.fine_amp[:, None])[:, 0]
-        rgb *= (1.0 + fine)[:, None]
+        # blotches and skin grain (luminance, redness), cheeks
+        noise = _value_noise(
+            points, self.noise_table, self.noise_scales, self.noise_offsets, self.noise_amps
+        )
+        fine = noise[:, 0]
+        rgb *= 1.0 + fine[:, None] + noise[:, 1:2] * np.array([0.5, -0.5, -0.4])
         for eye in (slice(36, 42), slice(42, 48)):
             centre = lm[eye].mean(axis=0)[:2] + np.array([0.0, -28.0])
             at = _near(xy, centre[None], 40.0)
@@ -264,9 +250,10 @@ class SkinAlbedo:
             density = _smoothstep(
                 self.brow_width + 1.0, self.brow_width - 1.0, _segment_distance(pxy, line)
             )
-            strands = 0.75 + 0.25 * np.sin(
-                2.0 * np.pi * (1.3 * pxy[:, 0] + 0.4 * pxy[:, 1]) + 3.0 * np.sin(0.9 * pxy[:, 1])
-            )
+            # hair strands: noise stretched along the brow (fine across it, long along it)
+            stretched = points[at] * np.array([0.3, 2.5, 1.0])
+            hairs = _value_noise(stretched, self.noise_table, _ONE, self.noise_offsets, _ONE_AMP)
+            strands = 0.7 + 0.6 * hairs[:, 0]
             amount = 0.9 * density * strands
             rgb[at] += amount[:, None] * (self.hair - rgb[at])
 
@@ -343,17 +330,9 @@ def sample_albedo(landmarks: np.ndarray, rng: np.random.Generator) -> SkinAlbedo
     iris = _IRIS_PALETTE[rng.integers(len(_IRIS_PALETTE))] * (1.0 + rng.normal(0.0, 0.08, 3))
     lip_tint = np.array([0.95, 0.62, 0.66]) * (1.0 + rng.normal(0.0, 0.04, 3))
 
-    def directions(k: int) -> np.ndarray:
-        v = rng.standard_normal((k, 3))
-        return v / np.linalg.norm(v, axis=1, keepdims=True)
-
-    kb, kf = 16, 16
-    blotch_freq = directions(kb) * rng.uniform(1 / 40.0, 1 / 8.0, (kb, 1))
-    blotch_amp = rng.normal(0.0, 1.0, (kb, 1)) * np.array([0.012, 0.016, 0.016]) + rng.normal(
-        0.0, 0.006, (kb, 3)
-    )
-    fine_freq = directions(kf) * rng.uniform(0.3, 1.5, (kf, 1))
-    fine_amp = rng.normal(0.0, 0.007, kf)
+    scales = np.array([28.0, 10.0, 3.0, 1.0])
+    amps = np.array([[0.05, 0.05], [0.035, 0.04], [0.03, 0.01], [0.025, 0.0]])
+    amps = amps * rng.uniform(0.6, 1.4, (len(scales), 1))
     return SkinAlbedo(
         landmarks=landmarks,
         skin=np.clip(skin, 0.05, 1.0),
@@ -362,10 +341,8 @@ def sample_albedo(landmarks: np.ndarray, rng: np.random.Generator) -> SkinAlbedo
         lip_tint=lip_tint,
         brow_width=float(rng.uniform(2.0, 3.5)),
         hairline=float(rng.uniform(30.0, 50.0)),
-        blotch_freq=blotch_freq,
-        blotch_phase=rng.uniform(0.0, 2.0 * np.pi, kb),
-        blotch_amp=blotch_amp,
-        fine_freq=fine_freq,
-        fine_phase=rng.uniform(0.0, 2.0 * np.pi, kf),
-        fine_amp=fine_amp,
+        noise_table=rng.standard_normal((1 << 14, 2)),
+        noise_scales=scales,
+        noise_offsets=rng.uniform(0.0, 1000.0, (len(scales), 3)),
+        noise_amps=amps,
     )

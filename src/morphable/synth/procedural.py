@@ -41,17 +41,17 @@ _SECTIONS = np.array(
         [0.00, -185.0, 57.0, 46.0, -60.0, 2.0],
         [0.10, -140.0, 55.0, 38.0, -60.0, 2.0],
         [0.19, -104.0, 57.0, 48.0, -64.0, 2.0],
-        [0.25, -92.0, 59.0, 72.0, -68.0, 1.8],
-        [0.30, -82.0, 62.0, 94.0, -70.0, 1.7],
-        [0.36, -68.0, 65.0, 104.0, -71.0, 1.7],
-        [0.44, -45.0, 70.0, 107.0, -72.0, 1.9],
-        [0.52, -20.0, 75.0, 104.0, -76.0, 2.3],
-        [0.60, 8.0, 75.5, 101.0, -82.0, 2.5],
+        [0.25, -92.0, 56.0, 72.0, -68.0, 1.8],
+        [0.30, -82.0, 57.0, 94.0, -70.0, 1.7],
+        [0.36, -68.0, 58.0, 104.0, -71.0, 1.7],
+        [0.44, -45.0, 64.0, 107.0, -72.0, 1.9],
+        [0.52, -20.0, 70.0, 104.0, -76.0, 2.3],
+        [0.60, 8.0, 74.0, 101.0, -82.0, 2.5],
         [0.69, 40.0, 76.0, 100.0, -87.0, 2.5],
-        [0.78, 75.0, 75.0, 100.0, -87.0, 2.3],
-        [0.86, 103.0, 66.0, 86.0, -76.0, 2.2],
-        [0.93, 126.0, 49.0, 62.0, -55.0, 2.1],
-        [0.985, 143.0, 20.0, 26.0, -23.0, 2.0],
+        [0.78, 75.0, 77.0, 101.0, -87.0, 2.3],
+        [0.86, 103.0, 71.0, 90.0, -76.0, 2.2],
+        [0.93, 126.0, 55.0, 66.0, -55.0, 2.1],
+        [0.985, 143.0, 28.0, 30.0, -25.0, 2.0],
     ]
 )
 _BACK_EXPONENT = 2.2
@@ -328,7 +328,7 @@ def _identity_fields(f: _Fields, mean: np.ndarray, feats: dict[str, np.ndarray])
         dx(0.15 * X * f.g(0.0, -2.0, 12.0, 12.0)),  # nose width
         f.along_normal(0.12 * feats["nose"]),  # nose protrusion
         f.along_normal(2.0 * f.g(0.0, 25.0, 6.0, 9.0)),  # nose bridge
-        f.along_normal(0.35 * feats["brow"]),  # brow ridge
+        f.along_normal(0.25 * feats["brow"]),  # brow ridge
         f.along_normal(0.5 * feats["cheekbones"]),  # cheekbones
         dx(2.2 * side * f.pair(_EYE_X, _EYE_Y, 16.0, 12.0)),  # eye spacing
         dy(2.5 * f.pair(_EYE_X, _EYE_Y, 18.0, 14.0)),  # eye height
@@ -338,7 +338,7 @@ def _identity_fields(f: _Fields, mean: np.ndarray, feats: dict[str, np.ndarray])
         dx(0.09 * X * f.g(0.0, -34.0, 22.0, 10.0)),  # mouth width
         f.along_normal(0.4 * feats["chin"]),  # chin protrusion
         dy(-3.0 * f.g(0.0, -70.0, 18.0, 12.0)),  # chin height
-        f.along_normal(-4.0 * _smoothstep(50.0, 110.0, Y) * f.front),  # forehead slope
+        f.along_normal(-3.0 * _smoothstep(50.0, 110.0, Y) * f.front),  # forehead slope
         f.along_normal(0.3 * feats["muzzle"]),  # maxilla
         f.along_normal(3.0 * f.pair(40.0, -20.0, 14.0, 14.0)),  # cheek fullness
         dy(1.5 * X / 60.0 * f.g(0.0, 10.0, 60.0, 60.0)),  # asymmetry

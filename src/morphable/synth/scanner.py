@@ -19,7 +19,7 @@ Scanning (one call of :func:`scan`)
        over a noisy background.
     3. Keep a pixel of the vertex grid (every ``step``-th pixel) unless it sees nothing, sees
        the surface at a grazing angle (``normal · view < grazing_cos``), sees hair, or
-       falls in one of a few random blob holes.
+       is too dark to scan (pupils), or falls in one of a few random blob holes.
     4. Each kept pixel becomes a vertex: the surface point moved along its camera ray by
        Gaussian depth noise. Two triangles per 2 x 2 block of kept pixels, dropping those
        across depth discontinuities; unreferenced vertices are removed. Texture
@@ -40,6 +40,9 @@ from morphable.synth.albedo import SkinAlbedo
 from morphable.synth.priors import FaceTopology
 
 __all__ = ["Pose", "ScanTruth", "ScannerConfig", "SyntheticScan", "euler_to_rotation", "scan"]
+
+
+_LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance weights
 
 
 def euler_to_rotation(pitch: float, yaw: float, roll: float) -> np.ndarray:
@@ -95,6 +98,8 @@ class ScannerConfig:
         spacings (mm at that depth) are dropped.
     hair_holes : bool
         Drop pixels on scalp hair (structured-light scanners fail there).
+    dark_threshold : float
+        Drop pixels whose albedo luminance is below this (pupils: too dark to scan).
     """
 
     width: int = 640
@@ -112,6 +117,7 @@ class ScannerConfig:
     blob_radius: tuple[float, float] = (4.0, 16.0)
     discontinuity: float = 4.0
     hair_holes: bool = True
+    dark_threshold: float = 0.04
 
     @property
     def intrinsics(self) -> np.ndarray:
@@ -313,11 +319,8 @@ def scan(
     half = view + direction
     half /= np.linalg.norm(half, axis=1, keepdims=True)
     specular = 0.06 * np.clip(np.einsum("pd,pd->p", normal, half), 0.0, None) ** 24
-    rgb = (
-        albedo.colour_on_surface(topology.points, corners, bary)
-        * (ambient + diffuse * lambert)[:, None]
-        + specular[:, None]
-    )
+    base = albedo.colour(template)
+    rgb = base * (ambient + diffuse * lambert)[:, None] + specular[:, None]
     image[ys, xs] = np.clip(rgb * tint, 0.0, 1.0)
     texture = np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8)
 
@@ -326,6 +329,8 @@ def scan(
     keep_img[ys, xs] = facing > config.grazing_cos
     if config.hair_holes:
         keep_img[ys, xs] &= albedo.hair_density(template) < 0.5
+    if config.dark_threshold > 0:
+        keep_img[ys, xs] &= base @ _LUMA > config.dark_threshold
     n_blobs = int(rng.integers(config.blob_holes[0], config.blob_holes[1] + 1))
     on_face = np.zeros(covered.shape, dtype=bool)
     on_face[ys, xs] = topology.face_mask[corners].all(axis=1)
