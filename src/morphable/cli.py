@@ -26,6 +26,8 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
+evaluate_app = typer.Typer(help="Measure results against ground truth (mm).", no_args_is_help=True)
+app.add_typer(evaluate_app, name="evaluate")
 _out = Console()
 _err = Console(stderr=True)
 
@@ -190,6 +192,52 @@ def correspond(
     )
     for scan_id, reason in sorted(result.failed.items()):
         _err.print(f"skipped {scan_id}: {reason}", markup=False, highlight=False)
+
+
+def _error_table(title: str, rows: dict) -> Table:
+    table = Table(title=title)
+    for column in ("", "mean mm", "median mm", "95th pct mm", "n"):
+        table.add_column(column, justify="right" if column else "left")
+    for name, summary in rows.items():
+        table.add_row(
+            name,
+            f"{summary.mean:.3f}",
+            f"{summary.median:.3f}",
+            f"{summary.p95:.3f}",
+            f"{summary.count:,}",
+        )
+    return table
+
+
+@evaluate_app.command("correspondence")
+def evaluate_correspondence_command(
+    run: Annotated[Path, typer.Argument(help="Output folder of `morphable correspond`.")],
+    truth: Annotated[Path, typer.Option(help="The `morphable synth` dataset folder.")],
+    json_out: Annotated[Path | None, typer.Option("--json", help="Also write JSON here.")] = None,
+) -> None:
+    """Surface distance and dense correspondence error against synthetic ground truth."""
+    import json
+
+    from morphable.evaluate.correspondence import evaluate_correspondence
+    from morphable.io.atomic import atomic_write
+
+    with _progress("evaluating") as update:
+        result = evaluate_correspondence(run, truth, progress=update)
+    _out.print(
+        _error_table(
+            f"{run}: {result.n_scans} scans",
+            {
+                "surface distance (all vertices)": result.surface,
+                "surface distance (covered vertices)": result.surface_covered,
+                "dense correspondence error": result.correspondence,
+            },
+        )
+    )
+    _out.print(_error_table("correspondence error by region", result.by_region))
+    _out.print(_error_table("correspondence error by emotion", result.by_emotion))
+    if json_out is not None:
+        with atomic_write(json_out, "w") as handle:
+            json.dump(result.as_dict(), handle, indent=1)
 
 
 @app.command()

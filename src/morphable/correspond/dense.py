@@ -23,7 +23,7 @@ overlays the raw scan.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -38,13 +38,17 @@ from morphable.transforms.piecewise_affine import PiecewiseAffine
 from morphable.transforms.similarity import Similarity
 from morphable.transforms.tps import ThinPlateSpline
 
-__all__ = ["Registration", "fit_warp", "register_scan"]
+__all__ = ["Registration", "fill_from_template", "fit_warp", "harmonic_fill", "register_scan"]
 
 Warp = Literal["tps", "pwa"]
 
 #: Triangles whose flattened u-extent exceeds this fraction of the circumference
 #: straddle the cut behind the head; they are dropped before rasterising.
 CUT_FRACTION = 0.5
+
+#: Scan triangles further than this fraction of the landmarks' extent outside the
+#: landmarks' bounding box (flattened space) are not resampled.
+CROP_PADDING = 0.3
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,11 +101,11 @@ def fit_warp(source: np.ndarray, target: np.ndarray, kind: Warp = "tps"):
     if kind == "tps":
         return ThinPlateSpline.fit(source, target)
     if kind == "pwa":
-        return PiecewiseAffine.fit(source, target, extrapolate=True)
+        return PiecewiseAffine.fit(source, target, extrapolate=False)
     raise ValueError(f"warp must be 'tps' or 'pwa', got {kind!r}")
 
 
-def _harmonic_fill(laplacian, values: np.ndarray, known: np.ndarray) -> np.ndarray:
+def harmonic_fill(laplacian, values: np.ndarray, known: np.ndarray) -> np.ndarray:
     """Fill ``values[~known]`` by solving the Laplace equation with known values fixed."""
     unknown = ~known
     if not unknown.any() or not known.any():
@@ -116,6 +120,40 @@ def _harmonic_fill(laplacian, values: np.ndarray, known: np.ndarray) -> np.ndarr
     filled = values.copy()
     filled[unknown] = scipy.sparse.linalg.spsolve(l_uu, rhs).reshape(-1, values.shape[1])
     return filled
+
+
+def fill_from_template(
+    registration: Registration, template: np.ndarray, reference: ReferenceGrid
+) -> Registration:
+    """Refill a registration's uncovered vertices from a template face.
+
+    Where the scan had no data (a hole, the far cheek of a turned head) a harmonic
+    membrane across the gap is a poor guess of the face. Here the gap takes the
+    template's shape instead (e.g. the mean of the registered faces, aligned frame),
+    offset by the harmonic interpolation of the scan's difference from the template:
+    ``x = t + harmonic(x - t)``, which equals the scan wherever it has data and blends
+    smoothly into the template's shape across the gap.
+
+    Parameters
+    ----------
+    registration : Registration
+    template : (N, 3) float64
+        A complete face on the reference topology, aligned frame, mm.
+    reference : ReferenceGrid
+
+    Returns
+    -------
+    Registration
+        Same covered vertices, new filled ones (scan frame).
+    """
+    covered = registration.covered
+    if covered.all() or not covered.any():
+        return registration
+    aligned = registration.to_aligned.apply(registration.points)
+    offset = harmonic_fill(reference.laplacian, aligned - template, covered)
+    points = registration.to_aligned.inverse().apply(template + offset)
+    points[covered] = registration.points[covered]
+    return replace(registration, points=points)
 
 
 def _fill_texture(image: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -135,6 +173,7 @@ def register_scan(
     mesh: TexturedMesh,
     landmarks: np.ndarray,
     *,
+    valid: np.ndarray | None = None,
     to_aligned: Similarity,
     unwrap: CylindricalUnwrap,
     mean_landmarks_uv: np.ndarray,
@@ -151,6 +190,8 @@ def register_scan(
         colours).
     landmarks : (l, 3) float64
         The scan's landmarks on its surface, mm, scan frame.
+    valid : (l,) bool, optional
+        Landmarks to use; the warp is fitted to these only (default: all).
     to_aligned : Similarity
         Scan frame -> aligned frame (GPA, post-aligned, rescaled to mm).
     unwrap : CylindricalUnwrap
@@ -170,13 +211,21 @@ def register_scan(
     if landmarks.shape != mean_landmarks_uv.shape[:1] + (3,):
         raise ValueError(f"scan has {len(landmarks)} landmarks, the mean {len(mean_landmarks_uv)}")
     flat = unwrap.apply(to_aligned.apply(mesh.points))  # (n, 3): u, v mm; rho mm
-    flat_landmarks = unwrap.apply(to_aligned.apply(landmarks))[:, :2]
-    warped = fit_warp(flat_landmarks, mean_landmarks_uv, warp).apply(flat[:, :2])
+    use = np.ones(len(landmarks), bool) if valid is None else np.asarray(valid, dtype=bool)
+    flat_landmarks = unwrap.apply(to_aligned.apply(landmarks[use]))[:, :2]
+    warped = fit_warp(flat_landmarks, mean_landmarks_uv[use], warp).apply(flat[:, :2])
 
     triangles = mesh.triangles
     u = flat[triangles, 0]
     straddles = u.max(axis=1) - u.min(axis=1) > CUT_FRACTION * 2 * np.pi * unwrap.radius
-    keep = ~straddles & np.isfinite(warped[triangles]).all(axis=(1, 2))
+    # Only the face matters: far from the landmarks a warp extrapolates wildly and could
+    # fold the back of the head or the neck over the face.
+    lo, hi = flat_landmarks.min(axis=0), flat_landmarks.max(axis=0)
+    pad = CROP_PADDING * (hi - lo)
+    near = ((flat[:, :2] >= lo - pad) & (flat[:, :2] <= hi + pad)).all(axis=1)
+    keep = (
+        ~straddles & near[triangles].all(axis=1) & np.isfinite(warped[triangles]).all(axis=(1, 2))
+    )
     triangles = triangles[keep]
     corner_uv = None if mesh.uv is None else mesh.uv[mesh.triangles_uv[keep]]  # (m, 3, 2)
 
@@ -199,8 +248,8 @@ def register_scan(
     else:
         colours = np.full((reference.n_points, 3), 0.5)
 
-    points = _harmonic_fill(reference.laplacian, points, covered)
-    colours = _harmonic_fill(reference.laplacian, colours, covered)
+    points = harmonic_fill(reference.laplacian, points, covered)
+    colours = harmonic_fill(reference.laplacian, colours, covered)
 
     texture = None
     texture_coverage = float(covered.mean())

@@ -23,12 +23,13 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from morphable.alignment.gpa import gpa
-from morphable.correspond.dense import Warp, register_scan
+from morphable.alignment.incomplete import IncompleteGPAResult, gpa_incomplete
+from morphable.correspond.dense import Warp, fill_from_template, harmonic_fill, register_scan
 from morphable.correspond.reference import ReferenceGrid, build_reference
 from morphable.dataset import Dataset, Scan
 from morphable.errors import MorphableError
@@ -36,6 +37,9 @@ from morphable.flatten.unwrap import fit_cylindrical_unwrap
 from morphable.geometry import TexturedMesh
 from morphable.io import write_mesh
 from morphable.io.atomic import atomic_write
+
+#: A scan needs at least this fraction of its landmarks on its surface.
+MIN_VALID_FRACTION = 0.75
 
 __all__ = ["CorrespondConfig", "CorrespondResult", "correspond_dataset", "scan_landmarks"]
 
@@ -57,6 +61,14 @@ class CorrespondConfig:
         Folder holding ``<scan id><landmark_suffix>`` files; None: beside each scan.
     landmark_suffix : str
         ``.pts`` (the landmark stage's output) or e.g. ``.gt.pts`` for synthetic truth.
+    fill : {"template", "harmonic"}
+        How vertices without scan data are filled: from the mean registered face
+        (:func:`~morphable.correspond.dense.fill_from_template`) or by a harmonic
+        membrane from the surrounding data.
+    outlier_z : float or None
+        Landmarks whose aligned distance from the mean exceeds the landmark's median by
+        this many robust standard deviations are treated as missing
+        (:func:`landmark_outliers`); None keeps every landmark on the surface.
     """
 
     warp: Warp = "tps"
@@ -65,6 +77,8 @@ class CorrespondConfig:
     mask_margin: float = 0.0
     landmarks_dir: Path | None = None
     landmark_suffix: str = ".pts"
+    fill: Literal["template", "harmonic"] = "template"
+    outlier_z: float | None = 3.5
 
 
 @dataclass
@@ -83,13 +97,25 @@ def landmark_path(scan: Scan, config: CorrespondConfig) -> Path:
     return Path(config.landmarks_dir) / (scan.id + config.landmark_suffix)
 
 
-def scan_landmarks(scan: Scan, mesh: TexturedMesh, config: CorrespondConfig) -> np.ndarray:
-    """The scan's 3D landmarks (l, 3) mm: its texture landmark file mapped to the surface.
+def scan_landmarks(
+    scan: Scan, mesh: TexturedMesh, config: CorrespondConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The scan's 3D landmarks: its texture landmark file mapped onto the surface.
+
+    Returns
+    -------
+    points : (l, 3) float64
+        Landmarks on the scan surface, mm, scan frame.
+    valid : (l,) bool
+        False for texture landmarks that fall on no textured triangle (a hole, the
+        silhouette of a turned head, a gap between the lips): the later stages treat
+        them as missing rather than trust the nearest surface point.
 
     Raises
     ------
     MorphableError
-        The landmark file is missing or malformed, or a landmark lies off the surface.
+        The landmark file is missing or malformed, or fewer than
+        :data:`MIN_VALID_FRACTION` of the landmarks lie on the surface.
     """
     from morphable.io.landmarks import read_landmarks
     from morphable.landmarks.texture_to_mesh import texture_to_mesh
@@ -99,18 +125,58 @@ def scan_landmarks(scan: Scan, mesh: TexturedMesh, config: CorrespondConfig) -> 
         raise MorphableError(f"{path}: landmark file not found (run `morphable landmark`)")
     landmarks = read_landmarks(path)
     if landmarks.space == "mesh":
-        return landmarks.points
+        return landmarks.points, np.ones(len(landmarks), dtype=bool)
     if len(landmarks) not in (68, 112):
         raise MorphableError(f"{path}: expected 68 or 112 landmarks, found {len(landmarks)}")
     if mesh.uv is None:
         raise MorphableError(f"{scan.path}: scan has no texture coordinates to place landmarks")
     mapping = texture_to_mesh(mesh, landmarks, method="barycentric")
-    off = np.flatnonzero(mapping.off_surface)
-    if len(off):
+    valid = ~mapping.off_surface
+    if valid.mean() < MIN_VALID_FRACTION:
         raise MorphableError(
-            f"{path}: landmark(s) {', '.join(map(str, off[:5]))} lie off the textured surface"
+            f"{path}: {int((~valid).sum())} of {len(valid)} landmarks lie off the textured surface"
         )
-    return mapping.landmarks.points
+    return mapping.landmarks.points, valid
+
+
+def _mean_covered_shape(registrations, reference: ReferenceGrid) -> np.ndarray:
+    """(N, 3) mean aligned shape over the scans that had data at each vertex.
+
+    Vertices no scan covered are filled harmonically from the rest.
+    """
+    total = np.zeros((reference.n_points, 3))
+    count = np.zeros(reference.n_points)
+    for registration in registrations:
+        aligned = registration.to_aligned.apply(registration.points)
+        total[registration.covered] += aligned[registration.covered]
+        count += registration.covered
+    seen = count > 0
+    mean = np.zeros_like(total)
+    mean[seen] = total[seen] / count[seen, None]
+    return harmonic_fill(reference.laplacian, mean, seen)
+
+
+def landmark_outliers(
+    completion: IncompleteGPAResult, *, z: float = 3.5, floor_mm: float = 1.0
+) -> np.ndarray:
+    """(k, l) bool: present landmarks implausibly far from the mean after alignment.
+
+    For each landmark, the distances of the shapes' aligned positions from the mean
+    (mm, aligned frame) are compared to their median plus ``z`` robust standard
+    deviations (1.4826 x MAD, at least ``floor_mm``).
+    """
+    result, valid = completion.result, completion.valid
+    distance = np.linalg.norm(result.aligned - result.mean[None], axis=2)  # (k, l)
+    outliers = np.zeros_like(valid)
+    for j in range(valid.shape[1]):
+        present = valid[:, j]
+        if present.sum() < 5:
+            continue
+        d = distance[present, j]
+        median = np.median(d)
+        spread = max(1.4826 * np.median(np.abs(d - median)), floor_mm)
+        outliers[present, j] = d > median + z * spread
+    return outliers
 
 
 def _write_json(path: Path, data: dict) -> None:
@@ -137,11 +203,12 @@ def correspond_dataset(
     """
     out = Path(out)
     landmarks: dict[str, np.ndarray] = {}
+    valid: dict[str, np.ndarray] = {}
     failed: dict[str, str] = {}
     scans = list(dataset)
     for done, scan in enumerate(scans, start=1):
         try:
-            landmarks[scan.id] = scan_landmarks(scan, scan.load(), config)
+            landmarks[scan.id], valid[scan.id] = scan_landmarks(scan, scan.load(), config)
         except (MorphableError, ValueError) as error:
             failed[scan.id] = str(error)
         if progress is not None:
@@ -154,21 +221,31 @@ def correspond_dataset(
         raise MorphableError(f"need at least 2 landmarked scans, have {len(landmarks)} ({reasons})")
 
     ids = list(landmarks)
-    alignment = gpa(np.stack([landmarks[i] for i in ids]), post_align=True, rescale_to_input=True)
+    shapes = np.stack([landmarks[i] for i in ids])
+    mask = np.stack([valid[i] for i in ids])
+    completion = gpa_incomplete(shapes, mask, post_align=True, rescale_to_input=True)
+    if config.outlier_z is not None:
+        # A landmark far from where the others put it (e.g. a jaw point that a turned
+        # head hides, mapped onto the cheek in front of it) is treated as missing.
+        outliers = landmark_outliers(completion, z=config.outlier_z)
+        if outliers.any():
+            mask &= ~outliers
+            completion = gpa_incomplete(shapes, mask, post_align=True, rescale_to_input=True)
+        for k, scan_id in enumerate(ids):
+            valid[scan_id] = mask[k]
+    alignment = completion.result
     unwrap = fit_cylindrical_unwrap(alignment.mean)
     mean_uv = unwrap.apply(alignment.mean)[:, :2]
     reference = build_reference(mean_uv, step=config.grid_step, margin=config.mask_margin)
     result = CorrespondResult(reference, failed=failed)
 
-    mean_shape = np.zeros((reference.n_points, 3))
-    for done, (scan_id, transform, distance) in enumerate(
-        zip(ids, alignment.transforms, alignment.procrustes_distances, strict=True), start=1
-    ):
-        scan = dataset[scan_id]
+    registrations = {}
+    for done, (scan_id, transform) in enumerate(zip(ids, alignment.transforms, strict=True), 1):
         try:
-            registration = register_scan(
-                scan.load(),
+            registrations[scan_id] = register_scan(
+                dataset[scan_id].load(),
                 landmarks[scan_id],
+                valid=valid[scan_id],
                 to_aligned=transform,
                 unwrap=unwrap,
                 mean_landmarks_uv=mean_uv,
@@ -178,7 +255,18 @@ def correspond_dataset(
             )
         except (MorphableError, ValueError) as error:
             failed[scan_id] = str(error)
-            continue
+        if progress is not None:
+            progress("registration", done, len(ids))
+    if not registrations:
+        raise MorphableError("no scan could be registered")
+
+    # Holes take the mean registered face's shape (see fill_from_template).
+    template = _mean_covered_shape(registrations.values(), reference)
+    distances = dict(zip(ids, alignment.procrustes_distances, strict=True))
+    for scan_id, registration in registrations.items():
+        if config.fill == "template":
+            registration = fill_from_template(registration, template, reference)
+        scan = dataset[scan_id]
         target = out / "registered" / f"{scan_id}.ply"
         write_mesh(target, registration.mesh(reference))
         summary = {
@@ -186,19 +274,16 @@ def correspond_dataset(
             "subject": scan.subject,
             "emotion": scan.emotion,
             "source": str(scan.path),
-            "to_aligned": transform.to_dict(),
-            "procrustes_distance_mm": float(distance),
+            "to_aligned": registration.to_aligned.to_dict(),
+            "procrustes_distance_mm": float(distances[scan_id]),
             "vertex_coverage": registration.coverage,
             "texture_coverage": registration.texture_coverage,
+            "missing_landmarks": np.flatnonzero(~valid[scan_id]).tolist(),
         }
-        _write_json(target.with_suffix(".json"), summary)
+        filled = np.flatnonzero(~registration.covered).tolist()
+        _write_json(target.with_suffix(".json"), {**summary, "filled_vertices": filled})
         result.registered[scan_id] = summary
-        mean_shape += transform.apply(registration.points)
-        if progress is not None:
-            progress("registration", done, len(ids))
-    if not result.registered:
-        raise MorphableError("no scan could be registered")
-    mean_shape /= len(result.registered)
+    mean_shape = np.mean([r.to_aligned.apply(r.points) for r in registrations.values()], axis=0)
 
     write_mesh(
         out / "reference.ply",

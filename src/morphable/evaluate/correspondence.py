@@ -1,0 +1,221 @@
+"""Evaluate a correspondence run against synthetic ground truth (``morphable synth``).
+
+Two errors, both in millimetres:
+
+surface distance
+    Distance of each registered vertex (scan frame) to the scan's *true* surface (the
+    prior's mesh as posed for that scan, before scanner noise): does the registration lie
+    on the face?
+dense correspondence error
+    Does reference vertex ``j`` land on the same point of the face on every scan? Every
+    registered mesh and its true mesh are brought into the prior's canonical frame with
+    the true pose and averaged over scans. Each reference vertex's true location is the
+    closest point of its mean registered position on the mean true mesh, as a prior
+    triangle and barycentric coordinates; on every scan the error is the distance between
+    the registered vertex and the true surface point at that same prior location.
+
+Both are summarised by mean, median and 95th percentile, by face region (eyes, nose,
+mouth, jaw line, cheeks and forehead — each reference vertex takes the region of the
+nearest group of true mean landmarks within :data:`REGION_RADIUS_MM`) and per emotion.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from morphable.errors import MorphableError
+from morphable.geometry.closest import closest_points_on_mesh
+from morphable.io import read_mesh
+
+__all__ = ["REGIONS", "CorrespondenceEvaluation", "ErrorSummary", "evaluate_correspondence"]
+
+#: Regions and the iBUG landmarks that define them.
+REGIONS = {
+    "eyes": np.r_[36:48, 17:27],
+    "nose": np.r_[27:36],
+    "mouth": np.r_[48:68],
+    "jaw line": np.r_[0:17],
+}
+#: A reference vertex belongs to a region when within this distance of one of its
+#: landmarks (mean true face); otherwise to "cheeks and forehead".
+REGION_RADIUS_MM = 15.0
+OTHER_REGION = "cheeks and forehead"
+
+
+@dataclass(frozen=True)
+class ErrorSummary:
+    """Mean, median, 95th percentile and count of a set of errors, mm."""
+
+    mean: float
+    median: float
+    p95: float
+    count: int
+
+    @classmethod
+    def of(cls, errors: np.ndarray) -> ErrorSummary:
+        errors = np.asarray(errors, dtype=np.float64).ravel()
+        if errors.size == 0:
+            return cls(float("nan"), float("nan"), float("nan"), 0)
+        return cls(
+            float(errors.mean()),
+            float(np.median(errors)),
+            float(np.percentile(errors, 95)),
+            int(errors.size),
+        )
+
+    def as_dict(self) -> dict:
+        return {
+            "mean_mm": self.mean,
+            "median_mm": self.median,
+            "p95_mm": self.p95,
+            "count": self.count,
+        }
+
+
+@dataclass(frozen=True)
+class CorrespondenceEvaluation:
+    """Result of :func:`evaluate_correspondence`.
+
+    ``surface`` and ``correspondence`` summarise all vertices of all scans;
+    ``surface_covered`` only the vertices that had scan data (not filled);
+    ``by_region`` / ``by_emotion`` split the correspondence error; ``per_scan`` holds
+    each scan's mean errors.
+    """
+
+    surface: ErrorSummary
+    surface_covered: ErrorSummary
+    correspondence: ErrorSummary
+    by_region: dict[str, ErrorSummary]
+    by_emotion: dict[str, ErrorSummary]
+    per_scan: dict[str, dict]
+    n_scans: int
+
+    def as_dict(self) -> dict:
+        return {
+            "n_scans": self.n_scans,
+            "surface_distance": self.surface.as_dict(),
+            "surface_distance_covered": self.surface_covered.as_dict(),
+            "correspondence_error": self.correspondence.as_dict(),
+            "correspondence_by_region": {k: v.as_dict() for k, v in self.by_region.items()},
+            "correspondence_by_emotion": {k: v.as_dict() for k, v in self.by_emotion.items()},
+            "per_scan": self.per_scan,
+        }
+
+
+def _truth_path(truth_root: Path, source: Path, scan_id: str) -> Path:
+    candidate = source.with_name(source.stem + ".gt.npz")
+    if candidate.is_file():
+        return candidate
+    return truth_root / (scan_id + ".gt.npz")
+
+
+def evaluate_correspondence(
+    run: str | Path,
+    truth: str | Path,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+) -> CorrespondenceEvaluation:
+    """Measure a ``morphable correspond`` output folder against synthetic ground truth.
+
+    Parameters
+    ----------
+    run : path-like
+        The correspondence output folder (``correspond.json``, ``registered/``).
+    truth : path-like
+        The ``morphable synth`` dataset folder (``prior.npz`` and ``<id>.gt.npz`` files).
+
+    Raises
+    ------
+    MorphableError
+        A file is missing, or the run registered no scan with ground truth.
+    """
+    run, truth = Path(run), Path(truth)
+    summary_path, prior_path = run / "correspond.json", truth / "prior.npz"
+    for path in (summary_path, prior_path):
+        if not path.is_file():
+            raise MorphableError(f"{path}: not found")
+    registered = json.loads(summary_path.read_text())["registered"]
+    if not registered:
+        raise MorphableError(f"{summary_path}: no registered scans")
+    with np.load(prior_path) as prior:
+        prior_triangles = prior["triangles"].astype(np.int64)
+
+    canonical_reg, canonical_true, emotions, ids = [], [], [], []
+    surface, surface_covered, per_scan = [], [], {}
+    for done, entry in enumerate(registered, start=1):
+        scan_id = entry["scan"]
+        gt_path = _truth_path(truth, Path(entry["source"]), scan_id)
+        if not gt_path.is_file():
+            raise MorphableError(f"{gt_path}: ground truth not found for scan {scan_id}")
+        with np.load(gt_path) as gt:
+            true_points = gt["points"].astype(np.float64)
+            rotation, translation = gt["rotation"], gt["translation"]
+        mesh = read_mesh(run / "registered" / f"{scan_id}.ply")
+        hit = closest_points_on_mesh(true_points, prior_triangles, mesh.points)
+        covered = _covered(run, scan_id, mesh.n_points)
+        surface.append(hit.distances)
+        surface_covered.append(hit.distances[covered])
+        # scan frame -> canonical: p = R^T (q - t)
+        canonical_reg.append((mesh.points - translation) @ rotation)
+        canonical_true.append((true_points - translation) @ rotation)
+        emotions.append(entry.get("emotion", "unknown"))
+        ids.append(scan_id)
+        per_scan[scan_id] = {"surface_distance_mean_mm": float(hit.distances.mean())}
+        if progress is not None:
+            progress(done, 2 * len(registered))
+
+    reg = np.stack(canonical_reg)  # (k, N, 3)
+    tru = np.stack(canonical_true)  # (k, n, 3)
+    mean_reg, mean_true = reg.mean(axis=0), tru.mean(axis=0)
+    location = closest_points_on_mesh(mean_true, prior_triangles, mean_reg)
+    corners = prior_triangles[location.triangles]  # (N, 3)
+    # true surface point of every reference vertex on every scan: (k, N, 3)
+    true_at = np.einsum("nc,kncd->knd", location.barycentric, tru[:, corners])
+    errors = np.linalg.norm(reg - true_at, axis=2)  # (k, N)
+    for k, scan_id in enumerate(ids):
+        per_scan[scan_id]["correspondence_error_mean_mm"] = float(errors[k].mean())
+
+    with np.load(truth / "prior.npz") as prior:
+        landmark_vertices = prior["landmarks"].astype(np.int64)
+    mean_landmarks = mean_true[landmark_vertices]
+    region = _regions(location.points, mean_landmarks)
+    by_region = {
+        name: ErrorSummary.of(errors[:, region == name]) for name in [*REGIONS, OTHER_REGION]
+    }
+    emotions_arr = np.array(emotions)
+    by_emotion = {e: ErrorSummary.of(errors[emotions_arr == e]) for e in sorted(set(emotions))}
+    return CorrespondenceEvaluation(
+        surface=ErrorSummary.of(np.concatenate(surface)),
+        surface_covered=ErrorSummary.of(np.concatenate(surface_covered)),
+        correspondence=ErrorSummary.of(errors),
+        by_region=by_region,
+        by_emotion=by_emotion,
+        per_scan=per_scan,
+        n_scans=len(ids),
+    )
+
+
+def _covered(run: Path, scan_id: str, n_points: int) -> np.ndarray:
+    """Vertices that had scan data: all but the registration's ``filled_vertices``."""
+    covered = np.ones(n_points, dtype=bool)
+    path = run / "registered" / f"{scan_id}.json"
+    if path.is_file():
+        covered[np.asarray(json.loads(path.read_text()).get("filled_vertices", []), int)] = False
+    return covered
+
+
+def _regions(points: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
+    """Region name of every point: the nearest landmark group within the radius."""
+    names = np.full(len(points), OTHER_REGION, dtype=object)
+    best = np.full(len(points), np.inf)
+    for name, indices in REGIONS.items():
+        d = np.linalg.norm(points[:, None, :] - landmarks[indices][None], axis=2).min(axis=1)
+        take = (d < REGION_RADIUS_MM) & (d < best)
+        names[take] = name
+        best[take] = d[take]
+    return names
