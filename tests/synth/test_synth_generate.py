@@ -45,7 +45,7 @@ def test_layout_and_manifest(dataset):
     assert calls[0] == (0, 4) and calls[-1] == (4, 4)
     for p in paths:
         assert p.is_file()
-        for suffix in (".gt.npz", ".gt.pts", ".gt.json"):
+        for suffix in (".gt.npz", ".gt.pts", ".gt.json", ".gt.ply"):
             assert p.with_suffix(suffix).is_file()
         image = ".png" if p.suffix == ".obj" else ".bmp"
         assert p.with_suffix(image).is_file()
@@ -95,6 +95,9 @@ def test_files_match_the_in_memory_scan(dataset):
         pts = read_landmarks(path.with_suffix(".gt.pts"))
         np.testing.assert_allclose(pts.points, gt["landmarks_2d"], atol=1e-3)
         np.testing.assert_allclose(gt["rotation"] @ gt["rotation"].T, np.eye(3), atol=1e-12)
+        true_mesh = read_mesh(path.with_suffix(".gt.ply"))
+        np.testing.assert_array_equal(true_mesh.points, gt["points"])
+        np.testing.assert_array_equal(true_mesh.colours, gt["albedo"])
         meta = json.loads(path.with_suffix(".gt.json").read_text())
         assert meta["emotion"] == emotion and meta["vertices"] == mesh.n_points
 

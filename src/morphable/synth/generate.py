@@ -3,7 +3,7 @@
 Layout written under ``out`` (every file atomically)::
 
     F001/Neutral/000.obj  000.mtl  000.png     (or 000.wrl + 000.bmp)
-    F001/Neutral/000.gt.npz  000.gt.pts  000.gt.json
+    F001/Neutral/000.gt.npz  000.gt.pts  000.gt.json  000.gt.ply
     F001/Happy/...
     M001/...
     manifest.csv     path, subject, emotion (paths relative to ``out``, "/"-separated)
@@ -20,7 +20,9 @@ scan's expression, pose, light and imperfections from
 reproduces the same files.
 
 Ground truth (``<stem>.gt.*``, never read by the pipeline; discovery ignores stems ending
-in ``.gt``) — ``.gt.npz`` arrays:
+in ``.gt``): ``.gt.pts`` the 68 landmarks in texture pixels, ``.gt.json`` human-readable
+metadata, ``.gt.ply`` the true mesh (prior topology, scan frame, albedo as vertex colours),
+and ``.gt.npz`` arrays:
 
 =====================  ===============  ==============================================
 ``points``             (n, 3) float64   true mesh on the prior topology, scan frame, mm
@@ -61,7 +63,7 @@ from pathlib import Path
 
 import numpy as np
 
-from morphable.geometry import Landmarks
+from morphable.geometry import Landmarks, TexturedMesh
 from morphable.io import write_mesh
 from morphable.io.atomic import atomic_write
 from morphable.io.landmarks import write_landmarks
@@ -172,6 +174,7 @@ def _run(job: _Job) -> _Written:
     write_mesh(mesh_path, result.mesh)
 
     truth, config, pose = result.truth, job.scanner, result.truth.pose
+    albedo = instance.albedo.vertex_colours(prior.topology.points)
     names = getattr(prior, "expression_names", ())
     _save_npz(
         folder / f"{_STEM}.gt.npz",
@@ -191,7 +194,7 @@ def _run(job: _Job) -> _Written:
             "rotation": pose.rotation,
             "translation": pose.translation,
             "euler_deg": np.array([pose.pitch, pose.yaw, pose.roll]),
-            "albedo": instance.albedo.vertex_colours(prior.topology.points),
+            "albedo": albedo,
             "intrinsics": config.intrinsics,
             "camera_centre": np.asarray(config.camera_centre, dtype=np.float64),
             "image_size": np.array([config.width, config.height]),
@@ -201,6 +204,10 @@ def _run(job: _Job) -> _Written:
         },
     )
     write_landmarks(folder / f"{_STEM}.gt.pts", Landmarks(truth.landmarks_2d, space="image"))
+    true_mesh = TexturedMesh(
+        points=truth.points, triangles=prior.topology.triangles, colours=albedo
+    )
+    write_mesh(folder / f"{_STEM}.gt.ply", true_mesh)
     _write_json(
         folder / f"{_STEM}.gt.json",
         {
