@@ -282,6 +282,8 @@ def synthesise_dataset(
         Called as ``progress(done, total)`` after each scan.
     workers : int, optional
         Processes to use (default: up to 2, as many as there are CPUs); 1 runs inline.
+        Workers are spawned, so a script calling this with ``workers > 1`` needs the
+        usual ``if __name__ == "__main__":`` guard. The files do not depend on it.
     scanner : ScannerConfig, optional
         Camera and imperfection settings.
 
@@ -296,6 +298,17 @@ def synthesise_dataset(
         For a bad argument (unknown emotion or format, subjects < 1).
     morphable.errors.FormatError
         If the prior file cannot be read.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> out = Path(tempfile.mkdtemp())
+    >>> paths = synthesise_dataset(out, subjects=1, emotions=["happy"], workers=1)
+    >>> [p.relative_to(out).as_posix() for p in paths]
+    ['F001/Happy/000.obj']
+    >>> sorted(p.name for p in paths[0].parent.iterdir())  # doctest: +NORMALIZE_WHITESPACE
+    ['000.gt.json', '000.gt.npz', '000.gt.ply', '000.gt.pts', '000.mtl', '000.obj',
+     '000.png']
     """
     out = Path(out)
     if isinstance(subjects, bool) or not isinstance(subjects, int) or subjects < 1:
