@@ -11,7 +11,7 @@ Mean face
     Smooth localised displacements along the base normal (Gaussian / smoothstep bumps in
     the base surface's x-y coordinates): eye sockets with eyeballs and lids, brow ridge,
     nose (dorsum, tip, alae, columella), maxilla, lips with a mouth groove, mentolabial
-    sulcus, chin, cheekbones.
+    sulcus, chin, cheekbones, and two simple ears.
 
 Identity and expression
     Each identity mode (face width and height, jaw, nose length/width/protrusion/bridge,
@@ -182,10 +182,6 @@ def _warped(n: int, density, lo: float, hi: float, *, endpoint: bool) -> np.ndar
     return np.interp(u, cdf, fine)
 
 
-def _signed_power(v: np.ndarray, e: np.ndarray | float) -> np.ndarray:
-    return np.sign(v) * np.abs(v) ** e
-
-
 def _base_grid(n_lon: int, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
     """Base head points ``(n_rows * n_lon + 1, 3)`` and triangles (crown pole last)."""
     theta = _warped(
@@ -206,9 +202,11 @@ def _base_grid(n_lon: int, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
     y, a, zf, zb, pf = (PchipInterpolator(key, _SECTIONS[:, k])(t) for k in range(1, 6))
     st, ct = np.sin(theta)[None, :], np.cos(theta)[None, :]
     front = ct >= 0
-    exponent = np.where(front, 2.0 / pf[:, None], 2.0 / _BACK_EXPONENT)
-    x = a[:, None] * _signed_power(st, exponent)
-    z = np.where(front, zf[:, None], -zb[:, None]) * _signed_power(ct, exponent)
+    # superellipse |x/a|^p + |z/c|^p = 1 in polar form (uniform angular spacing, smooth)
+    p = np.where(front, pf[:, None], _BACK_EXPONENT)
+    c = np.where(front, zf[:, None], -zb[:, None])
+    r = (np.abs(st / a[:, None]) ** p + np.abs(ct / c) ** p) ** (-1.0 / p)
+    x, z = r * st, r * ct
     points = np.stack([x, np.broadcast_to(y[:, None], x.shape), z], axis=-1).reshape(-1, 3)
     points = np.vstack([points, [[0.0, _CROWN_Y, 0.0]]])
 
@@ -281,8 +279,8 @@ def _mean_features(f: _Fields) -> dict[str, np.ndarray]:
     # with a softplus knee at the nasion and a fade under the tip
     ramp = np.logaddexp(0.0, (37.0 - Y) / 3.0) * 3.0 / 33.0
     fade = np.where(Y < 4.0, np.exp(-(((Y - 4.0) / 6.0) ** 2)), 1.0)
-    fade *= np.where(Y > 37.0, np.exp(-(((Y - 37.0) / 9.0) ** 2)), 1.0)
-    width = 5.0 + 5.5 * np.clip(ramp, 0.0, 1.0)
+    fade *= np.where(Y > 37.0, np.exp(-(((Y - 37.0) / 6.0) ** 2)), 1.0)
+    width = 5.0 + 5.5 * np.clip(ramp, 0.0, 1.0) + 8.0 * _smoothstep(37.0, 50.0, Y)
     dorsum = (4.0 + 19.0 * ramp) * fade * np.exp(-0.5 * (X / width) ** 2) * f.front
     feats["nose"] = (
         dorsum
@@ -300,7 +298,15 @@ def _mean_features(f: _Fields) -> dict[str, np.ndarray]:
     feats["sulcus"] = -2.5 * f.g(0.0, -50.0, 14.0, 4.0)
     feats["chin"] = 7.0 * f.g(0.0, -66.0, 15.0, 10.0)
     feats["cheekbones"] = 4.0 * f.pair(48.0, 12.0, 14.0, 10.0)
+    feats["ears"] = _ears(f)
     return feats
+
+
+def _ears(f: _Fields) -> np.ndarray:
+    """(n,) outward displacement of two simple ears on the sides of the head, mm."""
+    side = _smoothstep(45.0, 60.0, np.abs(f.X))
+    shell = np.exp(-0.5 * ((f.Y - 18.0) / 12.0) ** 2) * np.exp(-0.5 * ((f.Z + 8.0) / 7.0) ** 2)
+    return 12.0 * side * shell
 
 
 def _identity_fields(f: _Fields, mean: np.ndarray, feats: dict[str, np.ndarray]) -> np.ndarray:
@@ -389,10 +395,10 @@ def _expression_fields(f: _Fields) -> np.ndarray:
     return np.stack([modes[name] for name in _EXPRESSIONS])
 
 
-def _landmarks(points: np.ndarray, triangles: np.ndarray, base_y: np.ndarray, ym: np.ndarray):
-    """Vertex index of each iBUG-68 target on the front of ``points``."""
+def _landmarks(points: np.ndarray, triangles: np.ndarray, base_y: np.ndarray, ym: np.ndarray, ears):
+    """Vertex index of each iBUG-68 target on the front of ``points`` (not on the ears)."""
     normals = vertex_normals(points, triangles)
-    candidates = np.flatnonzero((normals[:, 2] > 0.15) & (points[:, 2] > 0.0))
+    candidates = np.flatnonzero((normals[:, 2] > 0.15) & (points[:, 2] > 0.0) & (ears < 0.3))
     index = np.empty(68, dtype=np.int64)
     for k, (x, y) in enumerate(_LANDMARK_XY):
         pool = candidates
@@ -435,7 +441,7 @@ def procedural_prior(*, n_lon: int = 240, n_rows: int = 160) -> LinearFacePrior:
     mean = base + fields.along_normal(sum(feats.values()))
     identity = _identity_fields(fields, mean, feats)
     expression = _expression_fields(fields)
-    landmarks = _landmarks(mean, triangles, fields.Y, fields.mouth_line())
+    landmarks = _landmarks(mean, triangles, fields.Y, fields.mouth_line(), feats["ears"])
     face = ((fields.X / 80.0) ** 2 + ((fields.Y + 5.0) / 95.0) ** 2 < 1.0) & (fields.Z > 20.0)
     topology = FaceTopology(points=mean, triangles=triangles, face_mask=face, landmarks=landmarks)
     return LinearFacePrior(
