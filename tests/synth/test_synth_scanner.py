@@ -78,7 +78,10 @@ def test_landmarks_project_onto_their_pixels(scanned):
     result, config = scanned
     truth = result.truth
     np.testing.assert_allclose(config.project(truth.landmarks_3d)[:, :2], truth.landmarks_2d)
-    assert truth.landmarks_visible.sum() >= 60
+    # this pose turns the nose towards +x: the nose and the -x half of the face are seen
+    assert truth.pose.yaw > 10
+    assert truth.landmarks_visible[[*range(0, 9), *range(17, 22), *range(27, 42), 48]].all()
+    assert truth.landmarks_visible.sum() >= 55
     h, w = config.height, config.width
     assert ((truth.landmarks_2d >= 0) & (truth.landmarks_2d < [w, h])).all()
 

@@ -42,6 +42,7 @@ from morphable.synth.priors import FaceTopology
 __all__ = ["Pose", "ScanTruth", "ScannerConfig", "SyntheticScan", "euler_to_rotation", "scan"]
 
 
+_OCCLUSION_TOLERANCE = 2.0  # mm nearer than a landmark that still counts as "not in front"
 _LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance weights
 
 
@@ -198,7 +199,9 @@ class ScanTruth:
     landmarks_2d : (68, 2) float64
         Their projections into the photograph, pixels (0-based, centres at integers).
     landmarks_visible : (68,) bool
-        False where the landmark is hidden by the head itself (or faces away).
+        False where the landmark faces away from the camera or the head itself hides it:
+        at all four pixel centres around its projection the z-buffer holds a surface more
+        than 2 mm nearer than the landmark.
     pose : Pose
     """
 
@@ -398,12 +401,17 @@ def scan(
     # ground-truth landmarks: projected, with self-occlusion
     lm3d = posed[topology.landmarks]
     proj = config.project(lm3d)
-    ix = np.clip(np.round(proj[:, 0]).astype(int), 0, config.width - 1)
-    iy = np.clip(np.round(proj[:, 1]).astype(int), 0, config.height - 1)
     lm_view = centre - lm3d
     lm_view /= np.linalg.norm(lm_view, axis=1, keepdims=True)
     lm_facing = np.einsum("pd,pd->p", shading_normals[topology.landmarks], lm_view) > 0.0
-    visible = (buffers.depth[iy, ix] > proj[:, 2] - 2.0) & lm_facing
+    # visible: nothing nearer (beyond a tolerance) at one of the 4 surrounding pixel centres
+    unoccluded = np.zeros(68, dtype=bool)
+    x0, y0 = np.floor(proj[:, 0]).astype(int), np.floor(proj[:, 1]).astype(int)
+    for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        ix = np.clip(x0 + dx, 0, config.width - 1)
+        iy = np.clip(y0 + dy, 0, config.height - 1)
+        unoccluded |= buffers.depth[iy, ix] > proj[:, 2] - _OCCLUSION_TOLERANCE
+    visible = unoccluded & lm_facing
     truth = ScanTruth(
         points=posed,
         triangle=tri[sel],
