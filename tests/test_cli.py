@@ -3,7 +3,15 @@ import sys
 
 import pytest
 
-COMMANDS = ["info", "synth", "demo"]
+COMMANDS = [
+    "info",
+    "synth",
+    "demo",
+    "landmark",
+    "correspond",
+    "evaluate",
+    "evaluate correspondence",
+]
 
 
 def _run(*args, cwd=None):
@@ -18,7 +26,7 @@ def _run(*args, cwd=None):
 
 @pytest.mark.parametrize("command", COMMANDS)
 def test_every_subcommand_has_help(command):
-    result = _run(command, "--help")
+    result = _run(*command.split(), "--help")
     assert result.returncode == 0, result.stderr
     assert "Usage" in result.stdout
 

@@ -149,6 +149,51 @@ def synth(
 
 
 @app.command()
+def landmark(
+    dataset: Annotated[Path, typer.Argument(help="Dataset folder.")],
+    out: Annotated[
+        Path | None, typer.Option(help="Write landmark files here (default: beside scans).")
+    ] = None,
+    scheme: Annotated[int, typer.Option(help="68 (iBUG) or 112 (iBUG + 44 eye/lip).")] = 68,
+    mapping: Annotated[str, typer.Option(help="barycentric or nearest (thesis 3.4).")] = (
+        "barycentric"
+    ),
+) -> None:
+    """Detect landmarks on each scan's texture, map them to the mesh, and rank for review.
+
+    Writes <scan id>.pts (iBUG, texture pixels) and <scan id>.mesh.csv (mm) per scan and
+    landmarks_qa.csv / .json, worst first. A .pts with a .pts.manual marker beside it
+    was corrected by hand and is never overwritten.
+    """
+    from morphable.dataset import find_scans
+    from morphable.landmarks.run import landmark_dataset
+
+    if scheme not in (68, 112):
+        raise MorphableError(f"--scheme must be 68 or 112, got {scheme}")
+    if mapping not in ("barycentric", "nearest"):
+        raise MorphableError(f"--mapping must be barycentric or nearest, got {mapping!r}")
+    data = find_scans(dataset)
+    with _progress("landmarking") as update:
+        result = landmark_dataset(
+            data,
+            out=out,
+            scheme=scheme,
+            mapping=mapping,
+            progress=lambda done, total, _id: update(done, total),
+        )
+    _out.print(
+        f"landmarked {result.n_landmarked} of {len(data)} scans; "
+        f"{len(result.flagged)} flagged for review"
+    )
+    for entry in result.flagged[:10]:
+        _out.print(f"  review {entry.scan_id}: {'; '.join(entry.reasons)}", markup=False)
+    for scan in result.failed:
+        _err.print(f"failed {scan.scan_id}: {scan.error}", markup=False, highlight=False)
+    for path in result.report_paths:
+        _out.print(f"QA report: {path}", markup=False)
+
+
+@app.command()
 def correspond(
     dataset: Annotated[Path, typer.Argument(help="Dataset folder with landmark files.")],
     out: Annotated[Path, typer.Option("-o", "--out", help="Output folder.")],
