@@ -135,6 +135,7 @@ def test_two_workers_write_the_same_files(dataset, tmp_path):
         ({"subjects": 1, "format": "stl"}, "format"),
         ({"subjects": 1, "emotions": ("bored",)}, "bored"),
         ({"subjects": 1, "emotions": ("sad", "sad")}, "repeat"),
+        ({"subjects": 1, "seed": -1}, "seed"),
     ],
 )
 def test_bad_arguments(tmp_path, options, message):

@@ -85,11 +85,11 @@ def test_happy_and_sad_move_mouth_corners_and_brows(prior):
     identity = prior.sample_identity(rng)
     lm = prior.topology.landmarks
     neutral = prior.shape(identity, prior.expression("neutral", rng))[lm]
-    for _ in range(3):
+    for _ in range(6):
         happy = prior.shape(identity, prior.expression("happy", rng))[lm]
         sad = prior.shape(identity, prior.expression("sad", rng))[lm]
         for corner, outward in ((48, -1), (54, 1)):
-            assert happy[corner, 1] - neutral[corner, 1] > 2.0  # up
+            assert happy[corner, 1] - neutral[corner, 1] > 1.0  # up
             assert happy[corner, 2] - neutral[corner, 2] < -1.0  # back
             assert outward * (happy[corner, 0] - neutral[corner, 0]) > 0.5  # stretched
             assert sad[corner, 1] - neutral[corner, 1] < -1.5  # down

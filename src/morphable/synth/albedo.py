@@ -228,7 +228,8 @@ class SkinAlbedo:
         inner = np.vstack(
             [lm[60], (lm[61] + lm[67]) / 2, (lm[62] + lm[66]) / 2, (lm[63] + lm[65]) / 2, lm[64]]
         )
-        mouth_line = np.clip(1.0 - _segment_distance(pxy, inner[:, :2]) / 0.9, 0.0, 1.0)
+        # fully dark within 0.8 mm of the inner-lip line (what parted lips open onto)
+        mouth_line = np.clip((1.6 - _segment_distance(pxy, inner[:, :2])) / 0.8, 0.0, 1.0)
         prgb += mouth_line[:, None] * (_MOUTH_INTERIOR - prgb)
         rgb[at] = prgb
 

@@ -78,7 +78,8 @@ from morphable.synth.scanner import ScannerConfig, scan
 
 __all__ = ["FORMATS", "subject_id", "synthesise_dataset", "synthesise_scan"]
 
-#: Values of ``format``: every scan OBJ, every scan VRML, or alternating per scan.
+#: Values of ``format``: every scan OBJ, every scan VRML, or alternating per scan
+#: (``mixed``: OBJ where subject index + emotion code is even, else VRML).
 FORMATS = ("obj", "wrl", "mixed")
 _STEM = "000"  # one frame per emotion sequence
 
@@ -315,6 +316,8 @@ def synthesise_dataset(
         raise ValueError(f"subjects must be a positive integer, got {subjects!r}")
     if format not in FORMATS:
         raise ValueError(f"format must be one of {', '.join(FORMATS)}, got {format!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     names = check_emotions(emotions)
     if not names:
         raise ValueError("no emotions given")

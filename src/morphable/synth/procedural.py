@@ -147,7 +147,7 @@ _RECIPES = {
         ExpressionTerm(("mouthSmile_L", "mouthSmile_R"), 0.6, 1.0),
         ExpressionTerm(("cheekRaise_L", "cheekRaise_R"), 0.4, 1.0),
         ExpressionTerm(("lipStretch",), 0.3, 0.8),
-        ExpressionTerm(("lipsPart",), 0.3, 1.0, probability=0.5),
+        ExpressionTerm(("lipsPart",), 0.2, 0.6, probability=0.5),
     ),
     "sad": (
         ExpressionTerm(("mouthFrown_L", "mouthFrown_R"), 0.6, 1.0),
@@ -357,13 +357,15 @@ def _expression_fields(f: _Fields) -> np.ndarray:
     """(j, n, 3) expression modes at intensity 1, in the order of ``_EXPRESSIONS``."""
     X, Y = f.X, f.Y
     ym = f.mouth_line()
-    below = 1.0 / (1.0 + np.exp(-(ym - Y) / 0.6))  # 1 under the mouth line, smooth over ~1 mm
+    # 1 under the mouth line: the lips part there; beyond the corners the skin stretches
+    width = 0.3 + 8.0 * _smoothstep(_MOUTH_HALF_WIDTH - 3.0, _MOUTH_HALF_WIDTH + 9.0, np.abs(X))
+    below = 1.0 / (1.0 + np.exp(-(ym - Y) / width))
     lips = _smoothstep(_MOUTH_HALF_WIDTH + 3.0, _MOUTH_HALF_WIDTH - 5.0, np.abs(X))
     jaw = below * np.exp(-0.5 * (X / 40.0) ** 2) * _smoothstep(-115.0, -85.0, Y) * f.front
     modes = {}
     for name, s in (("_L", 1.0), ("_R", -1.0)):
         corner = f.g(s * _MOUTH_HALF_WIDTH, _MOUTH_Y - 1.6, 10.0, 9.0)
-        modes["mouthSmile" + name] = f.vector(corner, (s * 3.5, 6.0, -3.5)) + f.along_normal(
+        modes["mouthSmile" + name] = f.vector(corner, (s * 3.5, 7.0, -3.5)) + f.along_normal(
             2.5 * f.g(s * 33.0, -18.0, 10.0, 10.0)
         )
         modes["cheekRaise" + name] = f.vector(
@@ -388,7 +390,7 @@ def _expression_fields(f: _Fields) -> np.ndarray:
         -1,
     )
     groove = -4.0 * np.exp(-(((Y - ym) / 1.5) ** 2)) * lips * f.front
-    modes["lipsPart"] = f.vector(jaw, (0.0, -5.0, -1.0)) + f.vector(groove, (0.0, 0.0, 1.0))
+    modes["lipsPart"] = f.vector(jaw, (0.0, -6.0, -1.0)) + f.vector(groove, (0.0, 0.0, 1.0))
     modes["lowerLipUp"] = f.vector(f.g(0.0, -42.0, 14.0, 6.0), (0.0, 2.5, 2.0)) + f.vector(
         f.g(0.0, -62.0, 14.0, 10.0), (0.0, 1.5, 2.0)
     )

@@ -43,6 +43,7 @@ __all__ = ["Pose", "ScanTruth", "ScannerConfig", "SyntheticScan", "euler_to_rota
 
 
 _OCCLUSION_TOLERANCE = 2.0  # mm nearer than a landmark that still counts as "not in front"
+_CAVITY = np.array([0.10, 0.04, 0.04])  # colour of back-facing surface seen through a hole
 _LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance weights
 
 
@@ -324,6 +325,8 @@ def scan(
     specular = 0.06 * np.clip(np.einsum("pd,pd->p", normal, half), 0.0, None) ** 24
     base = albedo.colour(template)
     rgb = base * (ambient + diffuse * lambert)[:, None] + specular[:, None]
+    # the inside of the head, seen through an opening (a mouth without its interior): dark
+    rgb[facing < 0.0] = _CAVITY
     image[ys, xs] = np.clip(rgb * tint, 0.0, 1.0)
     texture = np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8)
 
