@@ -166,3 +166,22 @@ def test_scanner_rejects_wrong_shape(prior):
     rng = np.random.default_rng(0)
     with pytest.raises(ValueError, match="shape"):
         scan(prior.topology.points[:-1], prior.topology, prior.albedo(rng), rng)
+
+
+def test_photograph_shows_the_face_where_the_camera_puts_it(scanned):
+    # the albedo, rendering and camera agree: dark pupils at the projected eye centres,
+    # red lips at the projected lip landmarks, skin on the cheek
+    result, config = scanned
+    truth, texture = result.truth, result.mesh.texture.astype(float) / 255.0
+    lm3d = truth.landmarks_3d
+
+    def colour(point3d):
+        x, y = np.round(config.project(point3d[None])[0, :2]).astype(int)
+        return texture[y, x]
+
+    cheek = colour(0.5 * (lm3d[3] + lm3d[31]))
+    for eye in (slice(36, 42), slice(42, 48)):
+        pupil = colour(lm3d[eye].mean(axis=0))
+        assert pupil.sum() < 0.5 * cheek.sum()
+    lip = colour(0.5 * (lm3d[51] + lm3d[62]))
+    assert lip[0] / lip[1] > 1.1 * cheek[0] / cheek[1]
