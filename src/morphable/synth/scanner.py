@@ -15,8 +15,8 @@ Scanning (one call of :func:`scan`)
        (:func:`morphable.raster.rasterise`), so each pixel's visible surface point is an
        exact barycentric combination of its true triangle's corners.
     2. Render the photograph: the subject's albedo (a function of template-frame position)
-       under a random directional light (ambient + Lambert + a weak Blinn-Phong highlight)
-       over a noisy background.
+       under a random directional light (ambient + Lambert with cast shadows from a
+       shadow map + a weak Blinn-Phong highlight) over a noisy background.
     3. Keep a pixel of the vertex grid (every ``step``-th pixel) unless it sees nothing, sees
        the surface at a grazing angle (``normal · view < grazing_cos``), sees hair, or
        is too dark to scan (pupils), or falls in one of a few random blob holes.
@@ -43,6 +43,8 @@ __all__ = ["Pose", "ScanTruth", "ScannerConfig", "SyntheticScan", "euler_to_rota
 
 
 _OCCLUSION_TOLERANCE = 2.0  # mm nearer than a landmark that still counts as "not in front"
+_SHADOW_PIXEL = 0.5  # mm, shadow-map resolution
+_SHADOW_BIAS = 1.5  # mm behind the shadow map that still counts as lit (self-shadow acne)
 _CAVITY = np.array([0.10, 0.04, 0.04])  # colour of back-facing surface seen through a hole
 _LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance weights
 
@@ -253,6 +255,38 @@ def _light(rng: np.random.Generator) -> tuple[np.ndarray, float, float, np.ndarr
     return direction, ambient, diffuse, tint
 
 
+def _lit(
+    points: np.ndarray, triangles: np.ndarray, surface: np.ndarray, direction: np.ndarray
+) -> np.ndarray:
+    """(p,) fraction of a directional light reaching ``surface`` points: a shadow map.
+
+    The mesh is rasterised orthographically along ``direction`` (towards the light) into
+    a depth map of :data:`_SHADOW_PIXEL` mm pixels; a point is lit where it is no more
+    than :data:`_SHADOW_BIAS` mm behind the map, averaged over 3 x 3 map pixels (soft
+    edges).
+    """
+    e1 = np.cross([0.0, 1.0, 0.0], direction)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(direction, e1)
+    frame = np.stack([e1, e2, -direction])  # rows: map x, map y, depth away from the light
+    mapped = points @ frame.T
+    lo = mapped[:, :2].min(axis=0) - 2.0 * _SHADOW_PIXEL
+    size = np.ceil((mapped[:, :2].max(axis=0) + 2.0 * _SHADOW_PIXEL - lo) / _SHADOW_PIXEL)
+    width, height = (int(v) + 1 for v in size)
+    screen = np.column_stack([(mapped[:, :2] - lo) / _SHADOW_PIXEL, mapped[:, 2]])
+    depth = rasterise(screen, triangles, width, height).depth
+    query = surface @ frame.T
+    qx = np.round((query[:, 0] - lo[0]) / _SHADOW_PIXEL).astype(np.int64)
+    qy = np.round((query[:, 1] - lo[1]) / _SHADOW_PIXEL).astype(np.int64)
+    lit = np.zeros(len(surface))
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            x = np.clip(qx + dx, 0, width - 1)
+            y = np.clip(qy + dy, 0, height - 1)
+            lit += query[:, 2] <= depth[y, x] + _SHADOW_BIAS
+    return lit / 9.0
+
+
 def scan(
     points: np.ndarray,
     topology: FaceTopology,
@@ -319,7 +353,7 @@ def scan(
     shading_normals = vertex_normals(posed, triangles)
     normal = np.einsum("pk,pkd->pd", bary, shading_normals[corners])
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-    lambert = np.clip(normal @ direction, 0.0, None)
+    lambert = np.clip(normal @ direction, 0.0, None) * _lit(posed, triangles, surface, direction)
     half = view + direction
     half /= np.linalg.norm(half, axis=1, keepdims=True)
     specular = 0.06 * np.clip(np.einsum("pd,pd->p", normal, half), 0.0, None) ** 24
