@@ -124,3 +124,19 @@ def test_albedo_regions(prior):
     assert pupil.sum() < 0.3 < cheek.sum()
     assert lip[0] / lip[1] > cheek[0] / cheek[1]  # redder lips
     assert brow.sum() < cheek.sum()
+
+
+def test_no_triangle_folds_over(prior):
+    # every deformation is smooth enough that no triangle turns over, even for subjects
+    # well outside the usual spread
+    from morphable.geometry.ops import triangle_normals
+
+    rng = np.random.default_rng(8)
+    triangles = prior.topology.triangles
+    reference = triangle_normals(prior.topology.points, triangles)
+    for _ in range(8):
+        identity = 1.5 * prior.sample_identity(rng)
+        for emotion in EMOTIONS:
+            shape = prior.shape(identity, prior.expression(emotion, rng))
+            dots = np.einsum("md,md->m", triangle_normals(shape, triangles), reference)
+            assert dots.min() > 0.0, emotion

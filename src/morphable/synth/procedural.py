@@ -158,7 +158,7 @@ _RECIPES = {
         ExpressionTerm(("browInnerUp_L", "browInnerUp_R"), 0.7, 1.0),
         ExpressionTerm(("browOuterUp_L", "browOuterUp_R"), 0.7, 1.0),
         ExpressionTerm(("eyeWide_L", "eyeWide_R"), 0.6, 1.0),
-        ExpressionTerm(("lipsPart",), 1.2, 2.0),
+        ExpressionTerm(("lipsPart",), 1.0, 1.6),
     ),
     "angry": (
         ExpressionTerm(("browDown_L", "browDown_R"), 0.7, 1.0),
@@ -313,7 +313,7 @@ def _identity_fields(f: _Fields, mean: np.ndarray, feats: dict[str, np.ndarray])
     """(k, n, 3) identity modes, each the offset of a one-standard-deviation change."""
     X, Y = f.X, f.Y
     Mx, My, Mz = mean.T
-    side = np.sign(X)
+    side = np.tanh(X / 8.0)  # smooth through the midline, so columns never cross
     zero = np.zeros_like(X)
     face = f.g(0.0, -5.0, 45.0, 55.0)
 
@@ -365,16 +365,16 @@ def _expression_fields(f: _Fields) -> np.ndarray:
     modes = {}
     for name, s in (("_L", 1.0), ("_R", -1.0)):
         corner = f.g(s * _MOUTH_HALF_WIDTH, _MOUTH_Y - 1.6, 10.0, 9.0)
-        modes["mouthSmile" + name] = f.vector(corner, (s * 3.5, 7.0, -3.5)) + f.along_normal(
+        modes["mouthSmile" + name] = f.vector(corner, (s * 4.5, 8.0, -4.5)) + f.along_normal(
             2.5 * f.g(s * 33.0, -18.0, 10.0, 10.0)
         )
         modes["cheekRaise" + name] = f.vector(
-            f.g(s * 40.0, 5.0, 15.0, 12.0), (0.0, 3.0, 1.5)
+            f.g(s * 40.0, 5.0, 15.0, 12.0), (0.0, 4.0, 2.5)
         ) + f.vector(f.g(s * _EYE_X, _EYE_Y - 4.0, 10.0, 3.0), (0.0, 1.5, 0.0))
         modes["mouthFrown" + name] = f.vector(
-            f.g(s * _MOUTH_HALF_WIDTH, _MOUTH_Y - 2.0, 8.0, 7.0), (s * 0.5, -4.0, -1.0)
+            f.g(s * _MOUTH_HALF_WIDTH, _MOUTH_Y - 2.0, 8.0, 7.0), (s * 0.8, -5.5, -1.5)
         )
-        modes["browInnerUp" + name] = f.vector(f.g(s * 14.0, 58.0, 9.0, 7.0), (0.0, 4.0, 0.5))
+        modes["browInnerUp" + name] = f.vector(f.g(s * 14.0, 58.0, 9.0, 7.0), (0.0, 5.5, 1.0))
         modes["browOuterUp" + name] = f.vector(f.g(s * 45.0, 58.0, 10.0, 7.0), (0.0, 4.0, 0.0))
         modes["browDown" + name] = f.vector(f.g(s * 20.0, 56.0, 12.0, 7.0), (-s * 1.5, -4.0, 1.0))
         modes["eyeWide" + name] = f.vector(
@@ -389,10 +389,10 @@ def _expression_fields(f: _Fields) -> np.ndarray:
         ],
         -1,
     )
-    groove = -4.0 * np.exp(-(((Y - ym) / 1.5) ** 2)) * lips * f.front
+    groove = -2.5 * np.exp(-(((Y - ym) / 1.5) ** 2)) * lips * f.front
     modes["lipsPart"] = f.vector(jaw, (0.0, -6.0, -1.0)) + f.vector(groove, (0.0, 0.0, 1.0))
-    modes["lowerLipUp"] = f.vector(f.g(0.0, -42.0, 14.0, 6.0), (0.0, 2.5, 2.0)) + f.vector(
-        f.g(0.0, -62.0, 14.0, 10.0), (0.0, 1.5, 2.0)
+    modes["lowerLipUp"] = f.vector(f.g(0.0, -42.0, 14.0, 6.0), (0.0, 3.5, 3.0)) + f.vector(
+        f.g(0.0, -62.0, 14.0, 10.0), (0.0, 2.0, 3.0)
     )
     return np.stack([modes[name] for name in _EXPRESSIONS])
 
