@@ -10,7 +10,6 @@ from scipy.sparse.csgraph import connected_components
 from morphable.geometry.conventions import uv_to_pixel
 from morphable.raster import sample_texture
 from morphable.synth import Pose, ScannerConfig, procedural_prior, scan
-from morphable.synth.scanner import euler_to_rotation
 
 
 @pytest.fixture(scope="module")
@@ -134,17 +133,6 @@ def test_random_poses_within_range():
         r = p.rotation
         np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
         assert np.linalg.det(r) == pytest.approx(1.0)
-
-
-def test_euler_signs_follow_conventions():
-    nose = np.array([0.0, 0.0, 1.0])
-    assert (euler_to_rotation(0.3, 0.0, 0.0) @ nose)[1] > 0  # pitch up
-    assert (euler_to_rotation(0.0, 0.3, 0.0) @ nose)[0] > 0  # yaw towards +x
-    r = euler_to_rotation(0.1, 0.2, 0.3)
-    rz = euler_to_rotation(0.0, 0.0, 0.3)
-    ry = euler_to_rotation(0.0, 0.2, 0.0)
-    rx = euler_to_rotation(0.1, 0.0, 0.0)
-    np.testing.assert_allclose(r, rz @ ry @ rx)
 
 
 def test_self_occluded_landmarks_are_flagged(prior):

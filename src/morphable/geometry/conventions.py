@@ -11,9 +11,10 @@ World / scan frame (right-handed)
     the canonical frame computes a similarity transform into it and keeps it.
 
 Euler angles
-    ``R = Rz(roll) @ Ry(yaw) @ Rx(pitch)`` applied to column vectors: pitch about x
-    (positive tips the nose up), yaw about y (positive turns the nose towards +x),
-    roll about z.
+    ``R = Rz(roll) @ Ry(yaw) @ Rx(pitch)`` applied to column vectors, each factor a
+    right-handed rotation about its axis: pitch about x (positive tips the nose down),
+    yaw about y (positive turns the nose towards +x), roll about z (positive turns +y
+    towards -x). :func:`morphable.transforms.rotation.euler_to_rotation` builds it.
 
 Images
     Arrays are ``(h, w, 3)`` uint8 RGB (or float in [0, 1] where stated), row 0 at the top.

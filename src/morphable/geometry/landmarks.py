@@ -9,7 +9,7 @@ from typing import Literal
 
 import numpy as np
 
-from morphable.geometry._arrays import as_frozen, check_indices, frozen
+from morphable.geometry.validation import as_frozen, check_indices, frozen
 
 __all__ = ["BU3DFE_83_GROUPS", "IBUG_68_GROUPS", "Landmarks"]
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from morphable.geometry import ops
-from morphable.geometry._arrays import as_frozen, check_indices
+from morphable.geometry.validation import as_frozen, check_indices
 from morphable.geometry.landmarks import Landmarks
 
 __all__ = ["TexturedMesh"]

@@ -23,6 +23,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from morphable.geometry.validation import as_frozen, check_indices
 from morphable.synth.albedo import SkinAlbedo, sample_albedo
 
 __all__ = [
@@ -38,27 +39,6 @@ __all__ = [
 #: Emotions the priors can make, in a fixed order (the order seeds per-scan randomness,
 #: so a subset of emotions reproduces the same scans).
 EMOTIONS: tuple[str, ...] = ("neutral", "happy", "sad", "surprise", "angry")
-
-
-def _frozen(value, name: str, *, dtype, shape: tuple, finite: bool = False) -> np.ndarray:
-    """``value`` as a read-only array of ``dtype``; ``ValueError`` naming ``name`` if its
-    shape (``None`` = free size) does not match or, with ``finite``, it holds NaN/inf."""
-    array = np.array(value, dtype=dtype)
-    if array.ndim != len(shape) or any(
-        s is not None and s != a for s, a in zip(shape, array.shape, strict=True)
-    ):
-        want = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
-        raise ValueError(f"{name} must have shape {want}, got {array.shape}")
-    if finite and not np.isfinite(array).all():
-        raise ValueError(f"{name} holds NaN or inf")
-    array.flags.writeable = False
-    return array
-
-
-def _check_indices(indices: np.ndarray, count: int, name: str, of: str) -> None:
-    """``ValueError`` unless every entry of ``indices`` lies in ``[0, count)``."""
-    if indices.size and (indices.min() < 0 or indices.max() >= count):
-        raise ValueError(f"{name} index out of range ({count} {of})")
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,13 +63,13 @@ class FaceTopology:
     landmarks: np.ndarray
 
     def __post_init__(self) -> None:
-        points = _frozen(self.points, "points", dtype=np.float64, shape=(None, 3), finite=True)
+        points = as_frozen(self.points, "points", dtype=np.float64, shape=(None, 3), finite=True)
         n = len(points)
-        triangles = _frozen(self.triangles, "triangles", dtype=np.int64, shape=(None, 3))
-        _check_indices(triangles, n, "triangle vertex", "vertices")
-        mask = _frozen(self.face_mask, "face_mask", dtype=bool, shape=(n,))
-        landmarks = _frozen(self.landmarks, "landmarks", dtype=np.int64, shape=(68,))
-        _check_indices(landmarks, n, "landmark vertex", "vertices")
+        triangles = as_frozen(self.triangles, "triangles", dtype=np.int64, shape=(None, 3))
+        check_indices(triangles, n, "triangle vertex", "vertices")
+        mask = as_frozen(self.face_mask, "face_mask", dtype=bool, shape=(n,))
+        landmarks = as_frozen(self.landmarks, "landmarks", dtype=np.int64, shape=(68,))
+        check_indices(landmarks, n, "landmark vertex", "vertices")
         object.__setattr__(self, "points", points)
         object.__setattr__(self, "triangles", triangles)
         object.__setattr__(self, "face_mask", mask)
@@ -223,10 +203,10 @@ class LinearFacePrior:
     def __post_init__(self) -> None:
         n = self.topology.n_points
         if self.source_vertices is not None:
-            sv = _frozen(self.source_vertices, "source_vertices", dtype=np.int64, shape=(n,))
+            sv = as_frozen(self.source_vertices, "source_vertices", dtype=np.int64, shape=(n,))
             object.__setattr__(self, "source_vertices", sv)
-        ib = _frozen(self.identity_basis, "identity_basis", dtype=np.float32, shape=(None, n, 3))
-        eb = _frozen(
+        ib = as_frozen(self.identity_basis, "identity_basis", dtype=np.float32, shape=(None, n, 3))
+        eb = as_frozen(
             self.expression_basis, "expression_basis", dtype=np.float32, shape=(None, n, 3)
         )
         names = tuple(str(s) for s in self.expression_names)

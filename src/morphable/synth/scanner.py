@@ -38,8 +38,9 @@ from morphable.geometry.ops import triangle_normals, vertex_normals
 from morphable.raster import rasterise
 from morphable.synth.albedo import SkinAlbedo
 from morphable.synth.priors import FaceTopology
+from morphable.transforms.rotation import euler_to_rotation
 
-__all__ = ["Pose", "ScanTruth", "ScannerConfig", "SyntheticScan", "euler_to_rotation", "scan"]
+__all__ = ["Pose", "ScanTruth", "ScannerConfig", "SyntheticScan", "scan"]
 
 
 _OCCLUSION_TOLERANCE = 2.0  # mm nearer than a landmark that still counts as "not in front"
@@ -47,28 +48,6 @@ _SHADOW_PIXEL = 0.5  # mm, shadow-map resolution
 _SHADOW_BIAS = 1.5  # mm behind the shadow map that still counts as lit (self-shadow acne)
 _CAVITY = np.array([0.10, 0.04, 0.04])  # colour of back-facing surface seen through a hole
 _LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance weights
-
-
-def euler_to_rotation(pitch: float, yaw: float, roll: float) -> np.ndarray:
-    """Rotation matrix ``Rz(roll) @ Ry(yaw) @ Rx(pitch)`` (radians), conventions' signs.
-
-    Positive pitch tips the nose (+z) up towards +y, positive yaw turns it towards +x,
-    positive roll turns +y towards -x (counter-clockwise seen from the camera).
-
-    Examples
-    --------
-    >>> np.round(euler_to_rotation(np.pi / 2, 0.0, 0.0) @ [0.0, 0.0, 1.0], 6)
-    array([0., 1., 0.])
-    >>> np.round(euler_to_rotation(0.0, np.pi / 2, 0.0) @ [0.0, 0.0, 1.0], 6)
-    array([1., 0., 0.])
-    """
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    cr, sr = np.cos(roll), np.sin(roll)
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cp, sp], [0.0, -sp, cp]])
-    ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
-    rz = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
-    return rz @ ry @ rx
 
 
 @dataclass(frozen=True)

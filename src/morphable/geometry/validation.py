@@ -1,4 +1,4 @@
-"""Validation helpers for the arrays held by geometry objects (private to geometry)."""
+"""Validation of arrays entering geometry objects and priors: shape, dtype, finiteness."""
 
 from __future__ import annotations
 
