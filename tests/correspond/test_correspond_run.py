@@ -1,0 +1,85 @@
+"""End to end: synthetic scans -> correspond -> evaluate against the known truth."""
+
+import json
+
+import numpy as np
+import pytest
+
+from morphable.correspond.run import CorrespondConfig, correspond_dataset
+from morphable.dataset import find_scans
+from morphable.evaluate.correspondence import evaluate_correspondence
+from morphable.geometry import Landmarks
+from morphable.geometry.closest import closest_points_on_mesh
+from morphable.io import read_mesh
+from morphable.io.landmarks import write_landmarks
+from morphable.synth import synthesise_dataset
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory):
+    root = tmp_path_factory.mktemp("corr")
+    data = root / "scans"
+    synthesise_dataset(data, subjects=3, emotions=("neutral", "happy"), seed=11)
+    dataset = find_scans(data)
+    for scan in dataset:
+        with np.load(scan.path.with_name(scan.path.stem + ".gt.npz")) as truth:
+            points = truth["landmarks_3d"]
+        write_landmarks(root / "truth" / f"{scan.id}.csv", Landmarks(points, space="mesh"))
+    return root, data, dataset
+
+
+@pytest.fixture(scope="module")
+def corresponded(synthetic):
+    root, data, dataset = synthetic
+    config = CorrespondConfig(
+        landmarks_dir=root / "truth", landmark_suffix=".csv", grid_step=2.0, texture_width=128
+    )
+    out = root / "out"
+    return out, correspond_dataset(dataset, out, config)
+
+
+def test_every_scan_on_one_topology_overlaying_its_scan(synthetic, corresponded):
+    _, _, dataset = synthetic
+    out, result = corresponded
+    assert sorted(result.registered) == sorted(s.id for s in dataset)
+    reference = read_mesh(out / "reference.ply")
+    for scan in dataset:
+        registered = read_mesh(out / "registered" / f"{scan.id}.ply")
+        assert registered.n_points == reference.n_points
+        np.testing.assert_array_equal(registered.triangles, reference.triangles)
+        assert registered.colours is not None and registered.texture is not None
+        raw = scan.load()
+        meta = json.loads((out / "registered" / f"{scan.id}.json").read_text())
+        covered = np.ones(registered.n_points, bool)
+        covered[meta["filled_vertices"]] = False
+        hit = closest_points_on_mesh(raw.points, raw.triangles, registered.points[covered])
+        assert np.median(hit.distances) < 0.05  # on the raw scan, in its own frame
+        assert 0.6 < meta["vertex_coverage"] <= 1.0
+
+
+def test_accuracy_against_truth(synthetic, corresponded):
+    _, data, _ = synthetic
+    out, _ = corresponded
+    evaluation = evaluate_correspondence(out, data)
+    assert evaluation.surface.mean < 0.5
+    assert evaluation.correspondence.mean < 3.0
+    assert set(evaluation.by_emotion) == {"neutral", "happy"}
+
+
+def test_bad_landmark_file_fails_one_scan_not_the_batch(synthetic, tmp_path):
+    root, data, dataset = synthetic
+    bad = dataset.scans[0]
+    (tmp_path / "truth").mkdir()
+    for scan in dataset:
+        target = tmp_path / "truth" / f"{scan.id}.csv"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        source = (root / "truth" / f"{scan.id}.csv").read_text()
+        target.write_text("x,y\n1,2\n" if scan is bad else source)
+    config = CorrespondConfig(
+        landmarks_dir=tmp_path / "truth", landmark_suffix=".csv", grid_step=3.0, texture_width=64
+    )
+    result = correspond_dataset(dataset, tmp_path / "out", config)
+    assert list(result.failed) == [bad.id]
+    assert len(result.registered) == len(dataset) - 1
+    report = json.loads((tmp_path / "out" / "correspond.json").read_text())
+    assert report["failed"][0]["scan"] == bad.id
