@@ -1,0 +1,629 @@
+"""``morphable build``: registered faces -> morphable models, previews and quality figures.
+
+Reads a ``morphable correspond`` output folder (:mod:`morphable.correspond.run`) and
+builds, in the **aligned frame** of the correspondence (mm), the mixed model of all faces
+(thesis 7: "mixed") and one model per group (by default per emotion: thesis's "neutral",
+"happy", "sad" models). Each registered face is ``registered/<id>.ply`` (points in the
+scan's own frame, per-vertex colours, texture in the reference UV layout as
+``<id>.png``) with ``registered/<id>.json`` holding ``to_aligned``; the model's shape is
+``Similarity.from_dict(json["to_aligned"]).apply(ply.points)``, its colour the per-vertex
+colours / 255.
+
+Artefacts under ``OUT``
+-----------------------
+``model.h5``, ``models/<group>.h5``
+    statismo / BFM HDF5 (:func:`~morphable.io.model_h5.write_model_h5`) with the
+    reference landmark vertices; build time fixed to :data:`REPRODUCIBLE_BUILD_TIME` so
+    that a rebuild from the same inputs is byte-identical.
+``faces/<model>/``
+    Mean and ±3 sigma faces of the first three components as PLY (thesis eq. 7.1,
+    :func:`~morphable.io.model_export.write_mean_and_extremes`).
+``mean_texture.png``, ``models/<group>_mean_texture.png``
+    Mean of the registered textures in the reference UV layout.
+``outliers.csv``
+    Every face ranked by its whitened shape (and colour) coefficient norm in the mixed
+    model's leading subspace (:mod:`morphable.model.outliers`), with ``dropped``.
+``quality.json``
+    Compactness, generalisation and specificity curves per model, shape and colour
+    (:mod:`morphable.model.metrics`).
+``experiments.json``, ``projection.npz``
+    The projection test of thesis 7.2 and the emotion separation of the mixed model's
+    components (:mod:`morphable.model.experiments`); the npz holds each model's held-out
+    faces and their reconstructions for figures 7.8-7.11 (float32).
+``build.json``
+    What went in (scans, subjects, emotions), what was skipped and why, dropped outliers,
+    and each model's size.
+
+Everything is deterministic: inputs are read in sorted id order, PCA sums in a canonical
+order, every random choice comes from ``seed``; no timestamps or output paths are stored.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+
+import numpy as np
+
+from morphable.errors import MorphableError
+from morphable.io import read_mesh
+from morphable.io.atomic import atomic_write
+from morphable.io.images import read_image, write_image
+from morphable.io.model_export import write_mean_and_extremes
+from morphable.io.model_h5 import write_model_h5
+from morphable.model.experiments import emotion_separation, projection_experiment
+from morphable.model.metrics import compactness, generalisation, specificity
+from morphable.model.model import MorphableModel, build_model
+from morphable.model.outliers import rank_outliers, screen_outliers
+from morphable.transforms.similarity import Similarity
+
+__all__ = [
+    "BuildResult",
+    "TrainingSet",
+    "build_dataset",
+    "build_models",
+    "component_grid",
+    "load_training_set",
+]
+
+#: ``modelinfo/build-time`` of every model we write: a fixed value, so rebuilds are
+#: byte-identical (the real time is of no use to a reproducible artefact).
+REPRODUCIBLE_BUILD_TIME = "1970-01-01T00:00:00+00:00"
+#: Name of the model of all faces.
+MIXED = "mixed"
+#: Leave-one-out generalisation uses at most this many faces per model (a deterministic
+#: subsample beyond it): each left-out face costs one PCA of O(k^2 D).
+GENERALISATION_MAX_FACES = 60
+#: Random model faces per specificity curve.
+SPECIFICITY_SAMPLES = 100
+#: Components shown in the mean/±3 sigma previews (thesis figs. 7.1-7.4).
+PREVIEW_COMPONENTS = 3
+_GROUP_KEYS = ("emotion", "subject")
+
+
+@dataclass(frozen=True, eq=False)
+class TrainingSet:
+    """Registered faces read from a correspondence folder, sorted by scan id.
+
+    Attributes
+    ----------
+    ids, subjects, emotions : tuple of str
+        Per face.
+    shapes : (k, N, 3) float64
+        mm, aligned frame.
+    colours : (k, N, 3) float64 in [0, 1]
+        Per-vertex RGB.
+    triangles : (M, 3) int64
+        Reference topology.
+    landmark_indices : (L,) int64
+        Reference vertex nearest to each mean landmark.
+    texture_uv : (N, 2) float64 or None
+        Reference texture coordinates (from ``reference.ply``).
+    texture_paths : tuple of (Path or None)
+        Each face's texture image in the reference layout.
+    """
+
+    ids: tuple[str, ...]
+    subjects: tuple[str, ...]
+    emotions: tuple[str, ...]
+    shapes: np.ndarray
+    colours: np.ndarray
+    triangles: np.ndarray
+    landmark_indices: np.ndarray
+    texture_uv: np.ndarray | None
+    texture_paths: tuple[Path | None, ...]
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def subset(self, indices: np.ndarray) -> TrainingSet:
+        """The faces at ``indices`` (in that order)."""
+        idx = np.asarray(indices, dtype=np.int64)
+        pick = [int(i) for i in idx]
+        return TrainingSet(
+            tuple(self.ids[i] for i in pick),
+            tuple(self.subjects[i] for i in pick),
+            tuple(self.emotions[i] for i in pick),
+            self.shapes[idx],
+            self.colours[idx],
+            self.triangles,
+            self.landmark_indices,
+            self.texture_uv,
+            tuple(self.texture_paths[i] for i in pick),
+        )
+
+
+@dataclass(frozen=True)
+class BuildResult:
+    """What :func:`build_models` wrote.
+
+    Attributes
+    ----------
+    out : Path
+    models : mapping of str to Path
+        ``"mixed"`` and each group name -> its ``.h5`` file.
+    n_faces : int
+        Faces in the mixed model.
+    skipped : mapping of str to str
+        Scan id -> why it was not used (unreadable files, failed correspondence).
+    dropped : tuple of str
+        Scan ids dropped as outliers.
+    groups : mapping of str to int
+        Faces per group model.
+    """
+
+    out: Path
+    models: Mapping[str, Path]
+    n_faces: int
+    skipped: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}))
+    dropped: tuple[str, ...] = ()
+    groups: Mapping[str, int] = field(default_factory=lambda: MappingProxyType({}))
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise MorphableError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise MorphableError(f"{path}: unreadable JSON ({error})") from None
+
+
+def _load_face(folder: Path, scan_id: str, n_points: int):
+    ply = folder / "registered" / f"{scan_id}.ply"
+    record = _read_json(ply.with_suffix(".json"))
+    try:
+        to_aligned = Similarity.from_dict(record["to_aligned"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise MorphableError(f"{ply.with_suffix('.json')}: bad to_aligned ({error})") from None
+    mesh = read_mesh(ply)
+    if mesh.n_points != n_points:
+        raise MorphableError(f"{ply}: {mesh.n_points} vertices, the reference has {n_points}")
+    if mesh.colours is None:
+        raise MorphableError(f"{ply}: no per-vertex colours")
+    aligned = to_aligned.apply(mesh.points)
+    if not np.isfinite(aligned).all():
+        raise MorphableError(f"{ply}: non-finite aligned points")
+    texture = ply.with_suffix(".png")
+    return aligned, mesh.colours.astype(np.float64) / 255.0, texture if texture.is_file() else None
+
+
+def load_training_set(
+    correspond_dir: Path, *, progress: Callable[[str, int, int], None] | None = None
+) -> tuple[TrainingSet, dict[str, str]]:
+    """Read every registered face of a correspondence folder (module docstring).
+
+    Returns
+    -------
+    training : TrainingSet
+    skipped : dict of str to str
+        Scan id -> reason, for scans correspondence failed on and for registered scans
+        whose files are missing or bad.
+
+    Raises
+    ------
+    MorphableError
+        ``correspond.json``, ``reference.json`` or ``reference.ply`` is missing or bad,
+        or fewer than two faces could be read.
+    """
+    folder = Path(correspond_dir)
+    summary = _read_json(folder / "correspond.json")
+    reference = _read_json(folder / "reference.json")
+    ref_mesh = read_mesh(folder / "reference.ply")
+    try:
+        landmarks = np.asarray(reference["landmark_vertices"], dtype=np.int64)
+        records = sorted(summary["registered"], key=lambda r: r["scan"])
+        failed = {str(r["scan"]): str(r["reason"]) for r in summary.get("failed", [])}
+    except (KeyError, TypeError, ValueError) as error:
+        raise MorphableError(f"{folder}: bad correspond.json / reference.json ({error})") from None
+    n = ref_mesh.n_points
+    skipped = {k: f"correspondence failed: {v}" for k, v in failed.items()}
+    ids, subjects, emotions, shapes, colours, textures = [], [], [], [], [], []
+    for done, record in enumerate(records, start=1):
+        scan_id = str(record["scan"])
+        try:
+            points, rgb, texture = _load_face(folder, scan_id, n)
+        except (MorphableError, ValueError) as error:  # FormatError is both
+            skipped[scan_id] = str(error)
+        else:
+            ids.append(scan_id)
+            subjects.append(str(record.get("subject", "unknown")))
+            emotions.append(str(record.get("emotion", "unknown")))
+            shapes.append(points)
+            colours.append(rgb)
+            textures.append(texture)
+        if progress is not None:
+            progress("read", done, len(records))
+    if len(ids) < 2:
+        raise MorphableError(
+            f"{folder}: need at least 2 readable registered faces, have {len(ids)}"
+        )
+    uv = ref_mesh.per_vertex_uv() if ref_mesh.uv is not None else None
+    training = TrainingSet(
+        tuple(ids),
+        tuple(subjects),
+        tuple(emotions),
+        np.stack(shapes),
+        np.stack(colours),
+        ref_mesh.triangles,
+        landmarks,
+        uv,
+        tuple(textures),
+    )
+    return training, dict(sorted(skipped.items()))
+
+
+def _safe_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "unnamed"
+
+
+def _mean_texture(paths) -> tuple[np.ndarray | None, int]:
+    """Mean of the texture images (uint8), over those of the most common size."""
+    images = [read_image(p) for p in paths if p is not None]
+    if not images:
+        return None, 0
+    shapes = [im.shape for im in images]
+    common = max(sorted(set(shapes)), key=shapes.count)
+    total = np.zeros(common, dtype=np.float64)
+    count = 0
+    for im in images:
+        if im.shape == common:
+            total += im[..., :3] if im.ndim == 3 else np.repeat(im[..., None], 3, axis=2)
+            count += 1
+    return np.clip(np.rint(total / count), 0, 255).astype(np.uint8), count
+
+
+def component_grid(n_max: int) -> list[int]:
+    """Component counts at which curves are evaluated: 1-5, then ~log spaced, and ``n_max``.
+
+    Examples
+    --------
+    >>> component_grid(12)
+    [1, 2, 3, 4, 5, 7, 10, 12]
+    """
+    steps = [1, 2, 3, 4, 5, 7, 10, 15, 20, 30, 40, 50, 70, 100, 150, 200, 300, 500]
+    return sorted({k for k in steps if k <= n_max} | ({n_max} if n_max >= 1 else set()))
+
+
+def _curve(result) -> dict:
+    return {
+        "n_components": result.n_components.tolist(),
+        "values": result.values.tolist(),
+        "standard_errors": [None if np.isnan(e) else float(e) for e in result.standard_errors],
+        "units": result.units,
+    }
+
+
+def _quality(model: MorphableModel, data: TrainingSet, rng: np.random.Generator, tangent: bool):
+    """Compactness, generalisation and specificity of one model, shape and colour."""
+    k = len(data)
+    out = {"n_faces": k}
+    loo = np.arange(k)
+    if k > GENERALISATION_MAX_FACES:
+        loo = np.sort(rng.choice(k, GENERALISATION_MAX_FACES, replace=False))
+    out["generalisation_faces"] = int(len(loo))
+    parts = [("shape", model.shape, data.shapes, "mm")]
+    if model.colour is not None:
+        parts.append(("colour", model.colour, data.colours, "rgb"))
+    for name, sub, arrays, units in parts:
+        entry = {"compactness": _curve(compactness(sub, n_samples=k))}
+        if len(loo) >= 3:
+            ks = component_grid(min(sub.n_components, len(loo) - 2))
+            g = generalisation(arrays[loo], tangent=tangent, n_components=ks)
+            entry["generalisation"] = {**_curve(g), "units": units}
+        ks = component_grid(sub.n_components)
+        s = specificity(sub, arrays, rng=rng, n_samples=SPECIFICITY_SAMPLES, n_components=ks)
+        entry["specificity"] = {**_curve(s), "units": units}
+        out[name] = entry
+    return out
+
+
+def _write_json(path: Path, data) -> None:
+    with atomic_write(path, "w") as handle:
+        json.dump(data, handle, indent=1, allow_nan=True)
+        handle.write("\n")
+
+
+def _write_outliers(path: Path, data: TrainingSet, ranking, colour_scores, dropped) -> None:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(
+        ["rank", "scan", "subject", "emotion", "shape_score", "colour_score", "dropped"]
+    )
+    for rank, i in enumerate(ranking.order, start=1):
+        writer.writerow(
+            [
+                rank,
+                data.ids[i],
+                data.subjects[i],
+                data.emotions[i],
+                f"{ranking.scores[i]:.6f}",
+                "" if colour_scores is None else f"{colour_scores[i]:.6f}",
+                int(data.ids[i] in dropped),
+            ]
+        )
+    with atomic_write(path, "w") as handle:
+        handle.write(buffer.getvalue())
+
+
+def build_models(
+    correspond_dir: Path,
+    out: Path,
+    *,
+    group_by: str | None = "emotion",
+    tangent: bool = True,
+    n_components: int | None = None,
+    outlier_fraction: float = 0.0,
+    evaluate: bool = True,
+    seed: int = 0,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> BuildResult:
+    """Build the mixed and per-group morphable models of a correspondence folder.
+
+    Parameters
+    ----------
+    correspond_dir : Path
+        Output of ``morphable correspond`` (:func:`~morphable.correspond.run.correspond_dataset`).
+    out : Path
+        Output folder (artefacts in the module docstring).
+    group_by : {"emotion", "subject"} or None
+        One extra model per distinct value (groups of fewer than 2 faces are skipped and
+        recorded); None: the mixed model only.
+    tangent : bool
+        Tangent-space PCA (thesis 6.4.1) or plain PCA.
+    n_components : int, optional
+        Keep at most this many components per sub-model (default: all, ``k - 1``).
+    outlier_fraction : float in [0, 1)
+        Drop this share of the worst-ranked faces (by shape score) before building; the
+        ranking is always written to ``outliers.csv``.
+    evaluate : bool
+        Compute ``quality.json``, ``experiments.json`` and ``projection.npz``.
+    seed : int
+        Seeds every random choice (held-out faces, specificity samples, subsamples).
+    progress : callable, optional
+        ``progress(stage, done, total)``.
+
+    Returns
+    -------
+    BuildResult
+
+    Raises
+    ------
+    MorphableError
+        The folder cannot be read or holds fewer than 2 usable faces.
+    """
+    if group_by is not None and group_by not in _GROUP_KEYS:
+        raise ValueError(f"group_by must be one of {_GROUP_KEYS} or None, got {group_by!r}")
+    if not 0.0 <= outlier_fraction < 1.0:
+        raise ValueError(f"outlier_fraction must lie in [0, 1), got {outlier_fraction}")
+    out = Path(out)
+    data, skipped = load_training_set(correspond_dir, progress=progress)
+    rng = np.random.default_rng(seed)
+
+    # outlier screening on shape (LSFM), colour ranked on the same subspace size for reference
+    dropped: tuple[str, ...] = ()
+    if len(data) >= 4:
+        screen = screen_outliers(data.shapes, fraction=outlier_fraction, tangent=tangent)
+        colour_model = build_model(data.colours, None, data.triangles, tangent=tangent).shape
+        colour_scores = rank_outliers(
+            colour_model,
+            data.colours,
+            n_components=min(screen.ranking.n_components, colour_model.n_components),
+        ).scores
+        dropped = tuple(data.ids[i] for i in screen.dropped)
+        _write_outliers(out / "outliers.csv", data, screen.ranking, colour_scores, set(dropped))
+        data = data.subset(screen.kept)
+
+    groups: dict[str, np.ndarray] = {MIXED: np.arange(len(data))}
+    group_skipped: dict[str, str] = {}
+    if group_by is not None:
+        labels = data.emotions if group_by == "emotion" else data.subjects
+        for value in sorted(set(labels)):
+            name = _safe_name(value)
+            if name == MIXED:
+                name = f"{MIXED}_{group_by}"
+            members = np.flatnonzero(np.asarray(labels) == value)
+            if len(members) < 2:
+                group_skipped[value] = f"only {len(members)} face"
+                continue
+            groups[name] = members
+
+    written: dict[str, Path] = {}
+    summaries: dict[str, dict] = {}
+    models: dict[str, MorphableModel] = {}
+    for done, (name, members) in enumerate(groups.items(), start=1):
+        part = data.subset(members)
+        model = build_model(
+            part.shapes,
+            part.colours,
+            data.triangles,
+            tangent=tangent,
+            n_components=n_components,
+            landmark_indices=data.landmark_indices,
+            sample_ids=part.ids,
+            sample_subjects=part.subjects,
+            sample_emotions=part.emotions,
+        )
+        models[name] = model
+        target = out / "model.h5" if name == MIXED else out / "models" / f"{name}.h5"
+        write_model_h5(target, model, build_time=REPRODUCIBLE_BUILD_TIME)
+        write_mean_and_extremes(out / "faces" / name, model, PREVIEW_COMPONENTS)
+        texture, n_textures = _mean_texture(part.texture_paths)
+        texture_file = None
+        if texture is not None:
+            texture_file = (
+                "mean_texture.png" if name == MIXED else f"models/{name}_mean_texture.png"
+            )
+            write_image(out / texture_file, texture)
+        written[name] = target
+        summaries[name] = {
+            "file": str(target.relative_to(out)),
+            "n_faces": len(part),
+            "n_subjects": len(set(part.subjects)),
+            "emotions": {e: part.emotions.count(e) for e in sorted(set(part.emotions))},
+            "n_points": model.n_points,
+            "n_triangles": int(len(model.triangles)),
+            "shape_components": model.shape.n_components,
+            "colour_components": model.colour.n_components if model.colour else 0,
+            "shape_total_variance_mm2": model.shape.total_variance,
+            "colour_total_variance": model.colour.total_variance if model.colour else None,
+            "mean_texture": texture_file,
+            "textures_averaged": n_textures,
+            "faces_preview": f"faces/{name}",
+        }
+        if progress is not None:
+            progress("models", done, len(groups))
+
+    if evaluate:
+        _evaluate(out, data, groups, models, rng, tangent, progress)
+
+    _write_json(
+        out / "build.json",
+        {
+            "format": "morphable-build/1",
+            "correspond_dir": str(correspond_dir),
+            "options": {
+                "group_by": group_by,
+                "tangent": tangent,
+                "n_components": n_components,
+                "outlier_fraction": outlier_fraction,
+                "seed": seed,
+                "frame": "aligned (correspondence GPA frame), mm",
+            },
+            "n_faces": len(data),
+            "n_subjects": len(set(data.subjects)),
+            "emotions": {e: data.emotions.count(e) for e in sorted(set(data.emotions))},
+            "n_points": int(data.shapes.shape[1]),
+            "scans": [
+                {"scan": i, "subject": s, "emotion": e}
+                for i, s, e in zip(data.ids, data.subjects, data.emotions, strict=True)
+            ],
+            "skipped": [{"scan": k, "reason": v} for k, v in skipped.items()],
+            "dropped_outliers": list(dropped),
+            "groups_skipped": group_skipped,
+            "models": summaries,
+            "evaluated": evaluate,
+        },
+    )
+    return BuildResult(
+        out=out,
+        models=MappingProxyType(written),
+        n_faces=len(data),
+        skipped=MappingProxyType(skipped),
+        dropped=dropped,
+        groups=MappingProxyType({k: len(v) for k, v in groups.items() if k != MIXED}),
+    )
+
+
+def _evaluate(out, data: TrainingSet, groups, models, rng, tangent, progress) -> None:
+    quality = {}
+    for done, (name, members) in enumerate(groups.items(), start=1):
+        quality[name] = _quality(models[name], data.subset(members), rng, tangent)
+        if progress is not None:
+            progress("quality", done, len(groups))
+    _write_json(out / "quality.json", quality)
+
+    experiment = projection_experiment(
+        data.shapes, data.colours, data.emotions, groups, rng=rng, tangent=tangent
+    )
+    mixed = models[MIXED]
+    separation = None
+    if len(set(data.emotions)) >= 2:
+        coefficients = mixed.shape.project(data.shapes.reshape(len(data), -1))
+        shape_sep = emotion_separation(coefficients, data.emotions)
+        colour_sep = emotion_separation(
+            mixed.colour.project(data.colours.reshape(len(data), -1)), data.emotions
+        )
+        separation = {"shape": shape_sep.table(), "colour": colour_sep.table()}
+    _write_json(
+        out / "experiments.json",
+        {
+            "projection": {
+                "table": experiment.table(),
+                "held_out": {k: [data.ids[i] for i in v] for k, v in experiment.held_out.items()},
+                "cases": [
+                    {**case.__dict__, "face": data.ids[case.face]} for case in experiment.cases
+                ],
+            },
+            "emotion_separation": separation,
+        },
+    )
+    arrays = {}
+    index = []
+    for j, ex in enumerate(experiment.examples):
+        arrays[f"points_{j}"] = ex.points.astype(np.float32)
+        arrays[f"reconstruction_{j}"] = ex.reconstruction.astype(np.float32)
+        if ex.colours is not None:
+            arrays[f"colours_{j}"] = ex.colours.astype(np.float32)
+            arrays[f"colour_reconstruction_{j}"] = ex.colour_reconstruction.astype(np.float32)
+        index.append({"model": ex.model, "scan": data.ids[ex.face], "emotion": ex.emotion})
+    arrays["index"] = np.array(json.dumps(index))
+    arrays["triangles"] = data.triangles.astype(np.int64)
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)  # uncompressed zip entries carry no timestamps that vary
+    with atomic_write(out / "projection.npz", "wb") as handle:
+        handle.write(buffer.getvalue())
+
+
+def build_dataset(
+    dataset_dir: Path,
+    out: Path,
+    *,
+    group_by: str | None = "emotion",
+    correspond_config=None,
+    tangent: bool = True,
+    n_components: int | None = None,
+    outlier_fraction: float = 0.0,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> BuildResult:
+    """Landmark (where files are missing), correspond into ``out/correspond``, build.
+
+    Parameters
+    ----------
+    dataset_dir : Path
+        A dataset root (:func:`~morphable.dataset.find_scans`).
+    out : Path
+        Output folder; the correspondence goes to ``out / "correspond"``.
+    correspond_config : CorrespondConfig, optional
+        Correspondence options; its ``landmarks_dir`` / ``landmark_suffix`` say where
+        landmark files are looked for. Scans without one are landmarked with
+        :func:`~morphable.landmarks.run.landmark_dataset` (only when the suffix is
+        ``.pts``, the landmark stage's output).
+    group_by, tangent, n_components, outlier_fraction, progress
+        As :func:`build_models`.
+    """
+    from morphable.correspond.run import CorrespondConfig, correspond_dataset, landmark_path
+    from morphable.dataset import find_scans
+
+    config = correspond_config or CorrespondConfig()
+    dataset = find_scans(Path(dataset_dir))
+    missing = [s for s in dataset if not landmark_path(s, config).is_file()]
+    if missing and config.landmark_suffix == ".pts":
+        from morphable.dataset import Dataset
+        from morphable.landmarks.run import landmark_dataset
+
+        def report(done: int, total: int, scan_id: str) -> None:
+            if progress is not None:
+                progress("landmark", done, total)
+
+        landmark_dataset(
+            Dataset(dataset.root, dataset.layout, tuple(missing)),
+            out=None if config.landmarks_dir is None else Path(config.landmarks_dir),
+            progress=report,
+        )
+    correspond_dataset(dataset, Path(out) / "correspond", config, progress=progress)
+    return build_models(
+        Path(out) / "correspond",
+        out,
+        group_by=group_by,
+        tangent=tangent,
+        n_components=n_components,
+        outlier_fraction=outlier_fraction,
+        progress=progress,
+    )
