@@ -53,7 +53,7 @@ def write_truth_landmarks(dataset, folder: Path) -> None:
 def time_registration(dataset, config: CorrespondConfig) -> list[float]:
     """Seconds per scan of register_scan alone (meshes loaded beforehand)."""
     meshes = {scan.id: scan.load() for scan in dataset}
-    marks = {s.id: scan_landmarks(s, meshes[s.id], config) for s in dataset}
+    marks = {s.id: scan_landmarks(s, meshes[s.id], config) for s in dataset}  # all valid
     ids = list(marks)
     completion = gpa_incomplete(
         np.stack([marks[i][0] for i in ids]),
@@ -135,7 +135,7 @@ def main() -> int:
         print("TPS (3D truth) correspondence error by emotion, mm (mean / p95):")
         for emotion, summary in best.by_emotion.items():
             print(f"  {emotion:22} {summary.mean:6.3f} / {summary.p95:6.3f}")
-        times = time_registration(dataset, runs["tps, 2D truth landmarks"])
+        times = time_registration(dataset, runs["tps, 3D truth landmarks"])
         print(
             f"register_scan per scan (I/O excluded): median {statistics.median(times):.3f} s,"
             f" max {max(times):.3f} s over {len(times)} scans"
