@@ -1,0 +1,258 @@
+"""The thesis's figures of a model build, as matplotlib figures on an Agg canvas.
+
+Every function returns a :class:`matplotlib.figure.Figure` made without pyplot (no global
+state, no backend switch); :func:`figure_png` turns one into PNG bytes.
+
+* :func:`components_figure` — the mean face and the first three shape and texture
+  components at ±3 sigma (thesis figs. 7.1-7.4, eq. 7.1): texture on the mean shape
+  frontally, shape untextured frontal, three-quarter and side.
+* :func:`variance_figure` — normalised cumulative variance of shape and texture (7.5).
+* :func:`projection_figure` — held-out faces, their reconstructions and per-vertex error
+  maps (7.8-7.11).
+* :func:`quality_figure` — compactness, generalisation and specificity curves.
+* :func:`separation_figure` — per-component Fisher ratio and AUC of the emotion labels.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure
+
+from morphable.geometry import TexturedMesh
+from morphable.model.model import MorphableModel
+from morphable.viz.render import framing_for, render_mesh
+
+__all__ = [
+    "components_figure",
+    "error_colours",
+    "figure_png",
+    "projection_figure",
+    "quality_figure",
+    "separation_figure",
+    "variance_figure",
+]
+
+#: sigma multiple of the component faces (thesis eq. 7.1)
+EXTREME_SIGMA = 3.0
+#: colour map of per-vertex error maps
+ERROR_CMAP = "inferno"
+_SHAPE_VIEWS = ("front", "three_quarter", "side")
+
+
+def figure_png(figure: Figure, *, dpi: int = 100) -> bytes:
+    """PNG bytes of a figure, drawn on an Agg canvas."""
+    FigureCanvasAgg(figure)  # attaches an Agg canvas to the figure
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=dpi, metadata={"Software": None})
+    return buffer.getvalue()
+
+
+def _image_axes(figure: Figure, rows: int, cols: int):
+    axes = figure.subplots(rows, cols, squeeze=False)
+    for ax in axes.ravel():
+        ax.set_axis_off()
+    return axes
+
+
+def components_figure(
+    model: MorphableModel, *, title: str = "", n_components: int = 3, size: int = 256
+) -> Figure:
+    """Mean and ±3 sigma faces of the leading components (thesis figs. 7.1-7.4).
+
+    Rows: the mean (textured frontal, then untextured frontal, three-quarter, side), then
+    for each component ``i`` a ``+3 sigma`` and a ``-3 sigma`` row: the texture component
+    on the mean shape (frontal), then the shape component without texture in three views.
+    """
+    mean = model.instance()
+    n_shape = min(n_components, model.shape.n_components)
+    n_colour = 0 if model.colour is None else min(n_components, model.colour.n_components)
+    n_rows = 1 + 2 * max(n_shape, n_colour)
+    faces: list[list[tuple[TexturedMesh | None, bool, str, str]]] = []
+    faces.append(
+        [(mean, False, "front", "mean")]
+        + [(mean, True, v, f"mean shape, {v.replace('_', ' ')}") for v in _SHAPE_VIEWS]
+    )
+    shape_faces = []
+    for i in range(max(n_shape, n_colour)):
+        for sign in (1.0, -1.0):
+            label = f"{'+' if sign > 0 else '-'}{EXTREME_SIGMA:g}σ PC{i + 1}"
+            c = np.zeros(i + 1)
+            c[i] = sign * EXTREME_SIGMA
+            row = []
+            colour_face = model.instance(None, c) if i < n_colour else None
+            row.append((colour_face, False, "front", f"texture {label}"))
+            shape_face = model.instance(c, None) if i < n_shape else None
+            if shape_face is not None:
+                shape_faces.append(shape_face)
+            for v in _SHAPE_VIEWS:
+                row.append((shape_face, True, v, f"shape {label}" if v == "front" else ""))
+            faces.append(row)
+    framing = framing_for(mean, *shape_faces)
+    figure = Figure(figsize=(4 * 2.2, n_rows * 2.3))
+    axes = _image_axes(figure, n_rows, 4)
+    for r, row in enumerate(faces):
+        for c, (face, untextured, view, label) in enumerate(row):
+            if face is None:
+                continue
+            image = render_mesh(face, view=view, size=size, untextured=untextured, framing=framing)
+            axes[r, c].imshow(image)
+            axes[r, c].set_title(label, fontsize=8)
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    return figure
+
+
+def _cumulative(variances: np.ndarray, total: float) -> np.ndarray:
+    return np.cumsum(variances) / total if total > 0 else np.zeros(len(variances))
+
+
+def variance_figure(models: Mapping[str, MorphableModel]) -> Figure:
+    """Normalised cumulative variance of shape and texture components (thesis fig. 7.5)."""
+    figure = Figure(figsize=(9, 3.6))
+    axes = figure.subplots(1, 2, squeeze=False)[0]
+    for ax, part in zip(axes, ("shape", "colour"), strict=True):
+        for name, model in models.items():
+            sub = getattr(model, part)
+            if sub is None or sub.n_components == 0:
+                continue
+            ks = np.arange(1, sub.n_components + 1)
+            ax.plot(ks, _cumulative(sub.variances, sub.total_variance), marker=".", label=name)
+        ax.set_xlabel("number of components")
+        ax.set_ylabel("cumulative variance (normalised)")
+        ax.set_title("shape" if part == "shape" else "texture")
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    figure.tight_layout()
+    return figure
+
+
+def error_colours(errors: np.ndarray, vmax: float) -> np.ndarray:
+    """(n, 3) float in [0, 1]: per-vertex errors through :data:`ERROR_CMAP` on [0, vmax]."""
+    norm = Normalize(vmin=0.0, vmax=max(float(vmax), 1e-12))
+    return colormaps[ERROR_CMAP](norm(np.asarray(errors, dtype=np.float64)))[:, :3]
+
+
+def projection_figure(
+    examples: Sequence[Mapping], triangles: np.ndarray, *, size: int = 256
+) -> Figure:
+    """Held-out faces, their reconstructions and error maps (thesis figs. 7.8-7.11).
+
+    Parameters
+    ----------
+    examples : sequence of mappings
+        Each with ``points``, ``reconstruction`` ((N, 3) mm), optional ``colours`` and
+        ``colour_reconstruction`` ((N, 3) in [0, 1]) and a ``title``.
+    triangles : (M, 3) int
+        The model topology.
+
+    Rows: one per example — the face, the reconstruction (textured, frontal), the
+    reconstruction untextured, and the per-vertex shape error (mm) on the face's shape,
+    all on one colour scale (the largest 99th percentile over the examples).
+    """
+    rows = max(len(examples), 1)
+    figure = Figure(figsize=(4 * 2.3, rows * 2.5))
+    axes = _image_axes(figure, rows, 4)
+    errors = [np.linalg.norm(e["reconstruction"] - e["points"], axis=1) for e in examples]
+    vmax = max([float(np.percentile(err, 99)) for err in errors] or [1.0])
+    for r, example in enumerate(examples):
+        face = TexturedMesh(example["points"], triangles)
+        rebuilt = TexturedMesh(example["reconstruction"], triangles)
+        framing = framing_for(face, rebuilt)
+        colours = example.get("colours")
+        rebuilt_colours = example.get("colour_reconstruction")
+        panels = [
+            (face, colours, False, f"{example.get('title', '')}\nheld-out face"),
+            (rebuilt, rebuilt_colours, False, "reconstruction"),
+            (rebuilt, None, True, "reconstruction, shape"),
+            (face, error_colours(errors[r], vmax), False, f"error (mm), max {vmax:.2f}"),
+        ]
+        for c, (mesh, col, untextured, label) in enumerate(panels):
+            image = render_mesh(
+                mesh,
+                size=size,
+                colours=None if col is None else np.clip(col, 0, 1),
+                untextured=untextured or col is None,
+                framing=framing,
+            )
+            axes[r, c].imshow(image)
+            axes[r, c].set_title(label, fontsize=8)
+    if examples:
+        bar = ScalarMappable(Normalize(0.0, vmax), colormaps[ERROR_CMAP])
+        figure.colorbar(bar, ax=list(axes[:, 3]), fraction=0.05, label="mm")
+    return figure
+
+
+_METRICS = (
+    ("compactness", "cumulative variance"),
+    ("generalisation", "leave-one-out error"),
+    ("specificity", "distance to nearest training face"),
+)
+
+
+def quality_figure(quality: Mapping[str, Mapping]) -> Figure:
+    """Compactness, generalisation and specificity against ``K`` for every model.
+
+    ``quality`` is the content of ``quality.json`` (:func:`morphable.model.build.build_models`):
+    model -> {"shape"/"colour" -> {metric -> curve}}.
+    """
+    figure = Figure(figsize=(12, 6.4))
+    axes = figure.subplots(2, 3, squeeze=False)
+    for r, part in enumerate(("shape", "colour")):
+        for c, (metric, ylabel) in enumerate(_METRICS):
+            ax = axes[r, c]
+            for name, entry in quality.items():
+                curve = entry.get(part, {}).get(metric)
+                if not curve:
+                    continue
+                ks = np.asarray(curve["n_components"])
+                values = np.asarray(curve["values"], dtype=np.float64)
+                errors = np.asarray(
+                    [np.nan if e is None else e for e in curve["standard_errors"]], dtype=float
+                )
+                yerr = None if metric == "compactness" else np.nan_to_num(errors)
+                ax.errorbar(ks, values, yerr=yerr, marker=".", label=name)
+            units = {"shape": "mm", "colour": "RGB [0, 1]"}[part]
+            ax.set_title(f"{'texture' if part == 'colour' else 'shape'} {metric}", fontsize=10)
+            ax.set_xlabel("number of components")
+            ax.set_ylabel(ylabel if metric == "compactness" else f"{ylabel} ({units})", fontsize=8)
+            ax.grid(alpha=0.3)
+            if ax.has_data():
+                ax.legend(fontsize=7)
+    figure.tight_layout()
+    return figure
+
+
+def separation_figure(table: Sequence[Mapping], *, title: str = "") -> Figure:
+    """Fisher ratio and ``max(AUC, 1 - AUC)`` per emotion against the component index."""
+    figure = Figure(figsize=(10, 3.4))
+    left, right = figure.subplots(1, 2)
+    comps = np.array([row["component"] for row in table])
+    left.bar(comps, [row["fisher"] for row in table], color="tab:blue")
+    left.set_xlabel("component")
+    left.set_ylabel("Fisher ratio (emotion)")
+    left.set_yscale("symlog", linthresh=0.1)
+    emotions = [k[4:] for k in (table[0] if table else {}) if k.startswith("auc_")]
+    for emotion in emotions:
+        auc = np.array([row[f"auc_{emotion}"] for row in table])
+        right.plot(comps, np.maximum(auc, 1 - auc), marker=".", label=emotion)
+    right.axhline(0.5, color="grey", lw=0.8)
+    right.set_ylim(0.45, 1.02)
+    right.set_xlabel("component")
+    right.set_ylabel("max(AUC, 1 - AUC), one vs rest")
+    if emotions:
+        right.legend(fontsize=8)
+    for ax in (left, right):
+        ax.grid(alpha=0.3)
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    return figure
