@@ -28,8 +28,10 @@ app = typer.Typer(
 )
 evaluate_app = typer.Typer(help="Measure results against ground truth (mm).", no_args_is_help=True)
 app.add_typer(evaluate_app, name="evaluate")
-_out = Console()
-_err = Console(stderr=True)
+#: Width of tables when output is not a terminal (logs, CI): wide enough for scan ids.
+LOG_WIDTH = 120
+_out = Console(width=None if sys.stdout.isatty() else LOG_WIDTH)
+_err = Console(stderr=True, width=None if sys.stderr.isatty() else LOG_WIDTH)
 
 
 @contextmanager
