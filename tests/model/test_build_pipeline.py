@@ -1,0 +1,151 @@
+"""build_models on a real (small) synthetic correspondence run: files, groups, determinism."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from morphable.correspond.run import CorrespondConfig, correspond_dataset
+from morphable.dataset import find_scans
+from morphable.errors import MorphableError
+from morphable.geometry import Landmarks
+from morphable.io import read_mesh
+from morphable.io.images import read_image
+from morphable.io.landmarks import write_landmarks
+from morphable.io.model_h5 import read_model_h5
+from morphable.model.build import build_models, component_grid, load_training_set
+from morphable.transforms.similarity import Similarity
+
+
+@pytest.fixture(scope="module")
+def correspond_dir(tmp_path_factory) -> Path:
+    """3 subjects x 3 emotions of the procedural prior, registered with 3D truth landmarks."""
+    from morphable.synth import synthesise_dataset
+    from morphable.synth.scanner import ScannerConfig
+
+    root = tmp_path_factory.mktemp("build")
+    small = ScannerConfig(width=320, height=400, focal=650.0)  # a quarter of the pixels
+    synthesise_dataset(root / "scans", subjects=3, seed=11, workers=1, scanner=small)
+    dataset = find_scans(root / "scans")
+    for scan in dataset:
+        with np.load(scan.path.with_name(scan.path.stem + ".gt.npz")) as truth:
+            points = truth["landmarks_3d"]
+        write_landmarks(root / "lm" / f"{scan.id}.csv", Landmarks(points, space="mesh"))
+    config = CorrespondConfig(
+        landmarks_dir=root / "lm", landmark_suffix=".csv", grid_step=3.0, texture_width=96
+    )
+    correspond_dataset(dataset, root / "corr", config)
+    return root / "corr"
+
+
+@pytest.fixture(scope="module")
+def built(correspond_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out")
+    return build_models(correspond_dir, out), out
+
+
+def test_models_are_written_in_the_aligned_frame(built, correspond_dir):
+    result, out = built
+    assert set(result.models) == {"mixed", "happy", "neutral", "sad"}
+    assert result.n_faces == 9 and dict(result.groups) == {"happy": 3, "neutral": 3, "sad": 3}
+    mixed = read_model_h5(out / "model.h5")
+    assert mixed.n_samples == 9 and mixed.shape.n_components == 8
+    assert mixed.colour is not None and mixed.colour.n_components == 8
+    assert sorted(set(mixed.sample_emotions)) == ["happy", "neutral", "sad"]
+    reference = json.loads((correspond_dir / "reference.json").read_text())
+    assert mixed.landmark_indices.tolist() == reference["landmark_vertices"]
+    # the mean shape is the mean of the registered faces mapped with to_aligned (float32 file)
+    aligned = []
+    for scan_id in mixed.sample_ids:
+        ply = correspond_dir / "registered" / f"{scan_id}.ply"
+        record = json.loads(ply.with_suffix(".json").read_text())
+        aligned.append(Similarity.from_dict(record["to_aligned"]).apply(read_mesh(ply).points))
+    plain = np.mean(aligned, axis=0)
+    # tangent-space mean differs from the plain mean only by per-face scale (< 1 mm here)
+    assert np.abs(mixed.mean_mesh().points - plain).max() < 1.0
+    happy = read_model_h5(out / "models" / "happy.h5")
+    assert set(happy.sample_emotions) == {"happy"} and happy.n_samples == 3
+
+
+def test_previews_texture_outliers_and_summary(built):
+    result, out = built
+    for name in ("mixed", "happy"):
+        assert (out / "faces" / name / "mean.ply").is_file()
+        assert (out / "faces" / name / "shape_pc01_plus3sd.ply").is_file()
+    texture = read_image(out / "mean_texture.png")
+    assert texture.ndim == 3 and texture.shape[1] == 96 and texture.mean() > 20
+    with (out / "outliers.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 9 and [int(r["rank"]) for r in rows] == list(range(1, 10))
+    scores = [float(r["shape_score"]) for r in rows]
+    assert scores == sorted(scores, reverse=True)
+    summary = json.loads((out / "build.json").read_text())
+    assert summary["n_faces"] == 9 and summary["models"]["sad"]["n_faces"] == 3
+    assert summary["emotions"] == {"happy": 3, "neutral": 3, "sad": 3}
+    quality = json.loads((out / "quality.json").read_text())
+    assert quality["mixed"]["shape"]["generalisation"]["n_components"] == component_grid(7)
+    experiments = json.loads((out / "experiments.json").read_text())
+    # per-emotion groups of 3 faces are too small to hold 3 out; the mixed model holds
+    # out one face of each emotion (fig. 7.11)
+    table = experiments["projection"]["table"]
+    assert {row["model"] for row in table} == {"mixed"}
+    assert sorted(row["emotion"] for row in table) == ["happy", "neutral", "sad"]
+    assert all(0 < row["e_shape"] < 0.01 and row["n_components"] == 5 for row in table)
+    assert len(experiments["emotion_separation"]["shape"]) == 8
+
+
+def test_rebuild_is_byte_identical(built, correspond_dir, tmp_path):
+    _, out = built
+    build_models(correspond_dir, tmp_path)
+    for name in ("model.h5", "models/happy.h5", "build.json", "outliers.csv", "projection.npz"):
+        assert (tmp_path / name).read_bytes() == (out / name).read_bytes(), name
+
+
+def test_bad_scan_is_skipped_and_outliers_dropped(correspond_dir, tmp_path):
+    copy = tmp_path / "corr"
+    shutil.copytree(correspond_dir, copy)
+    victim = "F002/Sad/000"
+    (copy / "registered" / f"{victim}.ply").unlink()
+    broken = "M001/Happy/000"
+    (copy / "registered" / f"{broken}.json").write_text("{not json")
+    result = build_models(
+        copy, tmp_path / "out", group_by=None, outlier_fraction=0.2, evaluate=False
+    )
+    assert set(result.skipped) == {victim, broken}
+    assert f"{victim}.ply" in result.skipped[victim]
+    assert "no such file" in result.skipped[victim].lower()
+    assert len(result.dropped) == 2  # ceil(0.2 * 7)
+    assert set(result.models) == {"mixed"} and result.n_faces == 5
+    model = read_model_h5(tmp_path / "out" / "model.h5")
+    assert set(model.sample_ids).isdisjoint({victim, broken, *result.dropped})
+    summary = json.loads((tmp_path / "out" / "build.json").read_text())
+    assert {s["scan"] for s in summary["skipped"]} == {victim, broken}
+    assert not (tmp_path / "out" / "quality.json").exists()
+
+
+def test_group_by_subject_and_truncation(correspond_dir, tmp_path):
+    result = build_models(
+        correspond_dir, tmp_path, group_by="subject", n_components=2, evaluate=False
+    )
+    assert set(result.models) == {"mixed", "F001", "F002", "M001"}
+    model = read_model_h5(result.models["F001"])
+    assert set(model.sample_subjects) == {"F001"} and model.shape.n_components == 2
+
+
+def test_unreadable_folder_raises(tmp_path):
+    with pytest.raises(MorphableError, match="correspond.json"):
+        build_models(tmp_path, tmp_path / "out")
+    with pytest.raises(ValueError, match="group_by"):
+        build_models(tmp_path, tmp_path / "out", group_by="age")
+
+
+def test_training_set_reads_sorted_ids(correspond_dir):
+    data, skipped = load_training_set(correspond_dir)
+    assert list(data.ids) == sorted(data.ids) and not skipped
+    assert data.shapes.shape == (9, data.triangles.max() + 1, 3)
+    assert 0 <= data.colours.min() and data.colours.max() <= 1
