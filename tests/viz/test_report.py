@@ -1,0 +1,147 @@
+"""The HTML report (and figures) of a build made from a small fabricated correspondence run."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from morphable.errors import MorphableError
+from morphable.geometry import TexturedMesh
+from morphable.io import write_mesh
+from morphable.model.build import build_models
+from morphable.transforms.similarity import Similarity
+from morphable.viz.figures import (
+    components_figure,
+    error_colours,
+    figure_png,
+    variance_figure,
+)
+from morphable.viz.report import SECTIONS, write_report
+
+EMOTIONS = ("neutral", "happy", "sad")
+
+
+def _grid(rows=15, cols=13):
+    u, v = np.meshgrid(np.linspace(0, 1, cols), np.linspace(0, 1, rows))
+    uv = np.stack([u, v], -1).reshape(-1, 2)
+    tris = []
+    for r in range(rows - 1):
+        for c in range(cols - 1):
+            a, b, d, e = r * cols + c, r * cols + c + 1, (r + 1) * cols + c, (r + 1) * cols + c + 1
+            tris += [[a, b, e], [a, e, d]]
+    return uv, np.array(tris)
+
+
+def _fake_correspond(folder: Path, subjects: int = 6) -> None:
+    """A correspondence folder as ``morphable correspond`` writes it, from a height field."""
+    rng = np.random.default_rng(3)
+    uv, tris = _grid()
+    x, y = (uv[:, 0] - 0.5) * 120, (uv[:, 1] - 0.5) * 160
+    base = np.stack([x, y, 30 * np.exp(-(x**2 + y**2) / 2000)], 1)
+    identity = rng.normal(size=(3, len(uv), 3)) * [1, 1, 3]
+    mouth = np.exp(-(x**2 + (y + 40) ** 2) / 300)[:, None]
+    offsets = {"neutral": 0.0, "happy": mouth * [0, 6, 4], "sad": mouth * [0, -6, 2]}
+    records = []
+    for s in range(subjects):
+        who = base + np.tensordot(rng.normal(size=3), identity, axes=1)
+        skin = rng.uniform(0.3, 0.8, size=3)
+        for emotion in EMOTIONS:
+            scan_id = f"S{s:02d}/{emotion.capitalize()}/000"
+            aligned = who + offsets[emotion] + 0.1 * rng.normal(size=base.shape)
+            to_aligned = Similarity(np.eye(3), 1.0 + 0.01 * s, np.array([s, -s, 2.0 * s]))
+            points = to_aligned.inverse().apply(aligned)
+            colours = np.clip(skin + 0.05 * rng.normal(size=(len(uv), 3)), 0, 1)
+            texture = np.clip(skin * 255 + rng.normal(size=(32, 24, 3)) * 5, 0, 255)
+            mesh = TexturedMesh(
+                points,
+                tris,
+                uv=uv,
+                texture=texture.astype(np.uint8),
+                colours=np.rint(colours * 255).astype(np.uint8),
+            )
+            target = folder / "registered" / f"{scan_id}.ply"
+            write_mesh(target, mesh)
+            record = {
+                "scan": scan_id,
+                "subject": f"S{s:02d}",
+                "emotion": emotion,
+                "to_aligned": to_aligned.to_dict(),
+            }
+            target.with_suffix(".json").write_text(json.dumps({**record, "filled_vertices": []}))
+            records.append(record)
+    write_mesh(folder / "reference.ply", TexturedMesh(base, tris, uv=uv))
+    (folder / "reference.json").write_text(json.dumps({"landmark_vertices": [0, 7, 100]}))
+    failed = [{"scan": "S99/Happy/000", "reason": "landmark file not found"}]
+    (folder / "correspond.json").write_text(json.dumps({"registered": records, "failed": failed}))
+
+
+@pytest.fixture(scope="module")
+def build_dir(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("report")
+    _fake_correspond(root / "corr")
+    build_models(root / "corr", root / "build", outlier_fraction=0.1)
+    return root / "build"
+
+
+def _images(document: str) -> list[bytes]:
+    found = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', document)
+    return [base64.b64decode(s) for s in found]
+
+
+def test_report_has_every_section_and_embedded_images(build_dir):
+    target = write_report(build_dir)
+    assert target == build_dir / "report.html"
+    assert not list(build_dir.glob("*.tmp*"))  # written atomically, nothing left over
+    document = target.read_text(encoding="utf-8")
+    for section in SECTIONS:
+        assert f'<section id="{section}">' in document
+    images = _images(document)
+    # mean texture, 4 component figures, variance, quality, 4 projection figures, 2 separation
+    assert len(images) >= 12
+    assert all(image.startswith(b"\x89PNG\r\n\x1a\n") for image in images)
+    assert "http://" not in document and "https://" not in document  # no external assets
+    assert "<link" not in document and "<script" not in document
+    # tables: the dataset, the skipped scan, every model, projection cells, outliers
+    assert "S99/Happy/000" in document and "landmark file not found" in document
+    for name in ("mixed", "neutral", "happy", "sad"):
+        assert f'<td class="text">{name}</td>' in document
+    experiments = json.loads((build_dir / "experiments.json").read_text())
+    for row in experiments["projection"]["table"]:
+        assert f"{row['e_shape']:.3e}" in document or f"{row['e_shape']:.4g}" in document
+    summary = json.loads((build_dir / "build.json").read_text())
+    assert len(summary["dropped_outliers"]) == 2  # ceil(0.1 * 18)
+    for scan in summary["dropped_outliers"]:
+        assert scan in document
+
+
+def test_missing_build_and_explicit_destination(tmp_path):
+    with pytest.raises(MorphableError, match="build.json"):
+        write_report(tmp_path)
+
+
+def test_report_without_evaluation(tmp_path):
+    _fake_correspond(tmp_path / "corr", subjects=2)
+    build_models(tmp_path / "corr", tmp_path / "b", evaluate=False)
+    target = write_report(tmp_path / "b", tmp_path / "elsewhere" / "r.html")
+    assert target == tmp_path / "elsewhere" / "r.html"
+    document = target.read_text(encoding="utf-8")
+    assert "No projection experiment" in document and "No quality metrics" in document
+    for section in SECTIONS:
+        assert f'<section id="{section}">' in document
+
+
+def test_figures_are_png_and_error_colours_span_the_map(build_dir):
+    from morphable.io.model_h5 import read_model_h5
+
+    model = read_model_h5(build_dir / "model.h5")
+    png = figure_png(components_figure(model, size=64))
+    assert png.startswith(b"\x89PNG")
+    assert figure_png(variance_figure({"mixed": model})).startswith(b"\x89PNG")
+    colours = error_colours(np.array([0.0, 1.0, 5.0]), 1.0)
+    assert colours.shape == (3, 3) and np.allclose(colours[1], colours[2])  # clipped at vmax
+    assert colours[0].sum() < colours[1].sum()
