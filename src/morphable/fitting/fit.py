@@ -22,12 +22,13 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Literal, NamedTuple
 
 import numpy as np
 
 from morphable.fitting.camera import Camera, OrthographicCamera, PerspectiveCamera
-from morphable.fitting.lighting import SH_COEFFICIENTS, SHLighting
+from morphable.fitting.lighting import SHLighting
 from morphable.fitting.render import Rendering, render_image, shaded_normals, visible_vertices
 from morphable.fitting.stages import (
     N_POSE,
@@ -624,3 +625,144 @@ def fit_image(
         mesh_camera=mesh_camera,
         seconds=time.perf_counter() - t_start,
     )
+
+
+# -- outputs -----------------------------------------------------------------------------
+#: files written by :func:`write_fit`
+FIT_JSON, MESH_MODEL, MESH_CAMERA, OVERLAY, FIGURE = (
+    "fit.json",
+    "fitted_model.ply",
+    "fitted_camera.ply",
+    "overlay.png",
+    "figure.png",
+)
+#: gain of the per-pixel error images (mean absolute RGB error times this, clipped)
+_ERROR_GAIN = 4.0
+#: yaw of the result renderings in the figure's bottom row, radians
+_VIEW_YAWS = (np.radians(-35.0), 0.0, np.radians(35.0))
+
+
+def _composite(image: np.ndarray, rendering: Rendering) -> np.ndarray:
+    out = image.astype(np.float64) / 255.0
+    out[rendering.mask] = rendering.image[rendering.mask]
+    return np.round(np.clip(out, 0, 1) * 255).astype(np.uint8)
+
+
+def _error_image(image: np.ndarray, rendering: Rendering) -> np.ndarray:
+    diff = np.abs(rendering.image - image.astype(np.float64) / 255.0).mean(axis=2)
+    grey = np.where(rendering.mask, np.clip(diff * _ERROR_GAIN, 0.0, 1.0), 0.0)
+    return np.repeat(np.round(grey * 255).astype(np.uint8)[..., None], 3, axis=2)
+
+
+def _views(result: FitResult, width: int, height: int) -> list[np.ndarray]:
+    """The fitted face (albedo under a fixed light) at three yaws, on grey."""
+    from morphable.fitting.lighting import sh_from_directional
+
+    model = result.model
+    points = model.shape.vector(result.alpha).reshape(-1, 3)
+    light = sh_from_directional(np.full(3, 0.45), np.full(3, 0.65), np.array([0.3, 0.4, 1.0]))
+    span = max(np.ptp(points[:, 1]), np.ptp(points[:, 0]), 1e-9)
+    scale = 0.85 * min(width, height) / span
+    out = []
+    for yaw in _VIEW_YAWS:
+        cam = OrthographicCamera((0.0, yaw, 0.0), scale, (0.0, 0.0))
+        centre = cam.project(points.mean(axis=0, keepdims=True))[0]
+        cam = OrthographicCamera(
+            (0.0, yaw, 0.0), scale, tuple(np.array([width, height]) / 2 - centre)
+        )
+        state = FitState(cam, result.alpha, result.beta, light)
+        rendering = render_state(
+            model, state, width, height, background=np.full((height, width, 3), 0.2)
+        )
+        out.append(rendering.as_uint8())
+    return out
+
+
+def fit_figure(result: FitResult, *, tile_width: int = 320) -> np.ndarray:
+    """(H, W, 3) uint8 figure laid out as thesis figure 7.13.
+
+    Rows: the target, the state after stage 1 and its per-pixel error (black: perfect);
+    the target, the final state and its error; three renderings of the fitted face
+    (yaw -35°, 0°, +35°). Each tile is the photograph scaled to ``tile_width`` pixels.
+    """
+    from PIL import Image, ImageDraw
+
+    image = result.image
+    h, w = image.shape[:2]
+    first = render_state(result.model, result.stages[0].state, w, h)
+    final = render_state(result.model, result.final, w, h)
+    th = max(1, round(h * tile_width / w))
+    rows = [
+        [image, _composite(image, first), _error_image(image, first)],
+        [image, _composite(image, final), _error_image(image, final)],
+        _views(result, w, h),
+    ]
+    labels = [
+        ["target", f"after stage {result.stages[0].stage}", "error"],
+        ["target", f"after stage {result.stages[-1].stage}", "error"],
+        ["result", "", ""],
+    ]
+    canvas = Image.new("RGB", (3 * tile_width, 3 * th), (0, 0, 0))
+    draw = ImageDraw.Draw(canvas)
+    for r, row in enumerate(rows):
+        for c, tile in enumerate(row):
+            im = Image.fromarray(tile).resize((tile_width, th), Image.Resampling.BILINEAR)
+            canvas.paste(im, (c * tile_width, r * th))
+            if labels[r][c]:
+                draw.text((c * tile_width + 6, r * th + 4), labels[r][c], fill=(255, 255, 0))
+    return np.asarray(canvas)
+
+
+def overlay_image(result: FitResult) -> np.ndarray:
+    """(h, w, 3) uint8: the final rendering over the photograph, landmarks marked
+    (observed green, fitted red)."""
+    from PIL import Image, ImageDraw
+
+    final = render_state(result.model, result.final, result.image.shape[1], result.image.shape[0])
+    blend = result.image.astype(np.float64) / 255.0
+    blend[final.mask] = 0.3 * blend[final.mask] + 0.7 * final.image[final.mask]
+    canvas = Image.fromarray(np.round(np.clip(blend, 0, 1) * 255).astype(np.uint8))
+    draw = ImageDraw.Draw(canvas)
+    for points, colour in ((result.landmarks, (0, 255, 0)), (result.fitted_landmarks, (255, 0, 0))):
+        for x, y in points:
+            draw.ellipse((x - 2, y - 2, x + 2, y + 2), outline=colour)
+    return np.asarray(canvas)
+
+
+def write_fit(result: FitResult, out_dir) -> dict[str, Path]:
+    """Write a fit's outputs into ``out_dir`` (created), every file atomically.
+
+    Files: ``fit.json`` (parameters, energies per stage, landmark error),
+    ``fitted_model.ply`` (model frame, mm, albedo colours), ``fitted_camera.ply`` (the
+    camera's view frame, mm), ``overlay.png`` and ``figure.png`` (:func:`fit_figure`).
+
+    Returns
+    -------
+    dict of str to Path
+        ``"json"``, ``"mesh_model"``, ``"mesh_camera"``, ``"overlay"``, ``"figure"``.
+    """
+    import json
+
+    from morphable.io import write_mesh
+    from morphable.io.atomic import atomic_write
+    from morphable.io.images import write_image
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {
+        "json": out / FIT_JSON,
+        "mesh_model": out / MESH_MODEL,
+        "mesh_camera": out / MESH_CAMERA,
+        "overlay": out / OVERLAY,
+        "figure": out / FIGURE,
+    }
+    write_mesh(paths["mesh_model"], result.mesh_model)
+    write_mesh(paths["mesh_camera"], result.mesh_camera)
+    write_image(paths["overlay"], overlay_image(result))
+    write_image(paths["figure"], fit_figure(result))
+    with atomic_write(paths["json"], "w", encoding="utf-8") as handle:
+        json.dump(result.to_dict(), handle, indent=2)
+    return paths
+
+
+__all__ += ["fit_figure", "overlay_image", "write_fit"]
