@@ -40,8 +40,8 @@ _C1 = np.sqrt(3.0 / (4.0 * np.pi))  # 0.488603
 _C2 = 0.5 * np.sqrt(15.0 / np.pi)  # 1.092548
 _C20 = 0.25 * np.sqrt(5.0 / np.pi)  # 0.315392
 _C22 = 0.25 * np.sqrt(15.0 / np.pi)  # 0.546274
-#: clamped-cosine kernel per band divided by pi (Ramamoorthi & Hanrahan's A_l / pi)
-_COSINE_BANDS = np.array([1.0, 2.0 / 3.0, 2.0 / 3.0, 2.0 / 3.0, 0.25, 0.25, 0.25, 0.25, 0.25])
+#: clamped-cosine kernel per band (Ramamoorthi & Hanrahan's A_l: pi, 2 pi / 3, pi / 4)
+_COSINE_BANDS = np.pi * np.array([1.0, 2 / 3, 2 / 3, 2 / 3, 0.25, 0.25, 0.25, 0.25, 0.25])
 
 
 def _unit_rows(a, name: str) -> np.ndarray:

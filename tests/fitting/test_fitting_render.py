@@ -1,0 +1,71 @@
+"""Visibility from the z-buffer and the image renderer."""
+
+import numpy as np
+
+from morphable.fitting.camera import OrthographicCamera
+from morphable.fitting.render import render_image, visible_vertices
+
+
+def uv_sphere(n_lat=40, n_lon=80, radius=50.0):
+    """A closed sphere, triangles counter-clockwise from outside."""
+    theta = np.linspace(0, np.pi, n_lat + 1)[1:-1]
+    phi = np.linspace(0, 2 * np.pi, n_lon, endpoint=False)
+    t, p = np.meshgrid(theta, phi, indexing="ij")
+    pts = np.column_stack(
+        [
+            np.sin(t).ravel() * np.cos(p).ravel(),
+            np.cos(t).ravel(),
+            np.sin(t).ravel() * np.sin(p).ravel(),
+        ]
+    )
+    pts = np.vstack([[0, 1, 0], pts, [0, -1, 0]]) * radius
+    tris = []
+    ring = lambda i, j: 1 + i * n_lon + (j % n_lon)  # noqa: E731
+    for j in range(n_lon):
+        tris.append([0, ring(0, j + 1), ring(0, j)])
+        tris.append([len(pts) - 1, ring(n_lat - 2, j), ring(n_lat - 2, j + 1)])
+    for i in range(n_lat - 2):
+        for j in range(n_lon):
+            a, b, c, d = ring(i, j), ring(i, j + 1), ring(i + 1, j), ring(i + 1, j + 1)
+            tris.append([a, b, d])
+            tris.append([a, d, c])
+    tris = np.array(tris)
+    # orient outward
+    centre = pts[tris].mean(axis=1)
+    normal = np.cross(pts[tris[:, 1]] - pts[tris[:, 0]], pts[tris[:, 2]] - pts[tris[:, 0]])
+    flip = np.sum(normal * centre, axis=1) < 0
+    tris[flip] = tris[flip][:, ::-1]
+    return pts, tris
+
+
+def test_front_half_of_a_sphere_is_visible():
+    pts, tris = uv_sphere()
+    for yaw in (0.0, 0.6):
+        cam = OrthographicCamera((0.0, yaw, 0.0), 2.0, (160.0, 120.0))
+        vis = visible_vertices(cam.screen(pts), tris, 320, 240)
+        towards = cam.view(pts)[:, 2] / 50.0
+        assert vis[towards > 0.15].all()
+        assert not vis[towards < -0.15].any()
+
+
+def test_occluded_vertices_are_hidden():
+    pts, tris = uv_sphere(20, 40, 30.0)
+    behind = pts + [0.0, 0.0, -100.0]  # a second sphere behind the first
+    both = np.vstack([pts, behind])
+    all_tris = np.vstack([tris, tris + len(pts)])
+    cam = OrthographicCamera((0, 0, 0), 2.0, (100.0, 100.0))
+    vis = visible_vertices(cam.screen(both), all_tris, 200, 200)
+    front_facing_behind = (behind[:, 2] + 100 > 5) & (np.hypot(pts[:, 0], pts[:, 1]) < 27)
+    assert not vis[len(pts) :][front_facing_behind].any()
+    assert vis[: len(pts)][pts[:, 2] > 5].all()
+
+
+def test_render_interpolates_vertex_colours():
+    pts, tris = uv_sphere()
+    cam = OrthographicCamera((0, 0, 0), 2.0, (160.0, 120.0))
+    colours = np.clip(pts / 100.0 + 0.5, 0, 1)
+    r = render_image(cam.screen(pts), tris, colours, 320, 240)
+    assert r.mask[120, 160] and not r.mask[5, 5]
+    # centre pixel sees the point nearest (0, 0, 50): colour ~ (0.5, 0.5, 1.0)
+    np.testing.assert_allclose(r.image[120, 160], [0.5, 0.5, 1.0], atol=0.02)
+    assert abs(r.mask.sum() - np.pi * 100**2) / (np.pi * 100**2) < 0.02
