@@ -132,10 +132,24 @@ def synth(
         str, typer.Option(help="'procedural' (built in) or an ICT-FaceKit .npz file.")
     ] = "procedural",
     format: Annotated[str, typer.Option("--format", help="obj, wrl or mixed.")] = "obj",
+    photos: Annotated[
+        int, typer.Option(help="Instead of scans, render N photographs from --model.")
+    ] = 0,
+    model: Annotated[Path | None, typer.Option(help="Model file (.h5) for --photos.")] = None,
 ) -> None:
-    """Synthesise textured scans with known ground-truth correspondence."""
+    """Synthesise textured scans with known ground-truth correspondence, or (--photos N
+    --model MODEL) photographs from a model's own distribution with known parameters."""
     from morphable.synth import synthesise_dataset
 
+    if photos:
+        from morphable.fitting.photos import synthesise_photos
+        from morphable.io.model_h5 import read_model_h5
+
+        if model is None:
+            raise MorphableError("--photos needs --model MODEL.h5")
+        written = synthesise_photos(read_model_h5(model), out, n=photos, seed=seed)
+        _out.print(f"wrote {len(written)} photographs under {out}")
+        return
     names = tuple(e.strip().lower() for e in emotions.split(",") if e.strip())
     with _progress("synthesising scans") as progress:
         paths = synthesise_dataset(
@@ -285,6 +299,112 @@ def evaluate_correspondence_command(
     if json_out is not None:
         with atomic_write(json_out, "w") as handle:
             json.dump(result.as_dict(), handle, indent=1)
+
+
+def _stage_range(text: str) -> tuple[int, ...]:
+    """'1-5' or '3' or '1,2,4' -> stage numbers."""
+    try:
+        if "-" in text:
+            first, last = (int(v) for v in text.split("-", 1))
+            stages = tuple(range(first, last + 1))
+        else:
+            stages = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise MorphableError(f"--stages must look like 1-5 or 1,2,3, got {text!r}") from None
+    if not stages or min(stages) < 1 or max(stages) > 5:
+        raise MorphableError(f"--stages must lie in 1-5, got {text!r}")
+    return stages
+
+
+@app.command()
+def fit(
+    model: Annotated[Path, typer.Argument(help="Model file (.h5, statismo layout).")],
+    image: Annotated[Path, typer.Argument(help="Photograph (PNG, JPEG, BMP).")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Output folder.")],
+    landmarks: Annotated[
+        Path | None, typer.Option(help="68 iBUG landmarks (.pts); default: detect with dlib.")
+    ] = None,
+    stages: Annotated[str, typer.Option(help="Stages to run, e.g. 1-5 or 1-2.")] = "1-5",
+    camera: Annotated[str, typer.Option(help="orthographic or perspective.")] = "orthographic",
+) -> None:
+    """Fit the model to a photograph: landmarks, then a five-stage analysis-by-synthesis
+    fit with spherical-harmonics lighting (thesis 7.2.1)."""
+    from morphable.fitting.fit import STAGE_NAMES, fit_image, write_fit
+    from morphable.io.images import read_image
+    from morphable.io.landmarks import read_landmarks
+    from morphable.io.model_h5 import read_model_h5
+
+    if camera not in ("orthographic", "perspective"):
+        raise MorphableError(f"--camera must be orthographic or perspective, got {camera!r}")
+    face_model = read_model_h5(model)
+    photo = read_image(image)
+    points = None if landmarks is None else read_landmarks(landmarks, expected=68)
+
+    def report(p) -> None:
+        if p.done:
+            _out.print(
+                f"stage {p.stage} ({STAGE_NAMES[p.stage]}): energy {p.energy:.4g} "
+                f"after {p.iteration} iterations",
+                markup=False,
+            )
+
+    try:
+        result = fit_image(
+            face_model,
+            photo,
+            landmarks=points,
+            stages=_stage_range(stages),
+            camera=camera,
+            progress=report,
+        )
+    except ValueError as error:
+        raise MorphableError(f"{image}: {error}") from None
+    files = write_fit(result, out)
+    _out.print(
+        f"landmark error {result.landmark_error_px:.2f} px; wrote "
+        f"{', '.join(sorted(p.name for p in files.values()))} under {out}",
+        markup=False,
+    )
+
+
+@evaluate_app.command("fit")
+def evaluate_fit_command(
+    photos: Annotated[Path, typer.Argument(help="Folder of `morphable synth --photos` output.")],
+    model: Annotated[Path, typer.Option(help="The model the photographs were made from.")],
+    dlib: Annotated[bool, typer.Option(help="Also fit from dlib's landmarks.")] = False,
+    limit: Annotated[int | None, typer.Option(help="Fit at most this many photos.")] = None,
+    json_out: Annotated[Path | None, typer.Option("--json", help="Also write JSON here.")] = None,
+) -> None:
+    """3D shape error (mm) and 2D landmark error (px) of fits to synthetic photographs."""
+    import json
+
+    from morphable.fitting.evaluate import evaluate_fits
+    from morphable.io.atomic import atomic_write
+    from morphable.io.model_h5 import read_model_h5
+
+    total = len(list(Path(photos).glob("*.png")))
+    total = total if limit is None else min(total, limit)
+    done = []
+    with _progress("fitting") as update:
+
+        def step(name, score) -> None:
+            done.append(name)
+            update(len(done), total * (2 if dlib else 1))
+
+        evaluation = evaluate_fits(
+            photos, read_model_h5(model), dlib=dlib, limit=limit, progress=step
+        )
+    for source in ("truth", "dlib") if dlib else ("truth",):
+        summary = evaluation.summary(source)
+        _out.print(
+            ", ".join(
+                f"{k}: {v:.3f}" if isinstance(v, float) else f"{k}: {v}" for k, v in summary.items()
+            ),
+            markup=False,
+        )
+    if json_out is not None:
+        with atomic_write(json_out, "w") as handle:
+            json.dump(evaluation.to_dict(), handle, indent=1)
 
 
 @app.command()
