@@ -11,6 +11,8 @@ COMMANDS = [
     "correspond",
     "evaluate",
     "evaluate correspondence",
+    "fit",
+    "evaluate fit",
 ]
 
 
