@@ -80,8 +80,10 @@ MIXED = "mixed"
 #: Leave-one-out generalisation uses at most this many faces per model (a deterministic
 #: subsample beyond it): each left-out face costs one PCA of O(k^2 D).
 GENERALISATION_MAX_FACES = 60
-#: Random model faces per specificity curve.
-SPECIFICITY_SAMPLES = 100
+#: Random model faces per specificity curve (each is compared with every training face).
+SPECIFICITY_SAMPLES = 50
+#: Component counts of the specificity curve (its cost grows with each point), and K.
+SPECIFICITY_COMPONENTS = (1, 2, 3, 5, 10, 20, 50, 100, 200)
 #: Components shown in the mean/±3 sigma previews (thesis figs. 7.1-7.4).
 PREVIEW_COMPONENTS = 3
 _GROUP_KEYS = ("emotion", "subject")
@@ -317,7 +319,9 @@ def _quality(model: MorphableModel, data: TrainingSet, rng: np.random.Generator,
             ks = component_grid(min(sub.n_components, len(loo) - 2))
             g = generalisation(arrays[loo], tangent=tangent, n_components=ks)
             entry["generalisation"] = {**_curve(g), "units": units}
-        ks = component_grid(sub.n_components)
+        ks = sorted(
+            {k for k in SPECIFICITY_COMPONENTS if k < sub.n_components} | {sub.n_components}
+        )
         s = specificity(sub, arrays, rng=rng, n_samples=SPECIFICITY_SAMPLES, n_components=ks)
         entry["specificity"] = {**_curve(s), "units": units}
         out[name] = entry
@@ -566,7 +570,7 @@ def _evaluate(out, data: TrainingSet, groups, models, rng, tangent, progress) ->
     arrays["index"] = np.array(json.dumps(index))
     arrays["triangles"] = data.triangles.astype(np.int64)
     buffer = io.BytesIO()
-    np.savez(buffer, **arrays)  # uncompressed zip entries carry no timestamps that vary
+    np.savez(buffer, **arrays)  # entries carry zipfile's fixed 1980 date: reproducible bytes
     with atomic_write(out / "projection.npz", "wb") as handle:
         handle.write(buffer.getvalue())
 
