@@ -75,6 +75,9 @@ class FitConfig:
         Landmark noise, pixels.
     sigma_image : float
         Colour noise of the photometric term, RGB units in [0, 1].
+    max_sigma : float or None
+        Shape and colour coefficients are kept within ``±max_sigma`` standard deviations
+        (the sensible-face box of thesis 6.5); None leaves them free.
     contour_weight : float
         Weight of the 17 jaw-line landmarks relative to the others.
     landmark_components : int
@@ -106,7 +109,8 @@ class FitConfig:
     """
 
     sigma_landmarks: float = 3.0
-    sigma_image: float = 0.05
+    sigma_image: float = 0.3
+    max_sigma: float | None = 3.0
     contour_weight: float = 0.5
     landmark_components: int = 10
     photo_components: int = 10
@@ -425,6 +429,19 @@ def _photo_vertices(
     return idx
 
 
+def _box_projection(layout: Layout, max_sigma: float | None):
+    """Clip shape and colour coefficients to ``±max_sigma`` (thesis 6.5), or None."""
+    if max_sigma is None:
+        return None
+
+    def project(theta: np.ndarray) -> np.ndarray:
+        for part in (layout.shape_slice, layout.colour_slice):
+            np.clip(theta[part], -max_sigma, max_sigma, out=theta[part])
+        return theta
+
+    return project
+
+
 def _theta(layout: Layout, state: FitState) -> np.ndarray:
     theta = np.zeros(layout.size)
     theta[:N_POSE] = state.camera.params
@@ -585,6 +602,7 @@ def fit_image(
             max_iter=config.iterations[number - 1],
             tol=config.tol,
             callback=callback,
+            project=_box_projection(layout, config.max_sigma),
         )
         state = _state(problem, result.theta)
         records.append(

@@ -290,6 +290,7 @@ def levenberg_marquardt(
     tol: float = 1e-5,
     damping: float = 1e-3,
     callback: Callable[[int, float], None] | None = None,
+    project: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> LMResult:
     """Minimise ``problem.energy`` over ``problem.free`` by Levenberg–Marquardt.
 
@@ -309,6 +310,10 @@ def levenberg_marquardt(
         Initial ``lambda``.
     callback : callable, optional
         ``callback(iteration, energy)`` after every accepted iteration.
+    project : callable, optional
+        Maps a trial ``theta`` into the feasible set (e.g. coefficients clipped to the
+        sensible-face box, thesis 6.5) before its energy is tested: projected LM, still
+        monotone.
     """
     theta = np.array(theta, dtype=np.float64, copy=True)
     free = problem.free
@@ -330,6 +335,8 @@ def levenberg_marquardt(
                 continue
             trial = theta.copy()
             trial[free] += delta
+            if project is not None:
+                trial = project(trial)
             e_trial = problem.energy(trial)
             if np.isfinite(e_trial) and e_trial < energy:
                 accepted = True
