@@ -18,7 +18,12 @@ from morphable.io import read_mesh
 from morphable.io.images import read_image
 from morphable.io.landmarks import write_landmarks
 from morphable.io.model_h5 import read_model_h5
-from morphable.model.build import build_models, component_grid, load_training_set
+from morphable.model.build import (
+    build_dataset,
+    build_models,
+    component_grid,
+    load_training_set,
+)
 from morphable.transforms.similarity import Similarity
 
 
@@ -142,6 +147,25 @@ def test_unreadable_folder_raises(tmp_path):
         build_models(tmp_path, tmp_path / "out")
     with pytest.raises(ValueError, match="group_by"):
         build_models(tmp_path, tmp_path / "out", group_by="age")
+
+
+def test_build_dataset_corresponds_then_builds(correspond_dir, tmp_path):
+    # the synthetic scans carry their true 2D landmarks beside them (.gt.pts): no detection
+    config = CorrespondConfig(landmark_suffix=".gt.pts", grid_step=4.0, texture_width=64)
+    stages = []
+    result = build_dataset(
+        correspond_dir.parent / "scans",
+        tmp_path,
+        correspond_config=config,
+        group_by=None,
+        evaluate=False,
+        progress=lambda stage, done, total: stages.append(stage),
+    )
+    assert (tmp_path / "correspond" / "correspond.json").is_file()
+    assert result.models["mixed"] == tmp_path / "model.h5"
+    # a scan whose 2D landmarks fall off its surface is recorded, not built
+    assert result.n_faces >= 7 and result.n_faces + len(result.skipped) == 9
+    assert {"registration", "read", "models"} <= set(stages)
 
 
 def test_training_set_reads_sorted_ids(correspond_dir):

@@ -584,6 +584,7 @@ def build_dataset(
     tangent: bool = True,
     n_components: int | None = None,
     outlier_fraction: float = 0.0,
+    evaluate: bool = True,
     progress: Callable[[str, int, int], None] | None = None,
 ) -> BuildResult:
     """Landmark (where files are missing), correspond into ``out/correspond``, build.
@@ -599,7 +600,7 @@ def build_dataset(
         landmark files are looked for. Scans without one are landmarked with
         :func:`~morphable.landmarks.run.landmark_dataset` (only when the suffix is
         ``.pts``, the landmark stage's output).
-    group_by, tangent, n_components, outlier_fraction, progress
+    group_by, tangent, n_components, outlier_fraction, evaluate, progress
         As :func:`build_models`.
     """
     from morphable.correspond.run import CorrespondConfig, correspond_dataset, landmark_path
@@ -629,5 +630,6 @@ def build_dataset(
         tangent=tangent,
         n_components=n_components,
         outlier_fraction=outlier_fraction,
+        evaluate=evaluate,
         progress=progress,
     )
