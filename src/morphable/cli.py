@@ -408,17 +408,96 @@ def evaluate_fit_command(
 
 
 @app.command()
+def build(
+    dataset: Annotated[Path, typer.Argument(help="Dataset folder.")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Output folder.")],
+    group_by: Annotated[
+        str, typer.Option(help="emotion, subject or none: one extra model per group.")
+    ] = "emotion",
+    warp: Annotated[str, typer.Option(help="tps or pwa.")] = "tps",
+    grid_step: Annotated[float, typer.Option(help="Reference grid spacing, mm.")] = 1.0,
+    texture_size: Annotated[int, typer.Option(help="Registered texture width, pixels.")] = 512,
+    landmarks: Annotated[
+        Path | None, typer.Option(help="Folder of <scan id> landmark files.")
+    ] = None,
+    landmark_suffix: Annotated[str, typer.Option(help="Landmark file suffix.")] = ".pts",
+    plain_pca: Annotated[
+        bool, typer.Option(help="Plain PCA in mm instead of tangent-space PCA.")
+    ] = False,
+    outlier_fraction: Annotated[
+        float, typer.Option(help="Drop this share of the worst-ranked faces.")
+    ] = 0.0,
+    evaluate: Annotated[
+        bool, typer.Option(help="Quality metrics and the thesis's experiments.")
+    ] = True,
+) -> None:
+    """Landmark (where missing) -> correspond -> PCA: OUT/model.h5 and OUT/models/<group>.h5."""
+    from morphable.correspond.run import CorrespondConfig
+    from morphable.model.build import build_dataset
+
+    if group_by not in ("emotion", "subject", "none"):
+        raise MorphableError(f"--group-by must be emotion, subject or none, got {group_by!r}")
+    if warp not in ("tps", "pwa"):
+        raise MorphableError(f"--warp must be tps or pwa, got {warp!r}")
+    config = CorrespondConfig(
+        warp=warp,
+        grid_step=grid_step,
+        texture_width=texture_size,
+        landmarks_dir=landmarks,
+        landmark_suffix=landmark_suffix,
+    )
+    with _progress("building") as update:
+        result = build_dataset(
+            dataset,
+            out,
+            group_by=None if group_by == "none" else group_by,
+            correspond_config=config,
+            tangent=not plain_pca,
+            outlier_fraction=outlier_fraction,
+            evaluate=evaluate,
+            progress=lambda stage, done, total: update(done, total),
+        )
+    groups = ", ".join(f"{name} {count}" for name, count in sorted(result.groups.items()))
+    _out.print(
+        f"model from {result.n_faces} faces: {result.models['mixed']}"
+        + (f"; group models: {groups}" if groups else ""),
+        markup=False,
+    )
+    for scan_id, reason in sorted(result.skipped.items()):
+        _err.print(f"skipped {scan_id}: {reason}", markup=False, highlight=False)
+
+
+@app.command()
+def report(
+    build_dir: Annotated[Path, typer.Argument(help="Output folder of `morphable build`.")],
+    out: Annotated[Path | None, typer.Option("-o", "--out", help="HTML file to write.")] = None,
+) -> None:
+    """One self-contained HTML report with every figure and table of a build."""
+    from morphable.viz.report import write_report
+
+    path = write_report(build_dir, out)
+    _out.print(f"report: {path}", markup=False)
+
+
+@app.command()
 def demo(
-    out: Annotated[Path, typer.Option(help="Where to write the demo dataset.")] = Path(
-        "morphable-demo"
-    ),
-    subjects: Annotated[int, typer.Option(min=1)] = 4,
+    out: Annotated[Path, typer.Option(help="Where to write the demo.")] = Path("morphable-demo"),
+    subjects: Annotated[int, typer.Option(min=2)] = 4,
     seed: Annotated[int, typer.Option()] = 0,
 ) -> None:
-    """The main job on built-in data: synthesise a small dataset and summarise it."""
-    from morphable.synth import synthesise_dataset
+    """The main job on built-in data: synthesise scans, build the models, write the report.
 
-    scans = out / "scans"
+    Synthesises SUBJECTS x (neutral, happy, sad) scans with the built-in procedural head,
+    landmarks them with dlib, brings them into dense correspondence, builds the mixed and
+    per-emotion models, measures the correspondence against the synthetic truth, and
+    writes OUT/build/report.html.
+    """
+    from morphable.evaluate.correspondence import evaluate_correspondence
+    from morphable.model.build import build_dataset
+    from morphable.synth import synthesise_dataset
+    from morphable.viz.report import write_report
+
+    scans, built = out / "scans", out / "build"
     with _progress("synthesising scans") as progress:
         synthesise_dataset(
             scans,
@@ -432,6 +511,32 @@ def demo(
     bad = _summarise(scans)
     if bad:
         raise MorphableError(f"{bad} synthesised scan(s) could not be read back")
+    with _progress("landmark, correspond, build") as update:
+        result = build_dataset(
+            scans,
+            built,
+            group_by="emotion",
+            progress=lambda stage, done, total: update(done, total),
+        )
+    accuracy = evaluate_correspondence(built / "correspond", scans)
+    _out.print(
+        _error_table(
+            "correspondence against the synthetic truth",
+            {
+                "surface distance": accuracy.surface,
+                "dense correspondence error": accuracy.correspondence,
+            },
+        )
+    )
+    report_path = write_report(built)
+    groups = ", ".join(f"{name} ({count} faces)" for name, count in sorted(result.groups.items()))
+    _out.print(
+        f"mixed model of {result.n_faces} faces: {result.models['mixed']}; "
+        f"per-emotion models: {groups}; report: {report_path}",
+        markup=False,
+    )
+    for scan_id, reason in sorted(result.skipped.items()):
+        _err.print(f"skipped {scan_id}: {reason}", markup=False, highlight=False)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -156,6 +156,21 @@ def fill_from_template(
     return replace(registration, points=points)
 
 
+def _coincident(points: np.ndarray, use: np.ndarray, *, tol: float = 1e-6) -> np.ndarray:
+    """(l,) bool: used landmarks that coincide (within ``tol`` mm) with an earlier used one.
+
+    Two landmarks mapped to one surface point (inner and outer lip corners of a closed
+    mouth) would make the warp singular; the later of each pair is left out of the fit.
+    """
+    from scipy.spatial import cKDTree
+
+    index = np.flatnonzero(use)
+    duplicate = np.zeros(len(points), dtype=bool)
+    for i, j in sorted(cKDTree(points[index]).query_pairs(tol)):
+        duplicate[index[max(i, j)]] = True
+    return duplicate
+
+
 def _fill_texture(image: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Copy into every invalid pixel the value of the nearest valid pixel."""
     if valid.all() or not valid.any():
@@ -211,7 +226,8 @@ def register_scan(
     if landmarks.shape != mean_landmarks_uv.shape[:1] + (3,):
         raise ValueError(f"scan has {len(landmarks)} landmarks, the mean {len(mean_landmarks_uv)}")
     flat = unwrap.apply(to_aligned.apply(mesh.points))  # (n, 3): u, v mm; rho mm
-    use = np.ones(len(landmarks), bool) if valid is None else np.asarray(valid, dtype=bool)
+    use = np.ones(len(landmarks), bool) if valid is None else np.array(valid, dtype=bool)
+    use &= ~_coincident(unwrap.apply(to_aligned.apply(landmarks))[:, :2], use)
     flat_landmarks = unwrap.apply(to_aligned.apply(landmarks[use]))[:, :2]
     warped = fit_warp(flat_landmarks, mean_landmarks_uv[use], warp).apply(flat[:, :2])
 

@@ -223,25 +223,24 @@ def correspond_dataset(
     ids = list(landmarks)
     shapes = np.stack([landmarks[i] for i in ids])
     mask = np.stack([valid[i] for i in ids])
-    rare = np.flatnonzero(mask.sum(axis=0) < 2)
-    if len(rare):
-        raise MorphableError(
-            f"landmark(s) {', '.join(map(str, rare[:5]))} lie on the surface of fewer than two "
-            "scans: their mean position is unknown"
-        )
+    # A landmark on the surface of fewer than two scans (the jaw outline of a scanner
+    # that misses grazing surfaces) is taken at its nearest surface point on every scan:
+    # without it the face mask and the warp would lose that stretch of outline.
+    rare = mask.sum(axis=0) < 2
+    mask[:, rare] = True
     completion = gpa_incomplete(shapes, mask, post_align=True, rescale_to_input=True)
     if config.outlier_z is not None:
         # A landmark far from where the others put it (e.g. a jaw point that a turned
         # head hides, mapped onto the cheek in front of it) is treated as missing.
         outliers = landmark_outliers(completion, z=config.outlier_z)
         # never leave a landmark in fewer than two scans or a scan short of landmarks
-        outliers[:, (mask & ~outliers).sum(axis=0) < 2] = False
+        outliers[:, rare | ((mask & ~outliers).sum(axis=0) < 2)] = False
         outliers[(mask & ~outliers).mean(axis=1) < MIN_VALID_FRACTION] = False
         if outliers.any():
             mask &= ~outliers
             completion = gpa_incomplete(shapes, mask, post_align=True, rescale_to_input=True)
-        for k, scan_id in enumerate(ids):
-            valid[scan_id] = mask[k]
+    for k, scan_id in enumerate(ids):
+        valid[scan_id] = mask[k]
     alignment = completion.result
     unwrap = fit_cylindrical_unwrap(alignment.mean)
     mean_uv = unwrap.apply(alignment.mean)[:, :2]
