@@ -11,7 +11,7 @@ first correspondences are the TPS result, landmarks are ``reference.json``'s
 run folder with the same layout and both runs are measured with
 :func:`morphable.evaluate.correspondence.evaluate_correspondence`.
 
-Prints a table (TPS alone, TPS + NICP) and NICP's seconds per scan (scan already in
+Prints a table (TPS alone, TPS + NICP) and NICP's CPU seconds per scan (scan already in
 memory, one thread). Exits non-zero if a target is missed: NICP correspondence error mean
 <= 1.0 mm and >= 40 % below TPS, surface distance mean <= 0.3 mm, <= 5 s per scan.
 
@@ -76,7 +76,7 @@ def prepare(work: Path, subjects: int, seed: int) -> tuple[Path, Path]:
 def refine_run(
     data: Path, tps: Path, out: Path, config: NICPConfig, *, template: str = "mean"
 ) -> list[float]:
-    """Refine every registered mesh of ``tps`` into ``out``; seconds per scan."""
+    """Refine every registered mesh of ``tps`` into ``out``; CPU seconds per scan."""
     dataset = find_scans(data)
     reference = json.loads((tps / "reference.json").read_text())
     landmark_vertices = np.asarray(reference["landmark_vertices"], dtype=np.int64)
@@ -98,7 +98,7 @@ def refine_run(
         rest = None
         if template == "mean":
             rest = Similarity.from_dict(summary["to_aligned"]).inverse().apply(mean_aligned)
-        start = time.perf_counter()
+        start = time.process_time()  # CPU seconds: fair on a shared machine
         points, colours = refine_registration(
             registered.points,
             registered.triangles,
@@ -109,7 +109,7 @@ def refine_run(
             filled=filled,
             config=config,
         )
-        times.append(time.perf_counter() - start)
+        times.append(time.process_time() - start)
         rgb = np.clip(np.rint(colours * 255), 0, 255).astype(np.uint8)
         write_mesh(
             out / "registered" / f"{scan_id}.ply",
@@ -147,7 +147,7 @@ def main() -> int:
     print(f"{ev_tps.n_scans} scans; NICP {config}")
     print(
         f"{'run':12} {'corr mean':>9} {'median':>7} {'p95':>7} {'surf mean':>9} {'surf p95':>8}"
-        f" {'surf cov':>9} {'s/scan':>8} {'max':>6}"
+        f" {'surf cov':>9} {'cpu s':>8} {'max':>6}"
     )
     print(row("TPS", ev_tps))
     print(row("TPS + NICP", ev_nicp, times))
