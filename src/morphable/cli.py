@@ -225,6 +225,9 @@ def correspond(
         str, typer.Option(help="Landmark file suffix, e.g. .gt.pts for synthetic truth.")
     ] = ".pts",
     mask_margin: Annotated[float, typer.Option(help="Grow the face mask by this many mm.")] = 0.0,
+    refine: Annotated[str, typer.Option(help="none or nicp (non-rigid ICP onto the scan).")] = (
+        "none"
+    ),
 ) -> None:
     """Bring every scan into dense correspondence on one reference topology."""
     from morphable.correspond.run import CorrespondConfig, correspond_dataset
@@ -232,7 +235,10 @@ def correspond(
 
     if warp not in ("tps", "pwa"):
         raise MorphableError(f"--warp must be tps or pwa, got {warp!r}")
+    if refine not in ("none", "nicp"):
+        raise MorphableError(f"--refine must be none or nicp, got {refine!r}")
     config = CorrespondConfig(
+        refine=refine,
         warp=warp,
         grid_step=grid_step,
         texture_width=texture_size,
@@ -430,6 +436,9 @@ def build(
     evaluate: Annotated[
         bool, typer.Option(help="Quality metrics and the thesis's experiments.")
     ] = True,
+    refine: Annotated[str, typer.Option(help="none or nicp (non-rigid ICP onto the scan).")] = (
+        "none"
+    ),
 ) -> None:
     """Landmark (where missing) -> correspond -> PCA: OUT/model.h5 and OUT/models/<group>.h5."""
     from morphable.correspond.run import CorrespondConfig
@@ -439,12 +448,15 @@ def build(
         raise MorphableError(f"--group-by must be emotion, subject or none, got {group_by!r}")
     if warp not in ("tps", "pwa"):
         raise MorphableError(f"--warp must be tps or pwa, got {warp!r}")
+    if refine not in ("none", "nicp"):
+        raise MorphableError(f"--refine must be none or nicp, got {refine!r}")
     config = CorrespondConfig(
         warp=warp,
         grid_step=grid_step,
         texture_width=texture_size,
         landmarks_dir=landmarks,
         landmark_suffix=landmark_suffix,
+        refine=refine,
     )
     with _progress("building") as update:
         result = build_dataset(

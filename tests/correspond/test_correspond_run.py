@@ -83,3 +83,22 @@ def test_bad_landmark_file_fails_one_scan_not_the_batch(synthetic, tmp_path):
     assert len(result.registered) == len(dataset) - 1
     report = json.loads((tmp_path / "out" / "correspond.json").read_text())
     assert report["failed"][0]["scan"] == bad.id
+
+
+def test_nicp_refinement_improves_correspondence(synthetic, corresponded):
+    root, data, dataset = synthetic
+    tps_out, _ = corresponded
+    config = CorrespondConfig(
+        landmarks_dir=root / "truth",
+        landmark_suffix=".csv",
+        grid_step=2.0,
+        texture_width=128,
+        refine="nicp",
+    )
+    out = root / "nicp"
+    correspond_dataset(dataset, out, config)
+    tps = evaluate_correspondence(tps_out, data)
+    nicp = evaluate_correspondence(out, data)
+    assert nicp.correspondence.mean < tps.correspondence.mean
+    assert nicp.surface.mean < 0.5
+    assert json.loads((out / "reference.json").read_text())["refine"] == "nicp"

@@ -69,6 +69,10 @@ class CorrespondConfig:
         Landmarks whose aligned distance from the mean exceeds the landmark's median by
         this many robust standard deviations are treated as missing
         (:func:`landmark_outliers`); None keeps every landmark on the surface.
+    refine : {"none", "nicp"}
+        Refine every registration by optimal-step non-rigid ICP onto its raw scan
+        (:mod:`morphable.correspond.nicp`; the reference-layout texture stays the TPS
+        one, the per-vertex colours are resampled).
     """
 
     warp: Warp = "tps"
@@ -79,6 +83,7 @@ class CorrespondConfig:
     landmark_suffix: str = ".pts"
     fill: Literal["template", "harmonic"] = "template"
     outlier_z: float | None = 3.5
+    refine: Literal["none", "nicp"] = "none"
 
 
 @dataclass
@@ -154,6 +159,26 @@ def _mean_covered_shape(registrations, reference: ReferenceGrid) -> np.ndarray:
     mean = np.zeros_like(total)
     mean[seen] = total[seen] / count[seen, None]
     return harmonic_fill(reference.laplacian, mean, seen)
+
+
+def _refine_nicp(registration, scan, template, reference, landmark_vertices, points, valid):
+    """The registration refined by non-rigid ICP onto its raw scan (issue 9)."""
+    from dataclasses import replace
+
+    from morphable.correspond.nicp import NICPConfig, refine_registration
+
+    refined, colours = refine_registration(
+        registration.points,
+        reference.triangles,
+        scan.load(),
+        landmark_vertices=landmark_vertices,
+        scan_landmarks=points,
+        valid=valid,
+        template_points=registration.to_aligned.inverse().apply(template),
+        filled=~registration.covered,
+        config=NICPConfig(),
+    )
+    return replace(registration, points=refined, colours=colours)
 
 
 def landmark_outliers(
@@ -271,10 +296,23 @@ def correspond_dataset(
     # Holes take the mean registered face's shape (see fill_from_template).
     template = _mean_covered_shape(registrations.values(), reference)
     distances = dict(zip(ids, alignment.procrustes_distances, strict=True))
-    for scan_id, registration in registrations.items():
+    landmark_vertices = cKDTree(reference.uv_mm).query(mean_uv)[1]
+    for done, (scan_id, registration) in enumerate(registrations.items(), start=1):
         if config.fill == "template":
             registration = fill_from_template(registration, template, reference)
         scan = dataset[scan_id]
+        if config.refine == "nicp":
+            registration = _refine_nicp(
+                registration,
+                scan,
+                template,
+                reference,
+                landmark_vertices,
+                landmarks[scan_id],
+                valid[scan_id],
+            )
+            if progress is not None:
+                progress("refinement", done, len(registrations))
         target = out / "registered" / f"{scan_id}.ply"
         write_mesh(target, registration.mesh(reference))
         summary = {
@@ -297,18 +335,18 @@ def correspond_dataset(
         out / "reference.ply",
         TexturedMesh(mean_shape, reference.triangles, uv=reference.texture_uv),
     )
-    nearest = cKDTree(reference.uv_mm).query(mean_uv)[1]
     _write_json(
         out / "reference.json",
         {
             "format": "morphable-reference/1",
             "warp": config.warp,
+            "refine": config.refine,
             "grid": reference.to_dict(),
             "texture_width": config.texture_width,
             "cylinder": unwrap.to_dict(),
             "mean_landmarks_aligned_mm": alignment.mean.tolist(),
             "mean_landmarks_uv_mm": mean_uv.tolist(),
-            "landmark_vertices": nearest.tolist(),
+            "landmark_vertices": landmark_vertices.tolist(),
             "gpa": {"converged": alignment.converged, "n_iter": alignment.n_iter},
             "scans": sorted(result.registered),
         },
