@@ -56,27 +56,32 @@ def vertex_triangle_adjacency(
 
 
 @numba.njit(cache=True, inline="always")
-def _closest_on_triangle(p, a, b, c):
-    """Closest point of triangle abc to p: barycentric (u, v, w) (Ericson, RTCD 5.1.5)."""
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = ab @ ap
-    d2 = ac @ ap
+def _dot(ax, ay, az, bx, by, bz):
+    return ax * bx + ay * by + az * bz
+
+
+@numba.njit(cache=True, inline="always")
+def _closest_on_triangle(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Closest point of triangle abc to p: barycentric (u, v, w) (Ericson, RTCD 5.1.5).
+
+    Scalar arithmetic throughout: no temporary arrays in the hot loop.
+    """
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = cx - ax, cy - ay, cz - az
+    d1 = _dot(abx, aby, abz, px - ax, py - ay, pz - az)
+    d2 = _dot(acx, acy, acz, px - ax, py - ay, pz - az)
     if d1 <= 0.0 and d2 <= 0.0:
         return 1.0, 0.0, 0.0
-    bp = p - b
-    d3 = ab @ bp
-    d4 = ac @ bp
+    d3 = _dot(abx, aby, abz, px - bx, py - by, pz - bz)
+    d4 = _dot(acx, acy, acz, px - bx, py - by, pz - bz)
     if d3 >= 0.0 and d4 <= d3:
         return 0.0, 1.0, 0.0
     vc = d1 * d4 - d3 * d2
     if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
         v = d1 / (d1 - d3)
         return 1.0 - v, v, 0.0
-    cp = p - c
-    d5 = ab @ cp
-    d6 = ac @ cp
+    d5 = _dot(abx, aby, abz, px - cx, py - cy, pz - cz)
+    d6 = _dot(acx, acy, acz, px - cx, py - cy, pz - cz)
     if d6 >= 0.0 and d5 <= d6:
         return 0.0, 0.0, 1.0
     vb = d5 * d2 - d1 * d6
@@ -101,27 +106,31 @@ def _closest_kernel(points, triangles, queries, near, offsets, adjacency):
     out_pt = np.zeros((p, 3))
     out_d2 = np.full(p, np.inf)
     for i in range(p):
-        q = queries[i]
+        qx, qy, qz = queries[i, 0], queries[i, 1], queries[i, 2]
         for kk in range(near.shape[1]):
             v = near[i, kk]
             if v < 0:
                 continue
             for s in range(offsets[v], offsets[v + 1]):
                 t = adjacency[s]
-                a = points[triangles[t, 0]]
-                b = points[triangles[t, 1]]
-                c = points[triangles[t, 2]]
-                u, vv, w = _closest_on_triangle(q, a, b, c)
-                x = u * a + vv * b + w * c
-                d = x - q
-                d2 = d @ d
+                ia, ib, ic = triangles[t, 0], triangles[t, 1], triangles[t, 2]
+                ax, ay, az = points[ia, 0], points[ia, 1], points[ia, 2]
+                bx, by, bz = points[ib, 0], points[ib, 1], points[ib, 2]
+                cx, cy, cz = points[ic, 0], points[ic, 1], points[ic, 2]
+                u, vv, w = _closest_on_triangle(qx, qy, qz, ax, ay, az, bx, by, bz, cx, cy, cz)
+                x = u * ax + vv * bx + w * cx
+                y = u * ay + vv * by + w * cy
+                z = u * az + vv * bz + w * cz
+                d2 = (x - qx) ** 2 + (y - qy) ** 2 + (z - qz) ** 2
                 if d2 < out_d2[i] or (d2 == out_d2[i] and t < out_tri[i]):
                     out_d2[i] = d2
                     out_tri[i] = t
                     out_bary[i, 0] = u
                     out_bary[i, 1] = vv
                     out_bary[i, 2] = w
-                    out_pt[i] = x
+                    out_pt[i, 0] = x
+                    out_pt[i, 1] = y
+                    out_pt[i, 2] = z
     return out_pt, out_tri, out_bary, np.sqrt(out_d2)
 
 
