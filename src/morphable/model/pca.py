@@ -49,6 +49,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import scipy.linalg
 
 __all__ = ["PCAResult", "fit_pca", "to_tangent", "normalise_signs"]
 
@@ -134,15 +135,17 @@ def normalise_signs(components: np.ndarray) -> np.ndarray:
     array([[-0.6,  0.8],
            [ 1. , -0. ]])
     """
-    c = np.array(components, dtype=np.float64, copy=True)
-    if c.size == 0:
-        return c
-    mag = np.abs(c)
-    biggest = mag.max(axis=1, keepdims=True)
-    first = np.argmax(mag >= biggest * (1.0 - _SIGN_TIE_TOLERANCE), axis=1)
-    signs = np.sign(c[np.arange(len(c)), first])
-    signs[signs == 0] = 1.0
-    return c * signs[:, None]
+    return _normalise_signs_inplace(np.array(components, dtype=np.float64, copy=True))
+
+
+def _normalise_signs_inplace(c: np.ndarray) -> np.ndarray:
+    """:func:`normalise_signs` on ``c`` itself, row by row (no full-size temporaries)."""
+    for row in c:
+        mag = np.abs(row)
+        first = int(np.argmax(mag >= mag.max() * (1.0 - _SIGN_TIE_TOLERANCE)))
+        if row[first] < 0:
+            np.negative(row, out=row)
+    return c
 
 
 def _tangent_projection(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -270,7 +273,7 @@ def fit_pca(
     if tangent:
         x, normal = _tangent_projection(x)
     mean = x.mean(axis=0)
-    centred = x - mean  # A = F_mc^T, eq. 6.22
+    centred = x - mean if x is data else np.subtract(x, mean, out=x)  # A = F_mc^T, eq. 6.22
     chosen = ("gram" if k <= dim else "covariance") if route == "auto" else route
 
     if chosen == "gram":
@@ -279,10 +282,13 @@ def fit_pca(
         eigvals, eigvecs = eigvals[::-1], eigvecs[:, ::-1]
         keep = eigvals > _RELATIVE_EIGENVALUE_FLOOR * max(eigvals[0], 0.0)
         eigvals, eigvecs = eigvals[keep], eigvecs[:, keep]
-        comps = (centred.T @ eigvecs) / np.sqrt(eigvals)  # (D, K) unit eigenvectors of A^T A
-        # one re-orthonormalisation pass removes the rounding of the Gram route
-        q, r = np.linalg.qr(comps)
-        comps = (q * np.sign(np.diag(r))).T
+        # (K, D) rows: unit eigenvectors of A^T A, one contiguous GEMM
+        comps = (eigvecs.T @ centred) / np.sqrt(eigvals)[:, None]
+        # One re-orthonormalisation pass removes the rounding of the Gram route:
+        # Cholesky QR, C = L Q with L L^T = C C^T, i.e. Gram-Schmidt of the rows (the
+        # same Q as a QR with positive diagonal), at the cost of two K x K x D products.
+        lower = np.linalg.cholesky(comps @ comps.T)
+        comps = scipy.linalg.solve_triangular(lower, comps, lower=True, check_finite=False)
     else:
         cov_unscaled = centred.T @ centred  # D x D, (k - 1) cov, eq. 6.31
         eigvals, eigvecs = np.linalg.eigh(cov_unscaled)
@@ -291,7 +297,7 @@ def fit_pca(
         keep[k - 1 :] = False  # k faces about their mean span at most k - 1 directions
         eigvals, comps = eigvals[keep], eigvecs[:, keep].T
     variances = eigvals / (k - 1)  # eq. 6.26
-    comps = normalise_signs(comps)
+    comps = _normalise_signs_inplace(np.ascontiguousarray(comps))
     total = float(variances.sum())
 
     count = len(variances)
