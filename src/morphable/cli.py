@@ -332,16 +332,21 @@ def fit(
     ] = None,
     stages: Annotated[str, typer.Option(help="Stages to run, e.g. 1-5 or 1-2.")] = "1-5",
     camera: Annotated[str, typer.Option(help="orthographic or perspective.")] = "orthographic",
+    lighting: Annotated[
+        str, typer.Option(help="sh (spherical harmonics) or phong (ambient + directional).")
+    ] = "sh",
 ) -> None:
     """Fit the model to a photograph: landmarks, then a five-stage analysis-by-synthesis
     fit with spherical-harmonics lighting (thesis 7.2.1)."""
-    from morphable.fitting.fit import STAGE_NAMES, fit_image, write_fit
+    from morphable.fitting.fit import STAGE_NAMES, FitConfig, fit_image, write_fit
     from morphable.io.images import read_image
     from morphable.io.landmarks import read_landmarks
     from morphable.io.model_h5 import read_model_h5
 
     if camera not in ("orthographic", "perspective"):
         raise MorphableError(f"--camera must be orthographic or perspective, got {camera!r}")
+    if lighting not in ("sh", "phong"):
+        raise MorphableError(f"--lighting must be sh or phong, got {lighting!r}")
     face_model = read_model_h5(model)
     photo = read_image(image)
     points = None if landmarks is None else read_landmarks(landmarks, expected=68)
@@ -361,6 +366,7 @@ def fit(
             landmarks=points,
             stages=_stage_range(stages),
             camera=camera,
+            config=FitConfig(lighting=lighting),
             progress=report,
         )
     except ValueError as error:

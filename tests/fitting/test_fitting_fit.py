@@ -68,6 +68,25 @@ def test_photometric_stages_lower_energy_and_recover_alpha(model, photos):
     np.testing.assert_allclose(result.camera.params[:3], truth.camera.params[:3], atol=0.05)
 
 
+def test_phong_lighting_switch(model, photos):
+    from dataclasses import replace
+
+    from morphable.fitting.lighting import PhongLighting
+
+    _, paths = photos
+    truth = read_truth(paths[0])
+    config = replace(FAST, lighting="phong")
+    result = fit_image(model, read_image(paths[0]), landmarks=truth.landmarks, config=config)
+    assert isinstance(result.lighting, PhongLighting)
+    for energies in result.energies:
+        assert np.all(np.diff(energies) < 0)
+    assert len(result.stage(3).energies) == 2  # stage 3 found a better light
+    full = shape_error(model, result.alpha, truth.alpha)
+    assert full < 0.95 * shape_error(model, result.stage(2).state.alpha, truth.alpha)
+    with pytest.raises(ValueError, match="lighting"):
+        FitConfig(lighting="flat")
+
+
 def test_outputs_are_written_atomically(model, photos, tmp_path):
     _, paths = photos
     truth = read_truth(paths[1])

@@ -28,11 +28,12 @@ from typing import Literal, NamedTuple
 import numpy as np
 
 from morphable.fitting.camera import Camera, OrthographicCamera, PerspectiveCamera
-from morphable.fitting.lighting import SHLighting
+from morphable.fitting.lighting import PhongLighting, SHLighting, estimate_phong
 from morphable.fitting.render import Rendering, render_image, shaded_normals, visible_vertices
 from morphable.fitting.stages import (
     N_POSE,
     Layout,
+    LMResult,
     Problem,
     levenberg_marquardt,
     prepare_image,
@@ -78,6 +79,10 @@ class FitConfig:
     max_sigma : float or None
         Shape and colour coefficients are kept within ``±max_sigma`` standard deviations
         (the sensible-face box of thesis 6.5); None leaves them free.
+    lighting : {"sh", "phong"}
+        ``"sh"``: 9 spherical-harmonics coefficients per channel, refined with shape and
+        colour in stages 4-5. ``"phong"``: ambient + directional light with Lambert and
+        Phong terms, fitted in stage 3 (non-linear least squares) and held there.
     contour_weight : float
         Weight of the 17 jaw-line landmarks relative to the others.
     landmark_components : int
@@ -111,6 +116,7 @@ class FitConfig:
     sigma_landmarks: float = 3.0
     sigma_image: float = 0.3
     max_sigma: float | None = 3.0
+    lighting: str = "sh"
     contour_weight: float = 0.5
     landmark_components: int = 10
     photo_components: int = 10
@@ -131,6 +137,8 @@ class FitConfig:
                 raise ValueError(f"{name} must be positive")
         if len(self.iterations) != 5 or min(self.iterations) < 0:
             raise ValueError("iterations must hold 5 non-negative counts")
+        if self.lighting not in ("sh", "phong"):
+            raise ValueError(f"lighting must be 'sh' or 'phong', got {self.lighting!r}")
         if self.max_vertices < 1:
             raise ValueError("max_vertices must be >= 1")
 
@@ -155,13 +163,13 @@ class FitState:
         Shape coefficients, sigma units (zeros beyond the fitted ones).
     beta : (K_c,) float64
         Colour coefficients, sigma units.
-    lighting : SHLighting
+    lighting : SHLighting or PhongLighting
     """
 
     camera: Camera
     alpha: np.ndarray
     beta: np.ndarray
-    lighting: SHLighting
+    lighting: SHLighting | PhongLighting
 
 
 @dataclass(frozen=True, eq=False)
@@ -442,12 +450,33 @@ def _box_projection(layout: Layout, max_sigma: float | None):
     return project
 
 
+#: The Phong light before stage 3: the albedo as it is (like ``SHLighting.ambient(1)``).
+AMBIENT_PHONG = PhongLighting(np.ones(3), np.zeros(3), np.array([0.0, 0.0, 1.0]))
+
+
+def _fit_phong(problem: Problem, theta: np.ndarray, energy: float):
+    """Stage 3 with Phong lighting: least-squares ambient, diffuse, direction, specular.
+
+    The new light is kept only if it lowers the stage's energy, so the stage's energies
+    decrease like those of the Levenberg-Marquardt stages.
+    """
+    albedo, normals, observed, weights = problem.photometric_samples(theta)
+    start = PhongLighting(np.full(3, 0.6), np.full(3, 0.4), np.array([0.0, 0.0, 1.0]))
+    light = estimate_phong(albedo, normals, observed, weights=weights, initial=start)
+    trial = replace(problem, phong=light)
+    e_trial = trial.energy(theta)
+    if e_trial < energy:
+        return trial, LMResult(theta, (energy, e_trial), True)
+    return problem, LMResult(theta, (energy,), True)
+
+
 def _theta(layout: Layout, state: FitState) -> np.ndarray:
     theta = np.zeros(layout.size)
     theta[:N_POSE] = state.camera.params
     theta[layout.shape_slice] = state.alpha
     theta[layout.colour_slice] = state.beta
-    theta[layout.light_slice] = state.lighting.params
+    if isinstance(state.lighting, SHLighting):
+        theta[layout.light_slice] = state.lighting.params
     return theta
 
 
@@ -556,6 +585,9 @@ def fit_image(
             )
             n_alpha, n_beta = k, k
             light, photometric = True, True
+        phong = config.lighting == "phong"
+        if phong:
+            light = False  # the Phong light is fitted in closed form in stage 3
         n_alpha = min(n_alpha, layout.n_shape)
         n_beta = min(n_beta, layout.n_colour)
         if number in (4, 5):  # keep what earlier stages fitted free
@@ -578,7 +610,10 @@ def fit_image(
             photo_weights=weights,
             sigma_image=config.sigma_image,
             use_landmarks=use_lm,
+            phong=state.lighting if isinstance(state.lighting, PhongLighting) else None,
         )
+        if phong and problem.phong is None:
+            problem = replace(problem, phong=AMBIENT_PHONG)
         theta = _theta(layout, state)
         if photometric and number >= 4 and config.outlier_factor > 0 and len(vertices):
             r = problem.residuals(theta)
@@ -596,14 +631,19 @@ def fit_image(
             def callback(it, e, _n=number):
                 progress(FitProgress(_n, it, e, False))
 
-        result = levenberg_marquardt(
-            problem,
-            theta,
-            max_iter=config.iterations[number - 1],
-            tol=config.tol,
-            callback=callback,
-            project=_box_projection(layout, config.max_sigma),
-        )
+        if phong and number == 3:
+            problem, result = _fit_phong(problem, theta, e0)
+            if callback is not None:
+                callback(len(result.energies) - 1, result.energies[-1])
+        else:
+            result = levenberg_marquardt(
+                problem,
+                theta,
+                max_iter=config.iterations[number - 1],
+                tol=config.tol,
+                callback=callback,
+                project=_box_projection(layout, config.max_sigma),
+            )
         state = _state(problem, result.theta)
         records.append(
             StageRecord(

@@ -32,7 +32,7 @@ import numpy as np
 from scipy import ndimage
 
 from morphable.fitting.camera import Camera
-from morphable.fitting.lighting import SH_COEFFICIENTS, SHLighting, sh_basis
+from morphable.fitting.lighting import SH_COEFFICIENTS, PhongLighting, SHLighting, sh_basis
 from morphable.geometry.ops import vertex_normals
 from morphable.model.model import MorphableModel
 from morphable.raster import sample_image
@@ -130,6 +130,9 @@ class Problem:
     sigma_image : float
         Colour noise (RGB units).
     use_landmarks : bool
+    phong : PhongLighting, optional
+        A fixed ambient + directional Phong light used instead of the SH coefficients
+        in ``theta`` (whose columns must then not be free).
     """
 
     model: MorphableModel
@@ -145,6 +148,7 @@ class Problem:
     photo_weights: np.ndarray
     sigma_image: float
     use_landmarks: bool = True
+    phong: PhongLighting | None = None
 
     # -- pieces ---------------------------------------------------------------------------
     def split(self, theta: np.ndarray):
@@ -152,6 +156,8 @@ class Problem:
         cam = self.camera.with_params(theta[:N_POSE])
         alpha = theta[lay.shape_slice]
         beta = theta[lay.colour_slice]
+        if self.phong is not None:
+            return cam, alpha, beta, self.phong
         light = SHLighting(theta[lay.light_slice].reshape(3, SH_COEFFICIENTS))
         return cam, alpha, beta, light
 
@@ -206,10 +212,16 @@ class Problem:
         if len(self.photo_vertices):
             pv = self.photo_vertices
             normals = vertex_normals(points, self.model.triangles)[pv] @ cam.rotation.T
-            basis = sh_basis(normals)
-            irradiance = basis @ light.coefficients.T
             albedo = self._albedo(beta, pv)
-            rendered = albedo * irradiance
+            if self.phong is None:
+                basis = sh_basis(normals)
+                irradiance = basis @ light.coefficients.T
+                rendered = albedo * irradiance
+            else:  # colour = albedo * (ambient + diffuse max(0, n.l)) + specular
+                irradiance = self.phong.shade(np.ones_like(albedo), normals)
+                specular = self.phong.shade(np.zeros_like(albedo), normals)
+                irradiance = irradiance - specular
+                rendered = albedo * irradiance + specular
             pixels = cam.project(points[pv])
             sampled = sample_image(self.prepared, pixels)
             scale = np.sqrt(self.photo_weights)[:, None] / self.sigma_image
@@ -249,6 +261,16 @@ class Problem:
         if not jacobian:
             return r
         return r, np.vstack(jblocks)
+
+    def photometric_samples(self, theta: np.ndarray):
+        """At the photometric vertices: albedo (V, 3), view-frame normals (V, 3), the
+        image colour (V, 3) and the weights (V,) — the inputs of a lighting estimate."""
+        cam, alpha, beta, _ = self.split(theta)
+        points = self.shape_points(alpha)
+        pv = self.photo_vertices
+        normals = vertex_normals(points, self.model.triangles)[pv] @ cam.rotation.T
+        sampled = sample_image(self.prepared, cam.project(points[pv]))[:, :3]
+        return self._albedo(beta, pv), normals, sampled, self.photo_weights
 
     def energy(self, theta: np.ndarray) -> float:
         """``E(theta) = |r|^2``."""
