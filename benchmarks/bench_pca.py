@@ -72,7 +72,7 @@ def compare(name: str, data: np.ndarray) -> float:
         f"{count} components, max |component diff| {diff:.2e}, "
         f"max variance diff / largest {var_diff:.2e}"
     )
-    return diff
+    return diff, t_ours, t_peer
 
 
 def main() -> int:
@@ -90,14 +90,19 @@ def main() -> int:
         return 2
     print(f"numpy {np.__version__}, scikit-learn {sklearn.__version__}")
     rng = np.random.default_rng(args.seed)
-    worst = 0.0
+    worst, ours, theirs = 0.0, 0.0, 0.0
     for name, dim in (("shape", 3 * args.vertices), ("texture", 3 * args.texture**2)):
         data = synthetic(args.faces, dim, args.rank, rng)
-        worst = max(worst, compare(name, data))
+        diff, t_ours, t_peer = compare(name, data)
+        worst, ours, theirs = max(worst, diff), ours + t_ours, theirs + t_peer
         del data
         gc.collect()
-    ok = worst <= TOLERANCE
-    print(f"target: components agree to <= {TOLERANCE:g}: {'met' if ok else 'MISSED'}")
+    ok = worst <= TOLERANCE and ours < theirs
+    print(
+        f"shape + texture: fit_pca {ours:.2f} s, sklearn {theirs:.2f} s (ratio {ours / theirs:.2f})"
+        f"; target (faster than sklearn, components agree to <= {TOLERANCE:g}): "
+        f"{'met' if ok else 'MISSED'}"
+    )
     return 0 if ok else 1
 
 
