@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from morphable.geometry import ops
-from morphable.geometry.validation import as_frozen, check_indices
 from morphable.geometry.landmarks import Landmarks
+from morphable.geometry.validation import as_frozen, check_indices
 
 __all__ = ["TexturedMesh"]
 
