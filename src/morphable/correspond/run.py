@@ -40,6 +40,15 @@ from morphable.io.atomic import atomic_write
 
 #: A scan needs at least this fraction of its landmarks on its surface.
 MIN_VALID_FRACTION = 0.75
+#: Landmarks whose RMS distance from their centroid is below this (mm) are coincident:
+#: no similarity transform, warp or mask can be fitted to them.
+MIN_LANDMARK_SPREAD_MM = 1.0
+#: Landmarks whose second principal extent is below this fraction of the first lie on a
+#: line (a similarity is not determined by them).
+MIN_LANDMARK_PLANARITY = 1e-3
+#: A scan with more than this fraction of zero-area or of repeated triangles is rejected
+#: as degenerate (a real scanner mesh has a handful at most).
+MAX_DEGENERATE_FRACTION = 0.1
 
 __all__ = ["CorrespondConfig", "CorrespondResult", "correspond_dataset", "scan_landmarks"]
 
@@ -144,6 +153,58 @@ def scan_landmarks(
     return mapping.landmarks.points, valid
 
 
+def check_scan_mesh(scan: Scan, mesh: TexturedMesh) -> None:
+    """Reject a mesh that has no faces, or mostly zero-area or repeated triangles.
+
+    Raises
+    ------
+    MorphableError
+        Naming ``scan.path`` and the problem.
+    """
+    from morphable.geometry.ops import triangle_areas
+
+    m = len(mesh.triangles)
+    if m == 0 or mesh.n_points < 3:
+        raise MorphableError(f"{scan.path}: no triangles ({mesh.n_points} vertices)")
+    zero = float(np.mean(triangle_areas(mesh.points, mesh.triangles) <= 0.0))
+    if zero > MAX_DEGENERATE_FRACTION:
+        raise MorphableError(f"{scan.path}: degenerate mesh, {zero:.0%} zero-area triangles")
+    unique = len(np.unique(np.sort(mesh.triangles, axis=1), axis=0))
+    repeated = 1.0 - unique / m
+    if repeated > MAX_DEGENERATE_FRACTION:
+        raise MorphableError(f"{scan.path}: degenerate mesh, {repeated:.0%} duplicate triangles")
+
+
+def check_landmarks(points: np.ndarray, valid: np.ndarray, path: Path) -> None:
+    """Reject landmarks that are non-finite, coincident or collinear (see the constants).
+
+    Parameters
+    ----------
+    points : (l, 3) float64
+        mm, scan frame.
+    valid : (l,) bool
+    path : Path
+        The landmark file, for the message.
+
+    Raises
+    ------
+    MorphableError
+    """
+    present = points[valid]
+    if not np.isfinite(present).all():
+        raise MorphableError(f"{path}: landmarks hold NaN or inf")
+    centred = present - present.mean(axis=0)
+    spread = float(np.sqrt(np.mean(np.sum(centred**2, axis=1))))
+    if spread < MIN_LANDMARK_SPREAD_MM:
+        raise MorphableError(
+            f"{path}: landmarks are coincident (RMS spread {spread:.3g} mm "
+            f"< {MIN_LANDMARK_SPREAD_MM} mm)"
+        )
+    extents = np.linalg.svd(centred, compute_uv=False)
+    if extents[1] < MIN_LANDMARK_PLANARITY * extents[0]:
+        raise MorphableError(f"{path}: landmarks are collinear")
+
+
 def _mean_covered_shape(registrations, reference: ReferenceGrid) -> np.ndarray:
     """(N, 3) mean aligned shape over the scans that had data at each vertex.
 
@@ -233,14 +294,25 @@ def correspond_dataset(
     scans = list(dataset)
     for done, scan in enumerate(scans, start=1):
         try:
-            landmarks[scan.id], valid[scan.id] = scan_landmarks(scan, scan.load(), config)
+            mesh = scan.load()
+            check_scan_mesh(scan, mesh)
+            points, present = scan_landmarks(scan, mesh, config)
+            check_landmarks(points, present, landmark_path(scan, config))
+            landmarks[scan.id], valid[scan.id] = points, present
         except (MorphableError, ValueError) as error:
             failed[scan.id] = str(error)
         if progress is not None:
             progress("landmarks", done, len(scans))
-    sizes = {len(v) for v in landmarks.values()}
-    if len(sizes) > 1:
-        raise MorphableError(f"scans have different landmark counts {sorted(sizes)}")
+    sizes = [len(v) for v in landmarks.values()]
+    if len(set(sizes)) > 1:
+        # the most common count (the larger on a tie) is the scheme; the others fail
+        count = max(sorted(set(sizes)), key=lambda n: (sizes.count(n), n))
+        for scan_id in [k for k, v in landmarks.items() if len(v) != count]:
+            failed[scan_id] = (
+                f"{landmark_path(dataset[scan_id], config)}: {len(landmarks[scan_id])} "
+                f"landmarks, the other scans have {count}"
+            )
+            del landmarks[scan_id], valid[scan_id]
     if len(landmarks) < 2:
         reasons = "; ".join(f"{k}: {v}" for k, v in list(failed.items())[:3])
         raise MorphableError(f"need at least 2 landmarked scans, have {len(landmarks)} ({reasons})")

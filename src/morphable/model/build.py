@@ -31,8 +31,13 @@ Artefacts under ``OUT``
     components (:mod:`morphable.model.experiments`); the npz holds each model's held-out
     faces and their reconstructions for figures 7.8-7.11 (float32).
 ``build.json``
-    What went in (scans, subjects, emotions), what was skipped and why, dropped outliers,
-    and each model's size.
+    What went in (scans, subjects, emotions), how many scans of how many went into the
+    model (``n_faces`` of ``n_scans``), what was skipped and why, dropped outliers, and
+    each model's size.
+``failures.csv``
+    (:func:`build_dataset` only) one row per scan that did not go into the model:
+    ``scan, stage, reason`` with stage ``landmark``, ``correspond``, ``build`` or
+    ``outlier``; the reason names the file and the problem.
 
 Everything is deterministic: inputs are read in sorted id order, PCA sums in a canonical
 order, every random choice comes from ``seed``; no timestamps or output paths are stored.
@@ -45,7 +50,7 @@ import io
 import json
 import re
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 
@@ -70,6 +75,7 @@ __all__ = [
     "build_models",
     "component_grid",
     "load_training_set",
+    "write_failures",
 ]
 
 #: ``modelinfo/build-time`` of every model we write: a fixed value, so rebuilds are
@@ -158,6 +164,12 @@ class BuildResult:
         Scan ids dropped as outliers.
     groups : mapping of str to int
         Faces per group model.
+    n_scans : int
+        Scans the correspondence was given (registered and failed): ``n_faces`` of
+        ``n_scans`` went into the mixed model.
+    failures : tuple of (str, str, str)
+        ``(scan, stage, reason)`` per scan that is not in the model, sorted by scan
+        (:func:`build_dataset` fills in landmarking failures; ``failures.csv``).
     """
 
     out: Path
@@ -166,6 +178,12 @@ class BuildResult:
     skipped: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}))
     dropped: tuple[str, ...] = ()
     groups: Mapping[str, int] = field(default_factory=lambda: MappingProxyType({}))
+    n_scans: int = 0
+    failures: tuple[tuple[str, str, str], ...] = ()
+
+
+#: Prefix of the skip reasons :func:`load_training_set` gives scans correspondence failed on.
+_CORRESPONDENCE_FAILED = "correspondence failed: "
 
 
 def _read_json(path: Path) -> dict:
@@ -225,7 +243,7 @@ def load_training_set(
     except (KeyError, TypeError, ValueError) as error:
         raise MorphableError(f"{folder}: bad correspond.json / reference.json ({error})") from None
     n = ref_mesh.n_points
-    skipped = {k: f"correspondence failed: {v}" for k, v in failed.items()}
+    skipped = {k: f"{_CORRESPONDENCE_FAILED}{v}" for k, v in failed.items()}
     ids, subjects, emotions, shapes, colours, textures = [], [], [], [], [], []
     for done, record in enumerate(records, start=1):
         scan_id = str(record["scan"])
@@ -408,6 +426,8 @@ def build_models(
         raise ValueError(f"outlier_fraction must lie in [0, 1), got {outlier_fraction}")
     out = Path(out)
     data, skipped = load_training_set(correspond_dir, progress=progress)
+    # correspond.json lists every scan once, registered or failed
+    n_scans = len(data) + len(skipped)
     rng = np.random.default_rng(seed)
 
     # outlier screening on shape (LSFM), colour ranked on the same subspace size for reference
@@ -501,6 +521,7 @@ def build_models(
                 "frame": "aligned (correspondence GPA frame), mm",
             },
             "n_faces": len(data),
+            "n_scans": n_scans,
             "n_subjects": len(set(data.subjects)),
             "emotions": {e: data.emotions.count(e) for e in sorted(set(data.emotions))},
             "n_points": int(data.shapes.shape[1]),
@@ -515,6 +536,8 @@ def build_models(
             "evaluated": evaluate,
         },
     )
+    failures = _failures(skipped, dropped)
+    write_failures(out / "failures.csv", failures)
     return BuildResult(
         out=out,
         models=MappingProxyType(written),
@@ -522,7 +545,52 @@ def build_models(
         skipped=MappingProxyType(skipped),
         dropped=dropped,
         groups=MappingProxyType({k: len(v) for k, v in groups.items() if k != MIXED}),
+        n_scans=n_scans,
+        failures=failures,
     )
+
+
+def _failures(
+    skipped: Mapping[str, str],
+    dropped: tuple[str, ...],
+    landmark_failed: Mapping[str, str] | None = None,
+) -> tuple[tuple[str, str, str], ...]:
+    """``(scan, stage, reason)`` per scan not in the model, sorted by scan.
+
+    A scan gets one row, for the earliest stage it failed in: a landmarking failure
+    supersedes the correspondence stage's "landmark file not found" that follows it.
+    """
+    rows: dict[str, tuple[str, str]] = {}
+    for scan_id, reason in skipped.items():
+        if reason.startswith(_CORRESPONDENCE_FAILED):
+            rows[scan_id] = ("correspond", reason[len(_CORRESPONDENCE_FAILED) :])
+        else:
+            rows[scan_id] = ("build", reason)
+    for scan_id in dropped:
+        rows[scan_id] = ("outlier", "dropped as a shape outlier (outliers.csv)")
+    for scan_id, reason in (landmark_failed or {}).items():
+        if scan_id in rows:
+            rows[scan_id] = ("landmark", reason)
+    return tuple((k, *rows[k]) for k in sorted(rows))
+
+
+def write_failures(path: Path, failures) -> None:
+    """Write ``failures.csv`` (header ``scan,stage,reason``) atomically.
+
+    Parameters
+    ----------
+    path : Path
+    failures : iterable of (str, str, str)
+        ``(scan, stage, reason)`` rows, written in the given order.
+    """
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(["scan", "stage", "reason"])
+    for row in failures:
+        # one line per scan: multi-line messages (tracebacks of parsers) are joined
+        writer.writerow([" ".join(str(part).split()) for part in row])
+    with atomic_write(Path(path), "w") as handle:
+        handle.write(buffer.getvalue())
 
 
 def _evaluate(out, data: TrainingSet, groups, models, rng, tangent, progress) -> None:
@@ -602,6 +670,18 @@ def build_dataset(
         ``.pts``, the landmark stage's output).
     group_by, tangent, n_components, outlier_fraction, evaluate, progress
         As :func:`build_models`.
+
+    Returns
+    -------
+    BuildResult
+        With ``n_scans`` the scans found in ``dataset_dir`` and ``failures`` (also
+        ``out/failures.csv``) every scan that did not go into the model, landmarking
+        failures included.
+
+    Raises
+    ------
+    MorphableError
+        Fewer than two scans could be landmarked or registered (nothing to build).
     """
     from morphable.correspond.run import CorrespondConfig, correspond_dataset, landmark_path
     from morphable.dataset import find_scans
@@ -617,13 +697,16 @@ def build_dataset(
             if progress is not None:
                 progress("landmark", done, total)
 
-        landmark_dataset(
+        landmarked = landmark_dataset(
             Dataset(dataset.root, dataset.layout, tuple(missing)),
             out=None if config.landmarks_dir is None else Path(config.landmarks_dir),
             progress=report,
         )
+        landmark_failed = {s.scan_id: s.error or "no landmarks found" for s in landmarked.failed}
+    else:
+        landmark_failed = {}
     correspond_dataset(dataset, Path(out) / "correspond", config, progress=progress)
-    return build_models(
+    result = build_models(
         Path(out) / "correspond",
         out,
         group_by=group_by,
@@ -633,3 +716,7 @@ def build_dataset(
         evaluate=evaluate,
         progress=progress,
     )
+    failures = _failures(result.skipped, result.dropped, landmark_failed)
+    if failures != result.failures:
+        write_failures(Path(out) / "failures.csv", failures)
+    return replace(result, n_scans=len(dataset), failures=failures)
