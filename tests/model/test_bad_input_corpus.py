@@ -195,3 +195,22 @@ def test_landmarking_failure_supersedes_the_missing_file_it_causes():
         ("b", "build", "b.ply: no such file"),
         ("c", "outlier", "dropped as a shape outlier (outliers.csv)"),
     )
+
+
+def test_two_dask_workers_build_the_same_model_and_failures(corpus_build, tmp_path):
+    pytest.importorskip("distributed")
+    corpus, _, out = corpus_build
+    build_dataset(
+        corpus.scans,
+        tmp_path,
+        correspond_config=corpus.config,
+        group_by=None,
+        evaluate=False,
+        workers=2,
+    )
+    for name in ("model.h5", "failures.csv", "correspond/correspond.json"):
+        assert (tmp_path / name).read_bytes() == (out / name).read_bytes(), name
+    summary = [json.loads((o / "build.json").read_text()) for o in (tmp_path, out)]
+    for s in summary:
+        del s["correspond_dir"]  # the only difference: where each build's folder is
+    assert summary[0] == summary[1]

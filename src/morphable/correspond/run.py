@@ -265,6 +265,43 @@ def landmark_outliers(
     return outliers
 
 
+def _scan_fields(scan: Scan) -> tuple:
+    """What a task needs of ``scan``, picklable (``Scan.extra`` is a mapping proxy)."""
+    return scan.id, scan.path, scan.subject, scan.emotion, scan.texture_path
+
+
+def _landmark_task(fields: tuple, *, config: CorrespondConfig):
+    """Read one scan, check it and its landmarks: ``(points (l, 3), valid (l,))``."""
+    scan = Scan(*fields)
+    mesh = scan.load()
+    check_scan_mesh(scan, mesh)
+    points, present = scan_landmarks(scan, mesh, config)
+    check_landmarks(points, present, landmark_path(scan, config))
+    return points, present
+
+
+def _register_task(item: tuple, *, unwrap, mean_uv, reference, warp, texture_width):
+    """Register one scan (:func:`~morphable.correspond.dense.register_scan`)."""
+    fields, points, present, transform = item
+    return register_scan(
+        Scan(*fields).load(),
+        points,
+        valid=present,
+        to_aligned=transform,
+        unwrap=unwrap,
+        mean_landmarks_uv=mean_uv,
+        reference=reference,
+        warp=warp,
+        texture_width=texture_width,
+    )
+
+
+def _stage_progress(progress, stage: str):
+    if progress is None:
+        return None
+    return lambda done, total: progress(stage, done, total)
+
+
 def _write_json(path: Path, data: dict) -> None:
     with atomic_write(path, "w") as handle:
         json.dump(data, handle, indent=1)
@@ -276,33 +313,46 @@ def correspond_dataset(
     config: CorrespondConfig = CorrespondConfig(),
     *,
     progress: Callable[[str, int, int], None] | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
 ) -> CorrespondResult:
     """Register every scan of ``dataset`` onto one reference topology (thesis 4–5).
 
     A scan that cannot be read or landmarked is recorded in ``failed`` and skipped; the
     others go on. ``progress(stage, done, total)`` is called after each scan.
 
+    The per-scan stages (reading and landmarks; registration) run through
+    :func:`~morphable.pipeline.executor.map_items`: in this process for ``workers``
+    None or 1, on a local Dask cluster of ``workers`` processes, or on the Dask
+    scheduler at ``scheduler`` (``tcp://host:port``). GPA, the reference, the template
+    fill and the writing stay in this process, in scan order: the outputs are the same
+    bytes whatever the number of workers.
+
     Raises
     ------
     MorphableError
         Fewer than two scans could be landmarked.
     """
+    from morphable.pipeline.executor import map_items
+
     out = Path(out)
     landmarks: dict[str, np.ndarray] = {}
     valid: dict[str, np.ndarray] = {}
     failed: dict[str, str] = {}
     scans = list(dataset)
-    for done, scan in enumerate(scans, start=1):
-        try:
-            mesh = scan.load()
-            check_scan_mesh(scan, mesh)
-            points, present = scan_landmarks(scan, mesh, config)
-            check_landmarks(points, present, landmark_path(scan, config))
-            landmarks[scan.id], valid[scan.id] = points, present
-        except (MorphableError, ValueError) as error:
-            failed[scan.id] = str(error)
-        if progress is not None:
-            progress("landmarks", done, len(scans))
+    run = {"workers": workers, "scheduler": scheduler}
+    outcomes = map_items(
+        _landmark_task,
+        [_scan_fields(scan) for scan in scans],
+        shared={"config": config},
+        progress=_stage_progress(progress, "landmarks"),
+        **run,
+    )
+    for scan, outcome in zip(scans, outcomes, strict=True):
+        if outcome.ok:
+            landmarks[scan.id], valid[scan.id] = outcome.value
+        else:
+            failed[scan.id] = outcome.error
     sizes = [len(v) for v in landmarks.values()]
     if len(set(sizes)) > 1:
         # the most common count (the larger on a tie) is the scheme; the others fail
@@ -345,23 +395,27 @@ def correspond_dataset(
     result = CorrespondResult(reference, failed=failed)
 
     registrations = {}
-    for done, (scan_id, transform) in enumerate(zip(ids, alignment.transforms, strict=True), 1):
-        try:
-            registrations[scan_id] = register_scan(
-                dataset[scan_id].load(),
-                landmarks[scan_id],
-                valid=valid[scan_id],
-                to_aligned=transform,
-                unwrap=unwrap,
-                mean_landmarks_uv=mean_uv,
-                reference=reference,
-                warp=config.warp,
-                texture_width=config.texture_width,
-            )
-        except (MorphableError, ValueError) as error:
-            failed[scan_id] = str(error)
-        if progress is not None:
-            progress("registration", done, len(ids))
+    outcomes = map_items(
+        _register_task,
+        [
+            (_scan_fields(dataset[scan_id]), landmarks[scan_id], valid[scan_id], transform)
+            for scan_id, transform in zip(ids, alignment.transforms, strict=True)
+        ],
+        shared={
+            "unwrap": unwrap,
+            "mean_uv": mean_uv,
+            "reference": reference,
+            "warp": config.warp,
+            "texture_width": config.texture_width,
+        },
+        progress=_stage_progress(progress, "registration"),
+        **run,
+    )
+    for scan_id, outcome in zip(ids, outcomes, strict=True):
+        if outcome.ok:
+            registrations[scan_id] = outcome.value
+        else:
+            failed[scan_id] = outcome.error
     if not registrations:
         raise MorphableError("no scan could be registered")
 

@@ -654,6 +654,8 @@ def build_dataset(
     outlier_fraction: float = 0.0,
     evaluate: bool = True,
     progress: Callable[[str, int, int], None] | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
 ) -> BuildResult:
     """Landmark (where files are missing), correspond into ``out/correspond``, build.
 
@@ -670,6 +672,11 @@ def build_dataset(
         ``.pts``, the landmark stage's output).
     group_by, tangent, n_components, outlier_fraction, evaluate, progress
         As :func:`build_models`.
+    workers, scheduler
+        Where the per-scan correspondence stages run (None/1: this process; N: a local
+        Dask cluster; ``tcp://host:port``: a running Dask scheduler), as
+        :func:`~morphable.correspond.run.correspond_dataset`. The outputs do not depend
+        on it.
 
     Returns
     -------
@@ -705,7 +712,14 @@ def build_dataset(
         landmark_failed = {s.scan_id: s.error or "no landmarks found" for s in landmarked.failed}
     else:
         landmark_failed = {}
-    correspond_dataset(dataset, Path(out) / "correspond", config, progress=progress)
+    correspond_dataset(
+        dataset,
+        Path(out) / "correspond",
+        config,
+        progress=progress,
+        workers=workers,
+        scheduler=scheduler,
+    )
     result = build_models(
         Path(out) / "correspond",
         out,

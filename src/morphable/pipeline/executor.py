@@ -1,0 +1,132 @@
+"""Map a function over items, in this process or as tasks on a Dask cluster.
+
+The per-scan stages of a build (read, landmarks, registration) are independent; the
+global steps between them (GPA, the reference, PCA) are not. :func:`map_items` runs one
+per-scan stage: each item's result comes back **in input order**, with the failures a
+stage expects (:class:`~morphable.errors.MorphableError`, ``ValueError``) caught in the
+task and returned as messages, so a bad scan never stops the others.
+
+Results do not depend on where a task ran: a task is a pure function of its item and
+the shared arguments, and the caller combines results in input order, so 1 or N workers
+give the same bytes (``tests/correspond/test_parallel.py``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from morphable.errors import MorphableError
+
+__all__ = ["Outcome", "map_items"]
+
+#: Exceptions a per-scan task turns into a recorded failure; anything else is a bug and
+#: propagates (STYLE: no ``except Exception`` around whole stages).
+EXPECTED_FAILURES = (MorphableError, ValueError)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One item's result: ``value`` or, when the task failed as expected, ``error``."""
+
+    value: Any = None
+    error: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def _run(function: Callable, item, shared: Mapping[str, Any]) -> Outcome:
+    try:
+        return Outcome(function(item, **shared))
+    except EXPECTED_FAILURES as error:
+        return Outcome(error=str(error))
+
+
+def _run_shared(item, function: Callable, **shared) -> Outcome:
+    """Dask task body: ``shared`` arrives resolved from scattered data."""
+    return _run(function, item, shared)
+
+
+def map_items(
+    function: Callable,
+    items: Sequence,
+    *,
+    shared: Mapping[str, Any] | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[Outcome]:
+    """``[function(item, **shared) for item in items]`` with expected failures caught.
+
+    Parameters
+    ----------
+    function : callable
+        ``function(item, **shared)``; a module-level function (Dask pickles it).
+    items : sequence
+        Picklable items.
+    shared : mapping of str to object, optional
+        Keyword arguments common to every call (sent to each Dask worker once).
+    workers : int, optional
+        None or 1: run in this process, in order (no Dask). N > 1: a local Dask cluster
+        of N single-threaded worker processes, started and closed by this call.
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:8786``): run there instead;
+        ``workers`` is then ignored.
+    progress : callable, optional
+        ``progress(done, total)`` after each item, in completion order.
+
+    Returns
+    -------
+    list of Outcome
+        In the order of ``items``.
+
+    Examples
+    --------
+    >>> [o.value for o in map_items(lambda x, k: x * k, [1, 2, 3], shared={"k": 10})]
+    [10, 20, 30]
+    >>> map_items(int, ["7", "x"])[1].error
+    "invalid literal for int() with base 10: 'x'"
+    """
+    shared = dict(shared or {})
+    if workers is not None and workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    total = len(items)
+    if scheduler is None and (workers is None or workers == 1):
+        outcomes = []
+        for done, item in enumerate(items, start=1):
+            outcomes.append(_run(function, item, shared))
+            if progress is not None:
+                progress(done, total)
+        return outcomes
+    return _map_dask(function, items, shared, workers, scheduler, progress)
+
+
+def _map_dask(function, items, shared, workers, scheduler, progress) -> list[Outcome]:
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+        )
+    client = Client(cluster if cluster is not None else scheduler)
+    try:
+        scattered = {k: client.scatter(v, broadcast=True) for k, v in shared.items()}
+        futures = client.map(_run_shared, list(items), function=function, pure=False, **scattered)
+        index = {future.key: i for i, future in enumerate(futures)}
+        outcomes: list[Outcome | None] = [None] * len(futures)
+        for done, future in enumerate(as_completed(futures), start=1):
+            outcomes[index[future.key]] = future.result()
+            if progress is not None:
+                progress(done, len(futures))
+        return outcomes  # type: ignore[return-value]
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

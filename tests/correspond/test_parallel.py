@@ -1,0 +1,93 @@
+"""Per-scan correspondence stages on a local Dask cluster: the same bytes as in-process."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from morphable.correspond.run import CorrespondConfig, correspond_dataset
+from morphable.dataset import find_scans
+from morphable.geometry import Landmarks
+from morphable.io.landmarks import write_landmarks
+from morphable.pipeline import map_items
+
+pytest.importorskip("distributed")
+
+
+@pytest.fixture(scope="module")
+def small_dataset(tmp_path_factory):
+    """2 subjects x 2 emotions (procedural prior) with 3D truth landmarks, and one bad scan."""
+    from morphable.synth import synthesise_dataset
+    from morphable.synth.scanner import ScannerConfig
+
+    root = tmp_path_factory.mktemp("parallel")
+    small = ScannerConfig(width=240, height=300, focal=490.0)
+    synthesise_dataset(
+        root / "scans",
+        subjects=2,
+        emotions=("neutral", "happy"),
+        seed=3,
+        workers=1,
+        scanner=small,
+    )
+    (root / "scans" / "manifest.csv").unlink()
+    for scan in find_scans(root / "scans"):
+        with np.load(scan.path.with_name(scan.path.stem + ".gt.npz")) as truth:
+            points = truth["landmarks_3d"]
+        write_landmarks(root / "lm" / f"{scan.id}.csv", Landmarks(points, space="mesh"))
+    bad = root / "scans" / "M009" / "Sad" / "000.obj"
+    bad.parent.mkdir(parents=True)
+    bad.write_text("v 0 0 0\nf 1 2 3\n")
+    config = CorrespondConfig(
+        landmarks_dir=root / "lm", landmark_suffix=".csv", grid_step=4.0, texture_width=64
+    )
+    return find_scans(root / "scans"), config
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
+    }
+
+
+def test_one_and_two_workers_write_identical_bytes(small_dataset, tmp_path):
+    dataset, config = small_dataset
+    serial = correspond_dataset(dataset, tmp_path / "w1", config, workers=1)
+    stages = []
+    parallel = correspond_dataset(
+        dataset,
+        tmp_path / "w2",
+        config,
+        workers=2,
+        progress=lambda stage, done, total: stages.append((stage, done, total)),
+    )
+    assert sorted(serial.registered) == sorted(parallel.registered) and len(serial.registered) == 4
+    assert serial.failed == parallel.failed and list(serial.failed) == ["M009/Sad/000"]
+    one, two = _files(tmp_path / "w1"), _files(tmp_path / "w2")
+    assert sorted(one) == sorted(two)
+    assert any(name.endswith(".ply") and name.startswith("registered") for name in one)
+    for name in one:
+        assert one[name] == two[name], name
+    assert ("landmarks", 5, 5) in stages and ("registration", 4, 4) in stages
+
+
+def _fail_on_odd(x: int, *, scale: int) -> int:
+    if x % 2:
+        raise ValueError(f"item {x} is odd")
+    return x * scale
+
+
+def test_map_items_keeps_order_and_records_failures_on_dask():
+    items = list(range(7))
+    local = map_items(_fail_on_odd, items, shared={"scale": 3})
+    dask = map_items(_fail_on_odd, items, shared={"scale": 3}, workers=2)
+    assert local == dask
+    assert [o.value for o in dask if o.ok] == [0, 6, 12, 18]
+    assert dask[3].error == "item 3 is odd"
+
+
+def test_workers_must_be_positive():
+    with pytest.raises(ValueError, match="workers"):
+        map_items(_fail_on_odd, [1], shared={"scale": 1}, workers=0)
