@@ -91,3 +91,35 @@ def test_map_items_keeps_order_and_records_failures_on_dask():
 def test_workers_must_be_positive():
     with pytest.raises(ValueError, match="workers"):
         map_items(_fail_on_odd, [1], shared={"scale": 1}, workers=0)
+
+
+def test_cache_skips_finished_registrations_with_identical_outputs(
+    small_dataset, tmp_path, monkeypatch
+):
+    import morphable.correspond.run as run
+
+    dataset, config = small_dataset
+    cache = tmp_path / "cache"
+    correspond_dataset(dataset, tmp_path / "plain", config)
+    correspond_dataset(dataset, tmp_path / "first", config, cache=cache)
+    entries = sorted(cache.rglob("*.npz"))
+    assert len(entries) == 4
+    # a run killed mid-write leaves a torn entry at worst: it is recomputed, not trusted
+    entries[0].write_bytes(entries[0].read_bytes()[:100])
+    calls = []
+    real = run.register_scan
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(run, "register_scan", counting)
+    correspond_dataset(dataset, tmp_path / "again", config, cache=cache)
+    assert len(calls) == 1  # only the torn entry was registered again
+    plain, first, again = (_files(tmp_path / n) for n in ("plain", "first", "again"))
+    assert plain == first == again
+    # a changed stage parameter changes every key
+    from dataclasses import replace
+
+    correspond_dataset(dataset, tmp_path / "wider", replace(config, texture_width=48), cache=cache)
+    assert len(calls) == 5 and len(list(cache.rglob("*.npz"))) == 8

@@ -29,7 +29,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from morphable.alignment.incomplete import IncompleteGPAResult, gpa_incomplete
-from morphable.correspond.dense import Warp, fill_from_template, harmonic_fill, register_scan
+from morphable.correspond.dense import (
+    Registration,
+    Warp,
+    fill_from_template,
+    harmonic_fill,
+    register_scan,
+)
 from morphable.correspond.reference import ReferenceGrid, build_reference
 from morphable.dataset import Dataset, Scan
 from morphable.errors import MorphableError
@@ -296,6 +302,84 @@ def _register_task(item: tuple, *, unwrap, mean_uv, reference, warp, texture_wid
     )
 
 
+def _registration_stage_key(unwrap, mean_uv, reference, config: CorrespondConfig) -> str:
+    """Hash of what every registration of this run shares (see :func:`_cached_register_task`)."""
+    from morphable.pipeline.cache import digest
+
+    return digest(
+        "register_scan",
+        unwrap.to_dict(),
+        np.asarray(mean_uv, dtype=np.float64),
+        reference.to_dict(),
+        np.asarray(reference.uv_mm),
+        np.asarray(reference.triangles),
+        config.warp,
+        config.texture_width,
+    )
+
+
+def _cached_register_task(item: tuple, *, cache_dir: str, stage_key: str, **shared):
+    """:func:`_register_task`, stored in / taken from the content-addressed cache.
+
+    The key covers the loaded scan (every array of the mesh), its landmarks and valid
+    mask, its transform to the aligned frame and ``stage_key``. The stored entry holds
+    the registration's arrays; ``to_aligned`` is the transform of the item itself.
+    """
+    from morphable.pipeline.cache import NpzStore, digest
+
+    fields, points, present, transform = item
+    mesh = Scan(*fields).load()
+    key = digest(
+        stage_key,
+        tuple(
+            np.asarray(a) if a is not None else None
+            for a in (
+                mesh.points,
+                mesh.triangles,
+                mesh.uv,
+                mesh.triangles_uv,
+                mesh.texture,
+                mesh.colours,
+            )
+        ),
+        np.asarray(points, dtype=np.float64),
+        np.asarray(present, dtype=bool),
+        transform.to_dict(),
+    )
+    store = NpzStore(cache_dir)
+    entry = store.load(key)
+    if entry is not None:
+        return Registration(
+            points=entry["points"],
+            colours=entry["colours"],
+            texture=entry["texture"] if "texture" in entry else None,
+            covered=entry["covered"],
+            texture_coverage=float(entry["texture_coverage"]),
+            to_aligned=transform,
+        )
+    registration = register_scan(
+        mesh,
+        points,
+        valid=present,
+        to_aligned=transform,
+        unwrap=shared["unwrap"],
+        mean_landmarks_uv=shared["mean_uv"],
+        reference=shared["reference"],
+        warp=shared["warp"],
+        texture_width=shared["texture_width"],
+    )
+    arrays = {
+        "points": np.asarray(registration.points),
+        "colours": np.asarray(registration.colours),
+        "covered": np.asarray(registration.covered),
+        "texture_coverage": np.float64(registration.texture_coverage),
+    }
+    if registration.texture is not None:
+        arrays["texture"] = np.asarray(registration.texture)
+    store.save(key, arrays)
+    return registration
+
+
 def _stage_progress(progress, stage: str):
     if progress is None:
         return None
@@ -315,6 +399,7 @@ def correspond_dataset(
     progress: Callable[[str, int, int], None] | None = None,
     workers: int | None = None,
     scheduler: str | None = None,
+    cache: Path | None = None,
 ) -> CorrespondResult:
     """Register every scan of ``dataset`` onto one reference topology (thesis 4–5).
 
@@ -327,6 +412,13 @@ def correspond_dataset(
     scheduler at ``scheduler`` (``tcp://host:port``). GPA, the reference, the template
     fill and the writing stay in this process, in scan order: the outputs are the same
     bytes whatever the number of workers.
+
+    With ``cache`` (a folder; ``OUT/cache`` is a good choice, and on a remote cluster
+    it must be visible to the workers) each registration is stored under the content
+    hash of its inputs (the scan's mesh arrays, its landmarks, its transform to the
+    aligned frame, the reference and the stage's options;
+    :mod:`morphable.pipeline.cache`): a re-run, or a run after a crash, takes finished
+    registrations from it and writes the same outputs as an uninterrupted run.
 
     Raises
     ------
@@ -395,19 +487,23 @@ def correspond_dataset(
     result = CorrespondResult(reference, failed=failed)
 
     registrations = {}
+    shared = {
+        "unwrap": unwrap,
+        "mean_uv": mean_uv,
+        "reference": reference,
+        "warp": config.warp,
+        "texture_width": config.texture_width,
+    }
+    if cache is not None:
+        shared["cache_dir"] = str(cache)
+        shared["stage_key"] = _registration_stage_key(unwrap, mean_uv, reference, config)
     outcomes = map_items(
-        _register_task,
+        _register_task if cache is None else _cached_register_task,
         [
             (_scan_fields(dataset[scan_id]), landmarks[scan_id], valid[scan_id], transform)
             for scan_id, transform in zip(ids, alignment.transforms, strict=True)
         ],
-        shared={
-            "unwrap": unwrap,
-            "mean_uv": mean_uv,
-            "reference": reference,
-            "warp": config.warp,
-            "texture_width": config.texture_width,
-        },
+        shared=shared,
         progress=_stage_progress(progress, "registration"),
         **run,
     )

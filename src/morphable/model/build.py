@@ -656,6 +656,7 @@ def build_dataset(
     progress: Callable[[str, int, int], None] | None = None,
     workers: int | None = None,
     scheduler: str | None = None,
+    cache: Path | None = None,
 ) -> BuildResult:
     """Landmark (where files are missing), correspond into ``out/correspond``, build.
 
@@ -677,6 +678,9 @@ def build_dataset(
         Dask cluster; ``tcp://host:port``: a running Dask scheduler), as
         :func:`~morphable.correspond.run.correspond_dataset`. The outputs do not depend
         on it.
+    cache : Path, optional
+        Content-addressed store of finished registrations (e.g. ``out / "cache"``): a
+        re-run skips them (:func:`~morphable.correspond.run.correspond_dataset`).
 
     Returns
     -------
@@ -719,6 +723,7 @@ def build_dataset(
         progress=progress,
         workers=workers,
         scheduler=scheduler,
+        cache=cache,
     )
     result = build_models(
         Path(out) / "correspond",
