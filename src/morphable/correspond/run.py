@@ -175,7 +175,13 @@ def check_scan_mesh(scan: Scan, mesh: TexturedMesh) -> None:
     zero = float(np.mean(triangle_areas(mesh.points, mesh.triangles) <= 0.0))
     if zero > MAX_DEGENERATE_FRACTION:
         raise MorphableError(f"{scan.path}: degenerate mesh, {zero:.0%} zero-area triangles")
-    unique = len(np.unique(np.sort(mesh.triangles, axis=1), axis=0))
+    corners = np.sort(mesh.triangles, axis=1).astype(np.int64)
+    n = np.int64(mesh.n_points)
+    if n < 2**21:  # one int64 code per triangle (n**3 < 2**63): a 1D sort, not a row sort
+        codes = np.sort((corners[:, 0] * n + corners[:, 1]) * n + corners[:, 2])
+        unique = 1 + int(np.count_nonzero(codes[1:] != codes[:-1]))
+    else:
+        unique = len(np.unique(corners, axis=0))
     repeated = 1.0 - unique / m
     if repeated > MAX_DEGENERATE_FRACTION:
         raise MorphableError(f"{scan.path}: degenerate mesh, {repeated:.0%} duplicate triangles")

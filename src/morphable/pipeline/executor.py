@@ -113,7 +113,7 @@ def _map_dask(function, items, shared, workers, scheduler, progress) -> list[Out
             n_workers=workers,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            dashboard_address=":0",  # any free port: no clash with other clusters
         )
     client = Client(cluster if cluster is not None else scheduler)
     try:
