@@ -123,3 +123,24 @@ def test_cache_skips_finished_registrations_with_identical_outputs(
 
     correspond_dataset(dataset, tmp_path / "wider", replace(config, texture_width=48), cache=cache)
     assert len(calls) == 5 and len(list(cache.rglob("*.npz"))) == 8
+
+
+def test_nicp_refinement_on_two_workers_writes_identical_bytes(small_dataset, tmp_path):
+    from dataclasses import replace
+
+    dataset, config = small_dataset
+    config = replace(config, refine="nicp")
+    correspond_dataset(dataset, tmp_path / "w1", config)
+    stages = []
+    correspond_dataset(
+        dataset,
+        tmp_path / "w2",
+        config,
+        workers=2,
+        progress=lambda stage, done, total: stages.append(stage),
+    )
+    assert stages.count("refinement") == 4
+    one, two = _files(tmp_path / "w1"), _files(tmp_path / "w2")
+    assert sorted(one) == sorted(two)
+    for name in one:
+        assert one[name] == two[name], name

@@ -308,6 +308,14 @@ def _register_task(item: tuple, *, unwrap, mean_uv, reference, warp, texture_wid
     )
 
 
+def _refine_task(item: tuple, *, template, reference, landmark_vertices):
+    """Refine one registration by non-rigid ICP onto its scan (:func:`_refine_nicp`)."""
+    fields, registration, points, present = item
+    return _refine_nicp(
+        registration, Scan(*fields), template, reference, landmark_vertices, points, present
+    )
+
+
 def _registration_stage_key(unwrap, mean_uv, reference, config: CorrespondConfig) -> str:
     """Hash of what every registration of this run shares (see :func:`_cached_register_task`)."""
     from morphable.pipeline.cache import digest
@@ -525,22 +533,34 @@ def correspond_dataset(
     template = _mean_covered_shape(registrations.values(), reference)
     distances = dict(zip(ids, alignment.procrustes_distances, strict=True))
     landmark_vertices = cKDTree(reference.uv_mm).query(mean_uv)[1]
-    for done, (scan_id, registration) in enumerate(registrations.items(), start=1):
+    final = {}
+    for scan_id, registration in registrations.items():
         if config.fill == "template":
             registration = fill_from_template(registration, template, reference)
+        final[scan_id] = registration
+    if config.refine == "nicp":
+        # per scan and the costliest stage: tasks like the registrations
+        outcomes = map_items(
+            _refine_task,
+            [(_scan_fields(dataset[k]), r, landmarks[k], valid[k]) for k, r in final.items()],
+            shared={
+                "template": template,
+                "reference": reference,
+                "landmark_vertices": landmark_vertices,
+            },
+            progress=_stage_progress(progress, "refinement"),
+            **run,
+        )
+        for scan_id, outcome in zip(list(final), outcomes, strict=True):
+            if outcome.ok:
+                final[scan_id] = outcome.value
+            else:
+                failed[scan_id] = f"non-rigid refinement failed: {outcome.error}"
+                del final[scan_id], registrations[scan_id]
+        if not final:
+            raise MorphableError("no registration could be refined")
+    for scan_id, registration in final.items():
         scan = dataset[scan_id]
-        if config.refine == "nicp":
-            registration = _refine_nicp(
-                registration,
-                scan,
-                template,
-                reference,
-                landmark_vertices,
-                landmarks[scan_id],
-                valid[scan_id],
-            )
-            if progress is not None:
-                progress("refinement", done, len(registrations))
         target = out / "registered" / f"{scan_id}.ply"
         write_mesh(target, registration.mesh(reference))
         summary = {

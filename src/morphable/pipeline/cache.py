@@ -95,11 +95,9 @@ class NpzStore:
         """The entry's arrays, or None when absent or unreadable (it is then recomputed)."""
         path = self.path(key)
         try:
-            with np.load(path, allow_pickle=False) as data:
+            with path.open("rb") as handle, np.load(handle, allow_pickle=False) as data:
                 return {name: data[name] for name in data.files}
-        except FileNotFoundError:
-            return None
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError):
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError):  # absent or torn
             return None
 
     def save(self, key: str, arrays: Mapping[str, np.ndarray]) -> None:
