@@ -125,8 +125,12 @@ def test_cache_skips_finished_registrations_with_identical_outputs(
     assert len(calls) == 5 and len(list(cache.rglob("*.npz"))) == 8
 
 
-def test_nicp_refinement_on_two_workers_writes_identical_bytes(small_dataset, tmp_path):
+def test_nicp_refinement_on_two_workers_and_from_cache_writes_identical_bytes(
+    small_dataset, tmp_path, monkeypatch
+):
     from dataclasses import replace
+
+    import morphable.correspond.nicp as nicp
 
     dataset, config = small_dataset
     config = replace(config, refine="nicp")
@@ -137,10 +141,18 @@ def test_nicp_refinement_on_two_workers_writes_identical_bytes(small_dataset, tm
         tmp_path / "w2",
         config,
         workers=2,
+        cache=tmp_path / "cache",
         progress=lambda stage, done, total: stages.append(stage),
     )
     assert stages.count("refinement") == 4
-    one, two = _files(tmp_path / "w1"), _files(tmp_path / "w2")
-    assert sorted(one) == sorted(two)
+    assert len(list((tmp_path / "cache").rglob("*.npz"))) == 8  # 4 registrations, 4 refined
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("refinement should come from the cache")
+
+    monkeypatch.setattr(nicp, "refine_registration", refuse)
+    correspond_dataset(dataset, tmp_path / "w3", config, cache=tmp_path / "cache")
+    one, two, three = (_files(tmp_path / n) for n in ("w1", "w2", "w3"))
+    assert sorted(one) == sorted(two) == sorted(three)
     for name in one:
-        assert one[name] == two[name], name
+        assert one[name] == two[name] == three[name], name

@@ -316,6 +316,53 @@ def _refine_task(item: tuple, *, template, reference, landmark_vertices):
     )
 
 
+def _refine_stage_key(template, reference, landmark_vertices) -> str:
+    """Hash of what every refinement of this run shares (:func:`_cached_refine_task`)."""
+    from morphable.correspond.nicp import NICPConfig
+    from morphable.pipeline.cache import digest
+
+    return digest(
+        "refine_registration",
+        repr(NICPConfig()),
+        np.asarray(template, dtype=np.float64),
+        np.asarray(reference.triangles),
+        np.asarray(landmark_vertices, dtype=np.int64),
+    )
+
+
+def _cached_refine_task(item: tuple, *, cache_dir: str, stage_key: str, **shared):
+    """:func:`_refine_task`, stored in / taken from the content-addressed cache.
+
+    The key covers the scan file's bytes, the registration being refined (points,
+    colours, covered, transform), the landmarks and ``stage_key``; the entry holds the
+    refined points and colours.
+    """
+    from dataclasses import replace
+
+    from morphable.pipeline.cache import NpzStore, digest, file_digest
+
+    fields, registration, points, present = item
+    scan = Scan(*fields)
+    key = digest(
+        stage_key,
+        file_digest(scan.path),
+        "none" if scan.texture_path is None else file_digest(scan.texture_path),
+        np.asarray(registration.points, dtype=np.float64),
+        np.asarray(registration.colours, dtype=np.float64),
+        np.asarray(registration.covered, dtype=bool),
+        registration.to_aligned.to_dict(),
+        np.asarray(points, dtype=np.float64),
+        np.asarray(present, dtype=bool),
+    )
+    store = NpzStore(cache_dir)
+    entry = store.load(key)
+    if entry is not None:
+        return replace(registration, points=entry["points"], colours=entry["colours"])
+    refined = _refine_task(item, **shared)
+    store.save(key, {"points": np.asarray(refined.points), "colours": np.asarray(refined.colours)})
+    return refined
+
+
 def _registration_stage_key(unwrap, mean_uv, reference, config: CorrespondConfig) -> str:
     """Hash of what every registration of this run shares (see :func:`_cached_register_task`)."""
     from morphable.pipeline.cache import digest
@@ -540,14 +587,18 @@ def correspond_dataset(
         final[scan_id] = registration
     if config.refine == "nicp":
         # per scan and the costliest stage: tasks like the registrations
+        shared = {
+            "template": template,
+            "reference": reference,
+            "landmark_vertices": landmark_vertices,
+        }
+        if cache is not None:
+            shared["cache_dir"] = str(cache)
+            shared["stage_key"] = _refine_stage_key(template, reference, landmark_vertices)
         outcomes = map_items(
-            _refine_task,
+            _refine_task if cache is None else _cached_refine_task,
             [(_scan_fields(dataset[k]), r, landmarks[k], valid[k]) for k, r in final.items()],
-            shared={
-                "template": template,
-                "reference": reference,
-                "landmark_vertices": landmark_vertices,
-            },
+            shared=shared,
             progress=_stage_progress(progress, "refinement"),
             **run,
         )
