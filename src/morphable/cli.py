@@ -52,6 +52,14 @@ def _progress(description: str):
         yield update
 
 
+WorkersOption = Annotated[
+    int | None, typer.Option(help="Per-scan work on a local Dask cluster of N processes.")
+]
+SchedulerOption = Annotated[
+    str | None, typer.Option(help="Run per-scan work on this Dask scheduler (tcp://HOST:PORT).")
+]
+
+
 def _summary_table(dataset, summaries) -> Table:
     table = Table(title=f"{dataset.root}  ({dataset.layout} layout, {len(dataset)} scans)")
     for column in (
@@ -228,6 +236,11 @@ def correspond(
     refine: Annotated[str, typer.Option(help="none or nicp (non-rigid ICP onto the scan).")] = (
         "none"
     ),
+    workers: WorkersOption = None,
+    scheduler: SchedulerOption = None,
+    cache: Annotated[
+        Path | None, typer.Option(help="Cache folder: a re-run skips finished scans.")
+    ] = None,
 ) -> None:
     """Bring every scan into dense correspondence on one reference topology."""
     from morphable.correspond.run import CorrespondConfig, correspond_dataset
@@ -249,7 +262,13 @@ def correspond(
     data = find_scans(dataset)
     with _progress("corresponding") as update:
         result = correspond_dataset(
-            data, out, config, progress=lambda stage, done, total: update(done, total)
+            data,
+            out,
+            config,
+            progress=lambda stage, done, total: update(done, total),
+            workers=workers,
+            scheduler=scheduler,
+            cache=cache,
         )
     coverage = [r["vertex_coverage"] for r in result.registered.values()]
     _out.print(
@@ -445,6 +464,11 @@ def build(
     refine: Annotated[str, typer.Option(help="none or nicp (non-rigid ICP onto the scan).")] = (
         "none"
     ),
+    workers: WorkersOption = None,
+    scheduler: SchedulerOption = None,
+    cache: Annotated[
+        bool, typer.Option(help="Keep per-scan results in OUT/cache; a re-run skips them.")
+    ] = True,
 ) -> None:
     """Landmark (where missing) -> correspond -> PCA: OUT/model.h5 and OUT/models/<group>.h5."""
     from morphable.correspond.run import CorrespondConfig
@@ -474,6 +498,9 @@ def build(
             outlier_fraction=outlier_fraction,
             evaluate=evaluate,
             progress=lambda stage, done, total: update(done, total),
+            workers=workers,
+            scheduler=scheduler,
+            cache=out / "cache" if cache else None,
         )
     groups = ", ".join(f"{name} {count}" for name, count in sorted(result.groups.items()))
     _out.print(
