@@ -156,3 +156,16 @@ def test_nicp_refinement_on_two_workers_and_from_cache_writes_identical_bytes(
     assert sorted(one) == sorted(two) == sorted(three)
     for name in one:
         assert one[name] == two[name] == three[name], name
+
+
+def test_map_items_on_a_running_scheduler():
+    from distributed import LocalCluster
+
+    with LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0"
+    ) as cluster:
+        outcomes = map_items(
+            _fail_on_odd, [2, 3, 4], shared={"scale": 2}, scheduler=cluster.scheduler_address
+        )
+    assert [o.value for o in outcomes] == [4, None, 8]
+    assert outcomes[1].error == "item 3 is odd"

@@ -26,6 +26,11 @@ __all__ = ["Outcome", "map_items"]
 EXPECTED_FAILURES = (MorphableError, ValueError)
 
 
+#: Environment variables that set BLAS / OpenMP thread counts (Dask sets them to 1 in
+#: its worker processes unless told otherwise).
+_THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
 @dataclass(frozen=True)
 class Outcome:
     """One item's result: ``value`` or, when the task failed as expected, ``error``."""
@@ -74,7 +79,10 @@ def map_items(
         of N single-threaded worker processes, started and closed by this call.
     scheduler : str, optional
         Address of a running Dask scheduler (``tcp://host:8786``): run there instead;
-        ``workers`` is then ignored.
+        ``workers`` is then ignored. Its workers must import the same ``morphable``, see
+        the items' files at the same paths (a shared file system) and, for results
+        bit-identical to an in-process run, use the same BLAS thread count
+        (``OMP_NUM_THREADS``) as this process.
     progress : callable, optional
         ``progress(done, total)`` after each item, in completion order.
 
@@ -105,20 +113,30 @@ def map_items(
 
 
 def _map_dask(function, items, shared, workers, scheduler, progress) -> list[Outcome]:
+    import dask
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=":0",  # any free port: no clash with other clusters
-        )
+        # Dask pins each worker's BLAS to one thread; a different thread count changes
+        # the rounding of BLAS results (1e-13 mm in NICP), so the workers keep this
+        # process's thread settings instead: the same bytes as in-process.
+        environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}))
+        for name in _THREAD_VARIABLES:
+            environ.pop(name, None)
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+            cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":0",  # any free port: no clash with other clusters
+            )
     client = Client(cluster if cluster is not None else scheduler)
     try:
         scattered = {k: client.scatter(v, broadcast=True) for k, v in shared.items()}
-        futures = client.map(_run_shared, list(items), function=function, pure=False, **scattered)
+        # items go as data, not inside the task graph (they hold per-scan arrays)
+        inputs = client.scatter(list(items), hash=False)
+        futures = client.map(_run_shared, inputs, function=function, pure=False, **scattered)
         index = {future.key: i for i, future in enumerate(futures)}
         outcomes: list[Outcome | None] = [None] * len(futures)
         for done, future in enumerate(as_completed(futures), start=1):
