@@ -22,7 +22,7 @@ from typing import Protocol
 
 import numpy as np
 
-from morphable.transforms.rotation import euler_to_rotation
+from morphable.transforms.rotation import euler_to_rotation, rotation_derivatives
 
 __all__ = [
     "Camera",
@@ -30,30 +30,6 @@ __all__ = [
     "PerspectiveCamera",
     "rotation_derivatives",
 ]
-
-
-def rotation_derivatives(pitch: float, yaw: float, roll: float) -> np.ndarray:
-    """``(3, 3, 3)`` float64: ``dR/d(pitch)``, ``dR/d(yaw)``, ``dR/d(roll)`` of
-    ``R = Rz(roll) Ry(yaw) Rx(pitch)``.
-
-    Examples
-    --------
-    >>> d = rotation_derivatives(0.1, 0.2, 0.3)
-    >>> h = 1e-6
-    >>> fd = (euler_to_rotation(0.1, 0.2 + h, 0.3) - euler_to_rotation(0.1, 0.2 - h, 0.3)) / (2 * h)
-    >>> bool(np.allclose(d[1], fd, atol=1e-8))
-    True
-    """
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    cr, sr = np.cos(roll), np.sin(roll)
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]])
-    ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
-    rz = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
-    drx = np.array([[0.0, 0.0, 0.0], [0.0, -sp, -cp], [0.0, cp, -sp]])
-    dry = np.array([[-sy, 0.0, cy], [0.0, 0.0, 0.0], [-cy, 0.0, -sy]])
-    drz = np.array([[-sr, -cr, 0.0], [cr, -sr, 0.0], [0.0, 0.0, 0.0]])
-    return np.stack([rz @ ry @ drx, rz @ dry @ rx, drz @ ry @ rx])
 
 
 def _points(points) -> np.ndarray:

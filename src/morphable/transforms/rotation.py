@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["euler_to_rotation", "rotation_to_euler"]
+__all__ = ["euler_to_rotation", "rotation_derivatives", "rotation_to_euler"]
 
 
 def euler_to_rotation(pitch: float, yaw: float, roll: float) -> np.ndarray:
@@ -21,13 +21,41 @@ def euler_to_rotation(pitch: float, yaw: float, roll: float) -> np.ndarray:
     >>> np.round(euler_to_rotation(0.0, np.pi / 2, 0.0) @ [0.0, 0.0, 1.0], 6) + 0.0
     array([1., 0., 0.])
     """
+    rx, ry, rz = _factors(pitch, yaw, roll)
+    return rz @ ry @ rx
+
+
+def _factors(pitch: float, yaw: float, roll: float):
+    """The right-handed axis rotations ``Rx(pitch), Ry(yaw), Rz(roll)``."""
     cp, sp = np.cos(pitch), np.sin(pitch)
     cy, sy = np.cos(yaw), np.sin(yaw)
     cr, sr = np.cos(roll), np.sin(roll)
     rx = np.array([[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]])
     ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
     rz = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
-    return rz @ ry @ rx
+    return rx, ry, rz
+
+
+def rotation_derivatives(pitch: float, yaw: float, roll: float) -> np.ndarray:
+    """``(3, 3, 3)`` float64: ``dR/d(pitch)``, ``dR/d(yaw)``, ``dR/d(roll)`` of
+    ``R = Rz(roll) Ry(yaw) Rx(pitch)``.
+
+    Examples
+    --------
+    >>> d = rotation_derivatives(0.1, 0.2, 0.3)
+    >>> h = 1e-6
+    >>> fd = (euler_to_rotation(0.1, 0.2 + h, 0.3) - euler_to_rotation(0.1, 0.2 - h, 0.3)) / (2 * h)
+    >>> bool(np.allclose(d[1], fd, atol=1e-8))
+    True
+    """
+    rx, ry, rz = _factors(pitch, yaw, roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    cr, sr = np.cos(roll), np.sin(roll)
+    drx = np.array([[0.0, 0.0, 0.0], [0.0, -sp, -cp], [0.0, cp, -sp]])
+    dry = np.array([[-sy, 0.0, cy], [0.0, 0.0, 0.0], [-cy, 0.0, -sy]])
+    drz = np.array([[-sr, -cr, 0.0], [cr, -sr, 0.0], [0.0, 0.0, 0.0]])
+    return np.stack([rz @ ry @ drx, rz @ dry @ rx, drz @ ry @ rx])
 
 
 def rotation_to_euler(rotation: np.ndarray) -> tuple[float, float, float]:
