@@ -85,9 +85,23 @@ class DetectionResult:
 
 
 def _default_model_path() -> Path:
-    import face_recognition_models
+    """The 68-point predictor shipped by ``face-recognition-models``.
 
-    return Path(face_recognition_models.pose_predictor_model_location())
+    Located from the package's import spec without importing it: the package's own
+    helper (and its ``__init__``) needs ``pkg_resources``, gone from recent setuptools.
+    """
+    from importlib.util import find_spec
+
+    spec = find_spec("face_recognition_models")
+    if spec is None or not spec.submodule_search_locations:
+        raise ModuleNotFoundError(
+            "face-recognition-models is not installed: pip install face-recognition-models"
+        )
+    return Path(next(iter(spec.submodule_search_locations))) / "models" / PREDICTOR_FILE
+
+
+#: File name of the iBUG 68-point shape predictor inside ``face_recognition_models``.
+PREDICTOR_FILE = "shape_predictor_68_face_landmarks.dat"
 
 
 class DlibLandmarker:
