@@ -60,6 +60,34 @@ SchedulerOption = Annotated[
 ]
 
 
+def _check_choice(option: str, value, choices: tuple) -> None:
+    """One-line error unless ``value`` is one of ``choices``."""
+    if value not in choices:
+        names = ", ".join(map(str, choices[:-1])) + f" or {choices[-1]}"
+        raise MorphableError(f"{option} must be {names}, got {value!r}")
+
+
+def _user_input(function):
+    """``function`` with its ValueErrors (bad option values) as one-line MorphableErrors."""
+
+    def call(*args, **kwargs):
+        try:
+            return function(*args, **kwargs)
+        except ValueError as error:
+            raise MorphableError(str(error)) from None
+
+    return call
+
+
+def _correspond_config(*, warp: str, refine: str, **options):
+    """The correspondence stage's options from the command line, validated."""
+    from morphable.correspond.run import CorrespondConfig
+
+    _check_choice("--warp", warp, ("tps", "pwa"))
+    _check_choice("--refine", refine, ("none", "nicp"))
+    return CorrespondConfig(warp=warp, refine=refine, **options)
+
+
 def _summary_table(dataset, summaries) -> Table:
     table = Table(title=f"{dataset.root}  ({dataset.layout} layout, {len(dataset)} scans)")
     for column in (
@@ -159,8 +187,9 @@ def synth(
         _out.print(f"wrote {len(written)} photographs under {out}")
         return
     names = tuple(e.strip().lower() for e in emotions.split(",") if e.strip())
+    _check_choice("--format", format, ("obj", "wrl", "mixed"))
     with _progress("synthesising scans") as progress:
-        paths = synthesise_dataset(
+        paths = _user_input(synthesise_dataset)(
             out,
             subjects=subjects,
             emotions=names,
@@ -192,10 +221,8 @@ def landmark(
     from morphable.dataset import find_scans
     from morphable.landmarks.run import landmark_dataset
 
-    if scheme not in (68, 112):
-        raise MorphableError(f"--scheme must be 68 or 112, got {scheme}")
-    if mapping not in ("barycentric", "nearest"):
-        raise MorphableError(f"--mapping must be barycentric or nearest, got {mapping!r}")
+    _check_choice("--scheme", scheme, (68, 112))
+    _check_choice("--mapping", mapping, ("barycentric", "nearest"))
     data = find_scans(dataset)
     with _progress("landmarking") as update:
         result = landmark_dataset(
@@ -243,14 +270,10 @@ def correspond(
     ] = None,
 ) -> None:
     """Bring every scan into dense correspondence on one reference topology."""
-    from morphable.correspond.run import CorrespondConfig, correspond_dataset
+    from morphable.correspond.run import correspond_dataset
     from morphable.dataset import find_scans
 
-    if warp not in ("tps", "pwa"):
-        raise MorphableError(f"--warp must be tps or pwa, got {warp!r}")
-    if refine not in ("none", "nicp"):
-        raise MorphableError(f"--refine must be none or nicp, got {refine!r}")
-    config = CorrespondConfig(
+    config = _correspond_config(
         refine=refine,
         warp=warp,
         grid_step=grid_step,
@@ -362,10 +385,8 @@ def fit(
     from morphable.io.landmarks import read_landmarks
     from morphable.io.model_h5 import read_model_h5
 
-    if camera not in ("orthographic", "perspective"):
-        raise MorphableError(f"--camera must be orthographic or perspective, got {camera!r}")
-    if lighting not in ("sh", "phong"):
-        raise MorphableError(f"--lighting must be sh or phong, got {lighting!r}")
+    _check_choice("--camera", camera, ("orthographic", "perspective"))
+    _check_choice("--lighting", lighting, ("sh", "phong"))
     face_model = read_model_h5(model)
     photo = read_image(image)
     points = None if landmarks is None else read_landmarks(landmarks, expected=68)
@@ -471,16 +492,10 @@ def build(
     ] = True,
 ) -> None:
     """Landmark (where missing) -> correspond -> PCA: OUT/model.h5 and OUT/models/<group>.h5."""
-    from morphable.correspond.run import CorrespondConfig
     from morphable.model.build import build_dataset
 
-    if group_by not in ("emotion", "subject", "none"):
-        raise MorphableError(f"--group-by must be emotion, subject or none, got {group_by!r}")
-    if warp not in ("tps", "pwa"):
-        raise MorphableError(f"--warp must be tps or pwa, got {warp!r}")
-    if refine not in ("none", "nicp"):
-        raise MorphableError(f"--refine must be none or nicp, got {refine!r}")
-    config = CorrespondConfig(
+    _check_choice("--group-by", group_by, ("emotion", "subject", "none"))
+    config = _correspond_config(
         warp=warp,
         grid_step=grid_step,
         texture_width=texture_size,
