@@ -35,19 +35,9 @@ from morphable.correspond.run import CorrespondConfig, correspond_dataset, scan_
 from morphable.dataset import find_scans
 from morphable.evaluate.correspondence import evaluate_correspondence
 from morphable.flatten.unwrap import fit_cylindrical_unwrap
-from morphable.geometry import Landmarks
-from morphable.io.landmarks import write_landmarks
-from morphable.synth import synthesise_dataset
+from morphable.synth import synthesise_dataset, write_truth_landmarks
 
 ICT = Path(__file__).resolve().parents[2] / "shared/data/ict-facekit/ict_face_model.npz"
-
-
-def write_truth_landmarks(dataset, folder: Path) -> None:
-    """The synthetic truth's 3D landmarks as mesh-landmark CSVs, one per scan."""
-    for scan in dataset:
-        with np.load(scan.path.with_name(scan.path.stem + ".gt.npz")) as truth:
-            points = truth["landmarks_3d"]
-        write_landmarks(folder / f"{scan.id}.csv", Landmarks(points, space="mesh"))
 
 
 def time_registration(dataset, config: CorrespondConfig) -> list[float]:

@@ -122,13 +122,11 @@ def main() -> int:
 
     from morphable.correspond.run import CorrespondConfig, correspond_dataset
     from morphable.dataset import find_scans
-    from morphable.geometry import Landmarks
-    from morphable.io.landmarks import write_landmarks
     from morphable.model.build import build_models, load_training_set
     from morphable.model.experiments import expression_basis, expression_differences
     from morphable.model.metrics import generalisation
     from morphable.model.pca import fit_pca
-    from morphable.synth import synthesise_dataset
+    from morphable.synth import synthesise_dataset, write_truth_landmarks
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -136,10 +134,7 @@ def main() -> int:
         synthesise_dataset(tmp / "scans", subjects=args.subjects, seed=args.seed, prior=str(ICT))
         print(f"synthesised {args.subjects} x 3 ICT scans in {time.perf_counter() - start:.0f} s")
         dataset = find_scans(tmp / "scans")
-        for scan in dataset:
-            with np.load(scan.path.with_name(scan.path.stem + ".gt.npz")) as gt:
-                marks = Landmarks(gt["landmarks_3d"], space="mesh")
-            write_landmarks(tmp / "truth3d" / f"{scan.id}.csv", marks)
+        write_truth_landmarks(dataset, tmp / "truth3d")
         config = CorrespondConfig(landmarks_dir=tmp / "truth3d", landmark_suffix=".csv")
         start = time.perf_counter()
         run = correspond_dataset(dataset, tmp / "corr", config)

@@ -40,10 +40,9 @@ from morphable.correspond.nicp import NICPConfig, refine_registration
 from morphable.correspond.run import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.evaluate.correspondence import evaluate_correspondence
-from morphable.geometry import Landmarks, TexturedMesh
+from morphable.geometry import TexturedMesh
 from morphable.io import read_mesh, write_mesh
-from morphable.io.landmarks import write_landmarks
-from morphable.synth import synthesise_dataset
+from morphable.synth import synthesise_dataset, write_truth_landmarks
 from morphable.transforms.similarity import Similarity
 
 ICT = Path(__file__).resolve().parents[2] / "shared/data/ict-facekit/ict_face_model.npz"
@@ -62,10 +61,7 @@ def prepare(work: Path, subjects: int, seed: int) -> tuple[Path, Path]:
     dataset = find_scans(data)
     if not (tps / "correspond.json").is_file():
         folder = work / "truth3d"
-        for scan in dataset:
-            with np.load(scan.path.with_name(scan.path.stem + ".gt.npz")) as truth:
-                points = truth["landmarks_3d"]
-            write_landmarks(folder / f"{scan.id}.csv", Landmarks(points, space="mesh"))
+        write_truth_landmarks(dataset, folder)
         config = CorrespondConfig(landmarks_dir=folder, landmark_suffix=".csv")
         start = time.perf_counter()
         correspond_dataset(dataset, tps, config)

@@ -8,11 +8,9 @@ import pytest
 from morphable.correspond.run import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.evaluate.correspondence import evaluate_correspondence
-from morphable.geometry import Landmarks
 from morphable.geometry.closest import closest_points_on_mesh
 from morphable.io import read_mesh
-from morphable.io.landmarks import write_landmarks
-from morphable.synth import synthesise_dataset
+from morphable.synth import synthesise_dataset, write_truth_landmarks
 
 
 @pytest.fixture(scope="module")
@@ -21,10 +19,7 @@ def synthetic(tmp_path_factory):
     data = root / "scans"
     synthesise_dataset(data, subjects=3, emotions=("neutral", "happy"), seed=11)
     dataset = find_scans(data)
-    for scan in dataset:
-        with np.load(scan.path.with_name(scan.path.stem + ".gt.npz")) as truth:
-            points = truth["landmarks_3d"]
-        write_landmarks(root / "truth" / f"{scan.id}.csv", Landmarks(points, space="mesh"))
+    write_truth_landmarks(dataset, root / "truth")
     return root, data, dataset
 
 

@@ -5,13 +5,10 @@ import subprocess
 import sys
 import time
 
-import numpy as np
 import pytest
 
 from morphable.dataset import find_scans
-from morphable.geometry import Landmarks
-from morphable.io.landmarks import write_landmarks
-from morphable.synth import synthesise_dataset
+from morphable.synth import synthesise_dataset, write_truth_landmarks
 
 
 @pytest.fixture(scope="module")
@@ -19,10 +16,7 @@ def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("resume")
     data = root / "scans"
     synthesise_dataset(data, subjects=3, emotions=("neutral", "happy"), seed=5)
-    for scan in find_scans(data):
-        with np.load(scan.path.with_name(scan.path.stem + ".gt.npz")) as truth:
-            points = truth["landmarks_3d"]
-        write_landmarks(root / "truth" / f"{scan.id}.csv", Landmarks(points, space="mesh"))
+    write_truth_landmarks(find_scans(data), root / "truth")
     return root, data
 
 

@@ -4,13 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from morphable.correspond.run import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
-from morphable.geometry import Landmarks
-from morphable.io.landmarks import write_landmarks
 from morphable.pipeline import map_items
 
 pytest.importorskip("distributed")
@@ -19,7 +16,7 @@ pytest.importorskip("distributed")
 @pytest.fixture(scope="module")
 def small_dataset(tmp_path_factory):
     """2 subjects x 2 emotions (procedural prior) with 3D truth landmarks, and one bad scan."""
-    from morphable.synth import synthesise_dataset
+    from morphable.synth import synthesise_dataset, write_truth_landmarks
     from morphable.synth.scanner import ScannerConfig
 
     root = tmp_path_factory.mktemp("parallel")
@@ -33,10 +30,7 @@ def small_dataset(tmp_path_factory):
         scanner=small,
     )
     (root / "scans" / "manifest.csv").unlink()
-    for scan in find_scans(root / "scans"):
-        with np.load(scan.path.with_name(scan.path.stem + ".gt.npz")) as truth:
-            points = truth["landmarks_3d"]
-        write_landmarks(root / "lm" / f"{scan.id}.csv", Landmarks(points, space="mesh"))
+    write_truth_landmarks(find_scans(root / "scans"), root / "lm")
     bad = root / "scans" / "M009" / "Sad" / "000.obj"
     bad.parent.mkdir(parents=True)
     bad.write_text("v 0 0 0\nf 1 2 3\n")

@@ -13,10 +13,8 @@ import pytest
 from morphable.correspond.run import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.errors import MorphableError
-from morphable.geometry import Landmarks
 from morphable.io import read_mesh
 from morphable.io.images import read_image
-from morphable.io.landmarks import write_landmarks
 from morphable.io.model_h5 import read_model_h5
 from morphable.model.build import (
     build_dataset,
@@ -30,17 +28,14 @@ from morphable.transforms.similarity import Similarity
 @pytest.fixture(scope="module")
 def correspond_dir(tmp_path_factory) -> Path:
     """3 subjects x 3 emotions of the procedural prior, registered with 3D truth landmarks."""
-    from morphable.synth import synthesise_dataset
+    from morphable.synth import synthesise_dataset, write_truth_landmarks
     from morphable.synth.scanner import ScannerConfig
 
     root = tmp_path_factory.mktemp("build")
     small = ScannerConfig(width=320, height=400, focal=650.0)  # a quarter of the pixels
     synthesise_dataset(root / "scans", subjects=3, seed=11, workers=1, scanner=small)
     dataset = find_scans(root / "scans")
-    for scan in dataset:
-        with np.load(scan.path.with_name(scan.path.stem + ".gt.npz")) as truth:
-            points = truth["landmarks_3d"]
-        write_landmarks(root / "lm" / f"{scan.id}.csv", Landmarks(points, space="mesh"))
+    write_truth_landmarks(dataset, root / "lm")
     config = CorrespondConfig(
         landmarks_dir=root / "lm", landmark_suffix=".csv", grid_step=3.0, texture_width=96
     )

@@ -7,7 +7,13 @@ truth; :func:`synthesise_dataset` writes a whole dataset (:mod:`~morphable.synth
 """
 
 from morphable.synth.albedo import SkinAlbedo, sample_albedo
-from morphable.synth.generate import FORMATS, subject_id, synthesise_dataset, synthesise_scan
+from morphable.synth.generate import (
+    FORMATS,
+    subject_id,
+    synthesise_dataset,
+    synthesise_scan,
+    write_truth_landmarks,
+)
 from morphable.synth.ict import ict_prior
 from morphable.synth.priors import (
     EMOTIONS,
@@ -42,4 +48,5 @@ __all__ = [
     "subject_id",
     "synthesise_dataset",
     "synthesise_scan",
+    "write_truth_landmarks",
 ]

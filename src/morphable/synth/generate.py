@@ -55,7 +55,7 @@ import io
 import json
 import multiprocessing
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
@@ -76,12 +76,43 @@ from morphable.synth.priors import (
 )
 from morphable.synth.scanner import ScannerConfig, scan
 
-__all__ = ["FORMATS", "subject_id", "synthesise_dataset", "synthesise_scan"]
+__all__ = [
+    "FORMATS",
+    "subject_id",
+    "synthesise_dataset",
+    "synthesise_scan",
+    "write_truth_landmarks",
+]
 
 #: Values of ``format``: every scan OBJ, every scan VRML, or alternating per scan
 #: (``mixed``: OBJ where subject index + emotion code is even, else VRML).
 FORMATS = ("obj", "wrl", "mixed")
 _STEM = "000"  # one frame per emotion sequence
+
+
+def write_truth_landmarks(scans: Iterable, folder: str | os.PathLike) -> Path:
+    """Write each scan's true 3D landmarks as ``folder/<scan id>.csv`` (mesh landmarks).
+
+    For correspondence with ground-truth landmarks:
+    ``CorrespondConfig(landmarks_dir=folder, landmark_suffix=".csv")``.
+
+    Parameters
+    ----------
+    scans : iterable of morphable.dataset.Scan
+        Synthetic scans, each with its ``<stem>.gt.npz`` beside it.
+    folder : path-like
+
+    Returns
+    -------
+    Path
+        ``folder``.
+    """
+    folder = Path(folder)
+    for item in scans:
+        with np.load(item.path.with_name(item.path.stem + ".gt.npz")) as truth:
+            points = truth["landmarks_3d"]
+        write_landmarks(folder / f"{item.id}.csv", Landmarks(points, space="mesh"))
+    return folder
 
 
 def subject_id(index: int) -> str:
