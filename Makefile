@@ -23,6 +23,7 @@ test: $(STAMP)
 	$(PY) -m pytest
 
 bench: $(STAMP)
+	$(PY) -m pip install -q -e '.[peers]'
 	for f in benchmarks/bench_*.py; do $(PY) $$f || exit 1; done
 
 lint: $(STAMP)
