@@ -51,12 +51,16 @@ from typing import Literal
 import numpy as np
 import scipy.linalg
 
-__all__ = ["PCAResult", "fit_pca", "to_tangent", "normalise_signs"]
+__all__ = ["GRAM_BLOCK_FACES", "PCAResult", "fit_pca", "to_tangent", "normalise_signs"]
 
 #: eigenvalues below this fraction of the largest are numerical zeros (rank deficiency)
 _RELATIVE_EIGENVALUE_FLOOR = 1e-10
 #: entries within this relative distance of the largest magnitude count as ties (signs)
 _SIGN_TIE_TOLERANCE = 1e-9
+#: Faces per block of the Gram route (:func:`fit_pca`): fixed, so rebuilds are bit-identical
+GRAM_BLOCK_FACES = 128
+#: Entries of the (K, chunk) slices the re-orthonormalisation solves at a time
+_SOLVE_CHUNK_ENTRIES = 1 << 22
 
 Route = Literal["auto", "gram", "covariance"]
 
@@ -204,8 +208,118 @@ def to_tangent(data: np.ndarray, tangent_normal: np.ndarray) -> tuple[np.ndarray
 
 
 def _canonical_order(data: np.ndarray) -> np.ndarray:
-    keys = [hashlib.sha1(np.ascontiguousarray(row).tobytes()).digest() for row in data]
+    keys = [
+        hashlib.sha1(np.ascontiguousarray(row, dtype=np.float64).tobytes()).digest()
+        for row in data
+    ]
     return np.array(sorted(range(len(keys)), key=lambda i: keys[i]), dtype=np.int64)
+
+
+class _Faces:
+    """Row blocks of the data in canonical order, as float64, mapped by ``y = c x - m``.
+
+    The faces are never copied whole: every pass reads ``block`` rows at a time
+    (``x[order[i:i + block]]``), so beyond the input itself the PCA holds two blocks,
+    the ``k x k`` Gram matrix and the components.
+    """
+
+    def __init__(self, data: np.ndarray, order: np.ndarray, block: int):
+        self.data, self.order, self.block = data, order, block
+        self.scale = np.ones(len(order))  # c_i: tangent factors (1 for plain PCA)
+        self.mean: np.ndarray | None = None
+
+    def spans(self) -> list[tuple[int, int]]:
+        k = len(self.order)
+        return [(i, min(i + self.block, k)) for i in range(0, k, self.block)]
+
+    def raw(self, start: int, stop: int) -> np.ndarray:
+        return np.asarray(self.data[self.order[start:stop]], dtype=np.float64)
+
+    def centred(self, start: int, stop: int, dtype) -> np.ndarray:
+        """Rows ``start:stop`` of ``A = Y - mean`` (eq. 6.22), in ``dtype``."""
+        y = self.raw(start, stop)
+        y *= self.scale[start:stop, None]
+        y -= self.mean
+        return y if dtype == np.float64 else y.astype(dtype)
+
+
+def _tangent_factors(faces: _Faces) -> np.ndarray:
+    """Set ``faces.scale`` to ``c_i = s / (|x_i| <F_m|F_i>)``; return ``n = F_m / s``.
+
+    The same quantities as :func:`_tangent_projection` (eqs. 6.8-6.14), computed block by
+    block: ``y_i = s * gamma_i * F_i = c_i x_i``.
+    """
+    k = len(faces.order)
+    norms = np.empty(k)
+    f_sum = np.zeros(faces.data.shape[1])
+    for start, stop in faces.spans():
+        x = faces.raw(start, stop)
+        norms[start:stop] = np.sqrt(np.einsum("ij,ij->i", x, x))
+        if np.any(norms[start:stop] == 0):
+            raise ValueError("tangent-space PCA: a face vector is all zeros (eq. 6.8 undefined)")
+        f_sum += (x / norms[start:stop, None]).sum(axis=0)  # eq. 6.8
+    f_mean = f_sum / k  # eq. 6.11
+    dots = np.empty(k)
+    for start, stop in faces.spans():
+        dots[start:stop] = (faces.raw(start, stop) @ f_mean) / norms[start:stop]  # <F_m|F_i>
+    if np.any(dots <= 0):
+        bad = int(faces.order[np.flatnonzero(dots <= 0)[0]])
+        raise ValueError(
+            f"tangent-space PCA: face {bad} points away from the mean face "
+            "(<F_m|F_i> <= 0, eq. 6.14 undefined)"
+        )
+    scale = float(np.mean(norms * dots))  # s, mean of <F_m|x_i>, data units
+    faces.scale = scale / (norms * dots)
+    return f_mean / scale
+
+
+def _gram_eigen(faces: _Faces, dtype) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (decreasing, numerical zeros dropped) and eigenvectors of ``G = A A^T``.
+
+    ``G`` is accumulated one pair of row blocks at a time (upper block triangle,
+    mirrored); the products run in ``dtype`` (float32 halves their memory traffic), the
+    eigendecomposition in float64.
+    """
+    k = len(faces.order)
+    spans = faces.spans()
+    gram = np.empty((k, k))
+    for bi, (i0, i1) in enumerate(spans):
+        rows = faces.centred(i0, i1, dtype)
+        for j0, j1 in spans[bi:]:
+            cols = rows if j0 == i0 else faces.centred(j0, j1, dtype)
+            block = rows @ cols.T
+            gram[i0:i1, j0:j1] = block
+            gram[j0:j1, i0:i1] = block.T
+    eigvals, eigvecs = np.linalg.eigh(gram)
+    del gram
+    eigvals, eigvecs = eigvals[::-1], eigvecs[:, ::-1]
+    keep = eigvals > _RELATIVE_EIGENVALUE_FLOOR * max(eigvals[0], 0.0)
+    return eigvals[keep], eigvecs[:, keep]
+
+
+def _gram_rows(faces: _Faces, eigvals: np.ndarray, eigvecs: np.ndarray, dtype) -> np.ndarray:
+    """(K, D) float64 unit components ``A^T u / sqrt(lambda)``, one row block at a time.
+
+    One Cholesky-QR pass in float64 then re-orthonormalises them (Gram-Schmidt of the
+    rows: ``C = L Q`` with ``L L^T = C C^T``); row ``i`` depends on rows ``<= i`` only, so
+    computing just the retained components changes nothing but the cost.
+    """
+    count = len(eigvals)
+    comps = np.zeros((count, faces.data.shape[1]))
+    vectors = np.ascontiguousarray(eigvecs.T, dtype=dtype)  # (K, k)
+    for i0, i1 in faces.spans():
+        rows = faces.centred(i0, i1, dtype)
+        comps += vectors[:, i0:i1] @ rows
+        del rows
+    comps /= np.sqrt(eigvals)[:, None]
+    lower = np.linalg.cholesky(comps @ comps.T)
+    # L^-1 C column chunk by column chunk, in place (the columns are independent)
+    width = max(1, _SOLVE_CHUNK_ENTRIES // max(count, 1))
+    for c0 in range(0, comps.shape[1], width):
+        comps[:, c0 : c0 + width] = scipy.linalg.solve_triangular(
+            lower, comps[:, c0 : c0 + width], lower=True, check_finite=False
+        )
+    return comps
 
 
 def fit_pca(
@@ -215,14 +329,17 @@ def fit_pca(
     n_components: int | None = None,
     variance_fraction: float | None = None,
     route: Route = "auto",
+    dtype: type | str = np.float64,
+    block_size: int = GRAM_BLOCK_FACES,
 ) -> PCAResult:
     """Principal Component Analysis of ``k`` face vectors (thesis 6.3-6.4).
 
     Parameters
     ----------
     data : (k, D) float
-        One face attribute vector per row (vertex-interleaved xyz or rgb), e.g. mm.
-        Not modified. Needs ``k >= 2``.
+        One face attribute vector per row (vertex-interleaved xyz or rgb), e.g. mm;
+        float64 or float32 (e.g. a memory map). Not modified and never copied whole.
+        Needs ``k >= 2``.
     tangent : bool
         Project into the tangent space at the mean first (section 6.4.1, see the module
         docstring). False: plain PCA in the input's units, as BFM-style tools do it.
@@ -233,6 +350,16 @@ def fit_pca(
         total. Combined with ``n_components``, the smaller count wins.
     route : {"auto", "gram", "covariance"}
         Eigenproblem: ``k x k`` Gram matrix (auto when ``k <= D``) or ``D x D`` covariance.
+    dtype : {float64, float32}
+        Precision of the Gram route's matrix products (the bulk of the work and of the
+        memory traffic). Sums, the eigendecomposition, the re-orthonormalisation and the
+        result are float64 either way; float32 agrees with float64 to about 1e-5
+        relative on the leading components (tested).
+    block_size : int
+        Faces per block of the Gram route: its working memory beyond the input and the
+        ``(K, D)`` result is two ``block_size x D`` blocks and the ``k x k`` Gram matrix.
+        The result depends on it in the last bits only; keep it fixed for bit-identical
+        rebuilds.
 
     Returns
     -------
@@ -250,7 +377,12 @@ def fit_pca(
     >>> bool(np.allclose(pca.variances, np.linalg.eigvalsh(np.cov(x.T))[::-1]))
     True
     """
-    x = np.asarray(data, dtype=np.float64)
+    x = np.asarray(data)
+    if x.dtype not in (np.float64, np.float32):
+        x = x.astype(np.float64)
+    work = np.dtype(dtype)
+    if work not in (np.float64, np.float32):
+        raise ValueError(f"dtype must be float64 or float32, got {work}")
     if x.ndim != 2:
         raise ValueError(f"data must have shape (k, D), got {x.shape}")
     k, dim = x.shape
@@ -258,9 +390,13 @@ def fit_pca(
         raise ValueError(f"PCA needs at least 2 faces, got {k}")
     if dim == 0:
         raise ValueError("data has zero dimensions")
-    if not np.isfinite(x).all():
-        bad = int(np.flatnonzero(~np.isfinite(x).all(axis=1))[0])
-        raise ValueError(f"data holds NaN or inf (first in face {bad})")
+    if block_size < 1:
+        raise ValueError(f"block_size must be >= 1, got {block_size}")
+    for start in range(0, k, block_size):
+        finite = np.isfinite(x[start : start + block_size]).all(axis=1)
+        if not finite.all():
+            bad = start + int(np.flatnonzero(~finite)[0])
+            raise ValueError(f"data holds NaN or inf (first in face {bad})")
     if n_components is not None and n_components < 1:
         raise ValueError(f"n_components must be >= 1, got {n_components}")
     if variance_fraction is not None and not 0.0 < variance_fraction <= 1.0:
@@ -268,47 +404,48 @@ def fit_pca(
     if route not in ("auto", "gram", "covariance"):
         raise ValueError(f"route must be 'auto', 'gram' or 'covariance', got {route!r}")
 
-    x = x[_canonical_order(x)]  # sums in a fixed order: rebuilds are bit-identical
-    normal = None
-    if tangent:
-        x, normal = _tangent_projection(x)
-    mean = x.mean(axis=0)
-    centred = x - mean if x is data else np.subtract(x, mean, out=x)  # A = F_mc^T, eq. 6.22
+    order = _canonical_order(x)  # sums in a fixed order: rebuilds are bit-identical
     chosen = ("gram" if k <= dim else "covariance") if route == "auto" else route
-
+    normal = None
     if chosen == "gram":
-        gram = centred @ centred.T  # k x k
-        eigvals, eigvecs = np.linalg.eigh(gram)
-        eigvals, eigvecs = eigvals[::-1], eigvecs[:, ::-1]
-        keep = eigvals > _RELATIVE_EIGENVALUE_FLOOR * max(eigvals[0], 0.0)
-        eigvals, eigvecs = eigvals[keep], eigvecs[:, keep]
-        # (K, D) rows: unit eigenvectors of A^T A, one contiguous GEMM
-        comps = (eigvecs.T @ centred) / np.sqrt(eigvals)[:, None]
-        # One re-orthonormalisation pass removes the rounding of the Gram route:
-        # Cholesky QR, C = L Q with L L^T = C C^T, i.e. Gram-Schmidt of the rows (the
-        # same Q as a QR with positive diagonal), at the cost of two K x K x D products.
-        lower = np.linalg.cholesky(comps @ comps.T)
-        comps = scipy.linalg.solve_triangular(lower, comps, lower=True, check_finite=False)
+        faces = _Faces(x, order, block_size)
+        if tangent:
+            normal = _tangent_factors(faces)
+        total = np.zeros(dim)
+        for start, stop in faces.spans():
+            total += (faces.raw(start, stop) * faces.scale[start:stop, None]).sum(axis=0)
+        mean = total / k
+        faces.mean = mean
+        eigvals, eigvecs = _gram_eigen(faces, work)
     else:
+        # D < k: the data is small (D x D fits); the dense route of eqs. 6.31-6.35
+        y = np.asarray(x[order], dtype=np.float64)
+        if tangent:
+            y, normal = _tangent_projection(y)
+        mean = y.mean(axis=0)
+        centred = np.subtract(y, mean, out=y)  # A = F_mc^T, eq. 6.22
         cov_unscaled = centred.T @ centred  # D x D, (k - 1) cov, eq. 6.31
         eigvals, eigvecs = np.linalg.eigh(cov_unscaled)
         eigvals, eigvecs = eigvals[::-1], eigvecs[:, ::-1]
         keep = eigvals > _RELATIVE_EIGENVALUE_FLOOR * max(eigvals[0], 0.0)
         keep[k - 1 :] = False  # k faces about their mean span at most k - 1 directions
-        eigvals, comps = eigvals[keep], eigvecs[:, keep].T
+        eigvals, eigvecs = eigvals[keep], eigvecs[:, keep]
     variances = eigvals / (k - 1)  # eq. 6.26
-    comps = _normalise_signs_inplace(np.ascontiguousarray(comps))
     total = float(variances.sum())
-
     count = len(variances)
     if variance_fraction is not None and total > 0:
         cumulative = np.cumsum(variances) / total
         count = min(count, int(np.searchsorted(cumulative, variance_fraction * (1 - 1e-12))) + 1)
     if n_components is not None:
         count = min(count, n_components)
+    if chosen == "gram":
+        comps = _gram_rows(faces, eigvals[:count], eigvecs[:, :count], work)
+    else:
+        comps = np.ascontiguousarray(eigvecs[:, :count].T)
+    comps = _normalise_signs_inplace(comps)
     return PCAResult(
         mean=_frozen(mean),
-        components=_frozen(comps[:count]),
+        components=_frozen(comps),
         variances=_frozen(variances[:count]),
         n_samples=k,
         total_variance=total,
