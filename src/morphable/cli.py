@@ -540,6 +540,24 @@ def report(
 
 
 @app.command()
+def serve(
+    path: Annotated[Path, typer.Argument(help="Folder to serve: scans, build outputs, models.")],
+    port: Annotated[int, typer.Option(min=0, max=65535, help="TCP port (0: any free).")] = 8765,
+    host: Annotated[
+        str, typer.Option(help="Address to bind; other than 127.0.0.1 exposes the files.")
+    ] = "127.0.0.1",
+) -> None:
+    """Browser tools on http://HOST:PORT/: landmark review, mesh viewer, model explorer.
+
+    Reads only files under PATH; writes only landmark files of its scans (<scan>.pts,
+    <scan>.pts.manual, <scan>.mesh.csv) when a review is saved. Ctrl-C stops.
+    """
+    from morphable.serve import serve as run_server
+
+    run_server(path, host=host, port=port, announce=lambda text: _out.print(text, markup=False))
+
+
+@app.command()
 def demo(
     out: Annotated[Path, typer.Option(help="Where to write the demo.")] = Path("morphable-demo"),
     subjects: Annotated[int, typer.Option(min=2)] = 4,

@@ -1,0 +1,128 @@
+// Shared helpers of the morphable serve pages (plain ES module, no dependencies).
+
+/** Call the JSON API; resolves to the parsed answer, rejects with the server's message. */
+export async function api(path, body) {
+  const options = body === undefined ? {} : {
+    method: "POST",
+    headers: { "Content-Type": "application/json" },
+    body: JSON.stringify(body),
+  };
+  let response;
+  try {
+    response = await fetch(path, options);
+  } catch (error) {
+    throw new Error(`the server does not answer (${error.message})`);
+  }
+  const type = response.headers.get("Content-Type") || "";
+  if (!type.startsWith("application/json")) {
+    if (!response.ok) throw new Error(`${path}: HTTP ${response.status}`);
+    return response;
+  }
+  const data = await response.json();
+  if (!response.ok) throw new Error(data.error || `HTTP ${response.status}`);
+  return data;
+}
+
+/** Show a message in the page's #message bar ("error", "ok" or "info"). */
+export function say(text, kind = "info") {
+  const bar = document.getElementById("message");
+  if (!bar) return;
+  bar.textContent = text;
+  bar.className = `message ${kind}`;
+  bar.hidden = !text;
+}
+
+/** Report an error in the message bar (for .catch handlers). */
+export function fail(error) {
+  say(error.message || String(error), "error");
+}
+
+/** Runs an async job at most once at a time; requests made meanwhile coalesce into one. */
+export class Latest {
+  constructor(job) {
+    this.job = job;
+    this.busy = false;
+    this.again = false;
+  }
+  request() {
+    if (this.busy) {
+      this.again = true;
+      return;
+    }
+    this.busy = true;
+    Promise.resolve()
+      .then(() => this.job())
+      .catch(fail)
+      .finally(() => {
+        this.busy = false;
+        if (this.again) {
+          this.again = false;
+          this.request();
+        }
+      });
+  }
+}
+
+/** Orbit camera on an element: drag to turn, wheel to zoom; calls onChange(camera). */
+export class Orbit {
+  constructor(element, onChange, { yaw = 0, pitch = 0, zoom = 1 } = {}) {
+    this.camera = { yaw, pitch, zoom };
+    this.home = { yaw, pitch, zoom };
+    this.onChange = onChange;
+    let start = null;
+    element.addEventListener("pointerdown", (event) => {
+      start = { x: event.clientX, y: event.clientY, yaw: this.camera.yaw, pitch: this.camera.pitch };
+      element.setPointerCapture(event.pointerId);
+      event.preventDefault();
+    });
+    element.addEventListener("pointermove", (event) => {
+      if (!start) return;
+      this.camera.yaw = start.yaw - 0.5 * (event.clientX - start.x);
+      this.camera.pitch = Math.max(-85, Math.min(85, start.pitch + 0.5 * (event.clientY - start.y)));
+      this.onChange(this.camera);
+    });
+    const end = () => { start = null; };
+    element.addEventListener("pointerup", end);
+    element.addEventListener("pointercancel", end);
+    element.addEventListener("wheel", (event) => {
+      event.preventDefault();
+      const factor = Math.exp(-event.deltaY / 500);
+      this.camera.zoom = Math.max(0.25, Math.min(10, this.camera.zoom * factor));
+      this.onChange(this.camera);
+    }, { passive: false });
+    element.addEventListener("dblclick", () => this.reset());
+  }
+  reset() {
+    Object.assign(this.camera, this.home);
+    this.onChange(this.camera);
+  }
+}
+
+/** A checkbox's state by id. */
+export function checked(id) {
+  const box = document.getElementById(id);
+  return Boolean(box && box.checked);
+}
+
+/** An element with optional attributes, class and children. */
+export function element(tag, props = {}, ...children) {
+  const node = document.createElement(tag);
+  for (const [key, value] of Object.entries(props)) {
+    if (key === "class") node.className = value;
+    else if (key === "text") node.textContent = value;
+    else if (key.startsWith("on")) node.addEventListener(key.slice(2), value);
+    else node.setAttribute(key, value);
+  }
+  for (const child of children) node.append(child);
+  return node;
+}
+
+/** Save a Blob as a download named `name`. */
+export function download(blob, name) {
+  const url = URL.createObjectURL(blob);
+  const link = element("a", { href: url, download: name });
+  document.body.append(link);
+  link.click();
+  link.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 10000);
+}

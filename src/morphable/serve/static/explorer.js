@@ -1,0 +1,173 @@
+// Model explorer: sliders in sigma units over the first components, emotion directions,
+// the face's Mahalanobis distance, random faces and PLY/OBJ export.
+import { api, say, fail, Latest, Orbit, checked, element, download } from "/static/common.js";
+
+const list = document.getElementById("model-list");
+const face = document.getElementById("face");
+const state = { info: null, shape: [], colour: [], emotions: {}, renders: 0 };
+
+function request() {
+  return {
+    path: list.value, shape: state.shape, colour: state.colour, emotions: state.emotions,
+  };
+}
+
+function format(stats) {
+  const parts = [];
+  for (const [name, s] of Object.entries(stats)) {
+    const label = name === "colour" ? "texture" : name;
+    parts.push(`${label}: Mahalanobis distance ${s.distance.toFixed(2)} over ${s.k} components, ` +
+      `probability ${s.probability < 1e-4 ? s.probability.toExponential(2) : s.probability.toFixed(4)}`);
+  }
+  return parts.join(" · ");
+}
+
+const render = new Latest(async () => {
+  if (!state.info) return;
+  const answer = await api("/api/model/face", {
+    ...request(), ...orbit.camera, size: 520,
+    textured: checked("textured"), wireframe: checked("wireframe"), landmarks: checked("landmarks"),
+  });
+  face.src = answer.image;
+  face.dataset.renders = String(++state.renders);
+  document.getElementById("stats").textContent = format(answer.mahalanobis);
+});
+const orbit = new Orbit(face, () => render.request());
+
+function slider(id, label, min, max, step, value, onInput) {
+  const output = element("output", { text: Number(value).toFixed(2) });
+  const input = element("input", { type: "range", id, min, max, step, value });
+  input.addEventListener("input", () => {
+    output.textContent = Number(input.value).toFixed(2);
+    onInput(Number(input.value));
+  });
+  return element("label", { class: "slider" }, element("span", { text: label }), input, output);
+}
+
+function syncSliders() {
+  for (const [kind, values] of [["shape", state.shape], ["colour", state.colour]]) {
+    values.slice(0, state.info.sliders).forEach((v, i) => {
+      const input = document.getElementById(`${kind}-${i}`);
+      if (!input) return;
+      input.value = v;
+      input.parentElement.querySelector("output").textContent = Number(v).toFixed(2);
+    });
+  }
+  for (const name of state.info.emotions) {
+    const input = document.getElementById(`emotion-${name}`);
+    input.value = state.emotions[name];
+    input.parentElement.querySelector("output").textContent = Number(state.emotions[name]).toFixed(2);
+  }
+}
+
+function buildSliders() {
+  const info = state.info;
+  const range = info.sigma_range;
+  const make = (kind, count, sigmas, unit) => {
+    const box = document.getElementById(`${kind}-sliders`);
+    const rows = [];
+    for (let i = 0; i < Math.min(count, info.sliders); i++) {
+      const sigma = sigmas[i];
+      const label = `PC ${i + 1}` + (sigma !== undefined ? ` (σ ${sigma.toPrecision(2)}${unit})` : "");
+      rows.push(slider(`${kind}-${i}`, label, -range, range, 0.05, 0, (v) => {
+        state[kind][i] = v;
+        render.request();
+      }));
+    }
+    box.replaceChildren(...rows);
+    if (!rows.length) box.replaceChildren(element("p", { class: "muted", text: "the model has none" }));
+  };
+  make("shape", info.shape_components, info.shape_sigma_mm, " mm");
+  make("colour", info.colour_components, info.colour_sigma, "");
+  const [lo, hi] = info.emotion_range;
+  document.getElementById("emotion-sliders").replaceChildren(...info.emotions.map((name) =>
+    slider(`emotion-${name}`, name, lo, hi, 0.05, 0, (v) => {
+      state.emotions[name] = v;
+      render.request();
+    })));
+  document.getElementById("emotion-box").hidden = info.emotions.length === 0;
+  document.getElementById("emotion-note").textContent = info.emotion_note;
+}
+
+function reset() {
+  if (!state.info) return;
+  state.shape = new Array(state.info.shape_components).fill(0);
+  state.colour = new Array(state.info.colour_components).fill(0);
+  state.emotions = Object.fromEntries(state.info.emotions.map((e) => [e, 0]));
+  syncSliders();
+  render.request();
+}
+
+async function openModel() {
+  history.replaceState(null, "", `?path=${encodeURIComponent(list.value)}`);
+  say(`loading ${list.value} …`, "info");
+  try {
+    state.info = await api(`/api/model?path=${encodeURIComponent(list.value)}`);
+    const info = state.info;
+    document.getElementById("model-info").textContent =
+      `${info.n_points} vertices, ${info.shape_components} shape and ${info.colour_components} ` +
+      `texture components, ${info.n_samples} training faces`;
+    buildSliders();
+    reset();
+    say("", "info");
+  } catch (error) {
+    state.info = null;
+    face.removeAttribute("src");
+    document.getElementById("shape-sliders").replaceChildren();
+    document.getElementById("colour-sliders").replaceChildren();
+    document.getElementById("emotion-box").hidden = true;
+    fail(error);
+  }
+}
+
+async function randomFace() {
+  if (!state.info) return;
+  try {
+    const answer = await api("/api/model/sample", { path: list.value, seed: Math.floor(Math.random() * 2 ** 31) });
+    state.shape = answer.shape;
+    state.colour = answer.colour || [];
+    syncSliders();
+    render.request();
+  } catch (error) {
+    fail(error);
+  }
+}
+
+async function exportFace(format) {
+  if (!state.info) return;
+  try {
+    const response = await api("/api/model/export", { ...request(), format });
+    const name = (response.headers.get("Content-Disposition") || "").match(/filename="([^"]+)"/);
+    download(await response.blob(), name ? name[1] : `face.${format}`);
+    say(`exported ${name ? name[1] : format}`, "ok");
+  } catch (error) {
+    fail(error);
+  }
+}
+
+document.getElementById("random").onclick = randomFace;
+document.getElementById("reset").onclick = reset;
+document.getElementById("export-ply").onclick = () => exportFace("ply");
+document.getElementById("export-obj").onclick = () => exportFace("obj");
+for (const id of ["textured", "wireframe", "landmarks"]) {
+  document.getElementById(id).onchange = () => render.request();
+}
+list.onchange = openModel;
+
+async function start() {
+  try {
+    const answer = await api("/api/models");
+    list.replaceChildren(...answer.models.map((m) => element("option", { value: m.path, text: m.path })));
+    if (!answer.models.length) { say("no model files (.h5) in this folder", "error"); return; }
+    const wanted = new URLSearchParams(location.search).get("path");
+    if (wanted && !answer.models.some((m) => m.path === wanted)) {
+      list.append(element("option", { value: wanted, text: wanted }));
+    }
+    list.value = wanted || answer.models[0].path;
+    await openModel();
+  } catch (error) {
+    fail(error);
+  }
+}
+window.explorer = { state };
+start();
