@@ -607,9 +607,38 @@ class Api:
             if landmarks is None and pts_path.is_file() and mesh.uv is not None:
                 landmarks = self._texture_to_mesh(mesh, read_landmarks(pts_path).points)
                 source = self._name(pts_path)
+            if landmarks is None:
+                landmarks, source = self._reference_landmarks(path, mesh)
             return mesh, landmarks, source
 
         return self._meshes.get(path, load, ("mesh",))
+
+    def _reference_landmarks(self, path: Path, mesh: TexturedMesh) -> tuple:
+        """Landmarks of a registered face: the reference's landmark vertices.
+
+        ``morphable correspond`` writes ``reference.json`` (with ``landmark_vertices``)
+        beside ``reference.ply`` and ``registered/``; every registered face shares the
+        reference's vertex order.
+        """
+        if path.stem == "reference":
+            corr = path.parent
+        else:
+            below = [p for p in path.parents if p.name == "registered" and p != self.root]
+            if not below or not below[0].is_relative_to(self.root):
+                return None, ""
+            corr = below[0].parent
+        reference = corr / "reference.json"
+        if not reference.is_file() or not reference.resolve().is_relative_to(self.root):
+            return None, ""
+        try:
+            indices = np.asarray(json.loads(reference.read_text())["landmark_vertices"], int)
+        except (OSError, ValueError, KeyError, TypeError):
+            return None, ""
+        if indices.ndim != 1 or not len(indices) or indices.min() < 0:
+            return None, ""
+        if indices.max() >= mesh.n_points:
+            return None, ""
+        return mesh.points[indices], self._name(reference)
 
     def mesh_render(self, data: dict) -> Response:
         """Any mesh under the folder from an orbit camera."""
@@ -734,8 +763,11 @@ class Api:
                 "n_samples": model.n_samples,
                 "shape_components": model.shape.n_components,
                 "colour_components": 0 if colour is None else colour.n_components,
-                "shape_sigma_mm": model.shape.stddevs[:N_SLIDERS],
-                "colour_sigma": [] if colour is None else colour.stddevs[:N_SLIDERS],
+                # one sigma along a unit component over 3N values, as RMS per vertex
+                "shape_sigma_mm": model.shape.stddevs[:N_SLIDERS] / np.sqrt(model.n_points),
+                "colour_sigma": []
+                if colour is None
+                else colour.stddevs[:N_SLIDERS] / np.sqrt(model.n_points) * 255.0,
                 "sliders": N_SLIDERS,
                 "sigma_range": SIGMA_RANGE,
                 "emotions": list(loaded.emotions),

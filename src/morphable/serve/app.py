@@ -93,6 +93,9 @@ class _Handler(BaseHTTPRequestHandler):
                 return
             parts = urlsplit(self.path)
             route = parts.path
+            if route == "/favicon.ico":
+                self._send(Response(204, "image/x-icon", b""))
+                return
             if method == "GET" and route in _PAGES:
                 route = "/static/" + _PAGES[route]
             if method == "GET" and route.startswith("/static/"):

@@ -68,7 +68,7 @@ function buildSliders() {
     const rows = [];
     for (let i = 0; i < Math.min(count, info.sliders); i++) {
       const sigma = sigmas[i];
-      const label = `PC ${i + 1}` + (sigma !== undefined ? ` (σ ${sigma.toPrecision(2)}${unit})` : "");
+      const label = `PC ${i + 1}` + (sigma !== undefined ? ` · σ ${sigma.toPrecision(2)}${unit}` : "");
       rows.push(slider(`${kind}-${i}`, label, -range, range, 0.05, 0, (v) => {
         state[kind][i] = v;
         render.request();
@@ -78,7 +78,7 @@ function buildSliders() {
     if (!rows.length) box.replaceChildren(element("p", { class: "muted", text: "the model has none" }));
   };
   make("shape", info.shape_components, info.shape_sigma_mm, " mm");
-  make("colour", info.colour_components, info.colour_sigma, "");
+  make("colour", info.colour_components, info.colour_sigma, "/255");
   const [lo, hi] = info.emotion_range;
   document.getElementById("emotion-sliders").replaceChildren(...info.emotions.map((name) =>
     slider(`emotion-${name}`, name, lo, hi, 0.05, 0, (v) => {
