@@ -19,7 +19,10 @@ Artefacts under ``OUT``:
 
 from __future__ import annotations
 
+import hashlib
 import json
+import shutil
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,6 +58,8 @@ MIN_LANDMARK_PLANARITY = 1e-3
 #: A scan with more than this fraction of zero-area or of repeated triangles is rejected
 #: as degenerate (a real scanner mesh has a handful at most).
 MAX_DEGENERATE_FRACTION = 0.1
+#: Registrations wait on disk in ``OUT/<prefix>*`` between registering and writing
+_SPILL_PREFIX = ".registrations-"
 
 __all__ = ["CorrespondConfig", "CorrespondResult", "correspond_dataset", "scan_landmarks"]
 
@@ -217,21 +222,93 @@ def check_landmarks(points: np.ndarray, valid: np.ndarray, path: Path) -> None:
         raise MorphableError(f"{path}: landmarks are collinear")
 
 
-def _mean_covered_shape(registrations, reference: ReferenceGrid) -> np.ndarray:
-    """(N, 3) mean aligned shape over the scans that had data at each vertex.
+class _Spill:
+    """Registrations kept on disk between the registration and writing passes (npz)."""
 
-    Vertices no scan covered are filled harmonically from the rest.
+    def __init__(self, folder: Path):
+        self.folder = folder
+
+    def _path(self, scan_id: str) -> Path:
+        return self.folder / f"{hashlib.sha1(scan_id.encode()).hexdigest()}.npz"
+
+    def save(self, scan_id: str, registration: Registration) -> None:
+        arrays = {
+            "points": registration.points,
+            "colours": registration.colours,
+            "covered": registration.covered,
+            "texture_coverage": np.float64(registration.texture_coverage),
+        }
+        if registration.texture is not None:
+            arrays["texture"] = registration.texture
+        np.savez(self._path(scan_id), **arrays)
+
+    def load(self, scan_id: str, to_aligned) -> Registration:
+        with np.load(self._path(scan_id), allow_pickle=False) as data:
+            return Registration(
+                points=data["points"],
+                colours=data["colours"],
+                texture=data["texture"] if "texture" in data.files else None,
+                covered=data["covered"],
+                texture_coverage=float(data["texture_coverage"]),
+                to_aligned=to_aligned,
+            )
+
+
+class _OrderedSums:
+    """Per-vertex sums over the registrations in scan order, fed in any order.
+
+    The template (the mean aligned shape over the scans that had data at each vertex,
+    vertices no scan covered filled harmonically from the rest) and the mean aligned
+    shape, added up as
+    the registrations arrive: the few that arrive before their predecessors wait (their
+    aligned points and coverage only), so the sums are the same bytes as over a list.
     """
-    total = np.zeros((reference.n_points, 3))
-    count = np.zeros(reference.n_points)
+
+    def __init__(self, n_points: int):
+        self.total = np.zeros((n_points, 3))
+        self.count = np.zeros(n_points)
+        self.shape_sum: np.ndarray | None = None
+        self.n = 0
+        self.next = 0
+        self.waiting: dict[int, tuple[np.ndarray, np.ndarray] | None] = {}
+
+    def add(self, index: int, registration: Registration | None) -> None:
+        if registration is not None:
+            aligned = registration.to_aligned.apply(registration.points)
+            self.waiting[index] = (aligned, np.asarray(registration.covered))
+        else:
+            self.waiting[index] = None
+        while self.next in self.waiting:
+            entry = self.waiting.pop(self.next)
+            self.next += 1
+            if entry is None:
+                continue
+            aligned, covered = entry
+            self.total[covered] += aligned[covered]
+            self.count += covered
+            self.shape_sum = aligned.copy() if self.shape_sum is None else self.shape_sum + aligned
+            self.n += 1
+
+    def template(self, reference: ReferenceGrid) -> np.ndarray:
+        """(N, 3) template: mean covered aligned shape, harmonically filled elsewhere."""
+        seen = self.count > 0
+        mean = np.zeros_like(self.total)
+        mean[seen] = self.total[seen] / self.count[seen, None]
+        return harmonic_fill(reference.laplacian, mean, seen)
+
+    def mean(self) -> np.ndarray:
+        """(N, 3) mean aligned shape of the registrations added."""
+        return self.shape_sum / self.n
+
+
+def _mean_aligned(registrations) -> np.ndarray:
+    """(N, 3) mean of the registrations' aligned points, summed in the given order."""
+    total, n = None, 0
     for registration in registrations:
         aligned = registration.to_aligned.apply(registration.points)
-        total[registration.covered] += aligned[registration.covered]
-        count += registration.covered
-    seen = count > 0
-    mean = np.zeros_like(total)
-    mean[seen] = total[seen] / count[seen, None]
-    return harmonic_fill(reference.laplacian, mean, seen)
+        total = aligned.copy() if total is None else total + aligned
+        n += 1
+    return total / n
 
 
 def _refine_nicp(registration, scan, template, reference, landmark_vertices, points, valid):
@@ -486,7 +563,7 @@ def correspond_dataset(
     MorphableError
         Fewer than two scans could be landmarked.
     """
-    from morphable.pipeline.executor import map_items
+    from morphable.pipeline.executor import iter_items, map_items
 
     out = Path(out)
     landmarks: dict[str, np.ndarray] = {}
@@ -547,7 +624,6 @@ def correspond_dataset(
     reference = build_reference(mean_uv, step=config.grid_step, margin=config.mask_margin)
     result = CorrespondResult(reference, failed=failed)
 
-    registrations = {}
     shared = {
         "unwrap": unwrap,
         "mean_uv": mean_uv,
@@ -558,77 +634,102 @@ def correspond_dataset(
     if cache is not None:
         shared["cache_dir"] = str(cache)
         shared["stage_key"] = _registration_stage_key(unwrap, mean_uv, reference, config)
-    outcomes = map_items(
-        _register_task if cache is None else _cached_register_task,
-        [
-            (_scan_fields(dataset[scan_id]), landmarks[scan_id], valid[scan_id], transform)
-            for scan_id, transform in zip(ids, alignment.transforms, strict=True)
-        ],
-        shared=shared,
-        progress=_stage_progress(progress, "registration"),
-        **run,
-    )
-    for scan_id, outcome in zip(ids, outcomes, strict=True):
-        if outcome.ok:
-            registrations[scan_id] = outcome.value
-        else:
-            failed[scan_id] = outcome.error
-    if not registrations:
-        raise MorphableError("no scan could be registered")
-
-    # Holes take the mean registered face's shape (see fill_from_template).
-    template = _mean_covered_shape(registrations.values(), reference)
+    transforms = dict(zip(ids, alignment.transforms, strict=True))
     distances = dict(zip(ids, alignment.procrustes_distances, strict=True))
     landmark_vertices = cKDTree(reference.uv_mm).query(mean_uv)[1]
-    final = {}
-    for scan_id, registration in registrations.items():
-        if config.fill == "template":
-            registration = fill_from_template(registration, template, reference)
-        final[scan_id] = registration
-    if config.refine == "nicp":
-        # per scan and the costliest stage: tasks like the registrations
-        shared = {
-            "template": template,
-            "reference": reference,
-            "landmark_vertices": landmark_vertices,
-        }
-        if cache is not None:
-            shared["cache_dir"] = str(cache)
-            shared["stage_key"] = _refine_stage_key(template, reference, landmark_vertices)
-        outcomes = map_items(
-            _refine_task if cache is None else _cached_refine_task,
-            [(_scan_fields(dataset[k]), r, landmarks[k], valid[k]) for k, r in final.items()],
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in out.glob(f"{_SPILL_PREFIX}*"):  # left by a killed run
+        shutil.rmtree(stale, ignore_errors=True)
+    with tempfile.TemporaryDirectory(prefix=_SPILL_PREFIX, dir=out) as spill_dir:
+        # Registrations stream to disk as they finish; the sums the template and the
+        # mean shape need are added in scan order (the same bytes as summing a list).
+        spill = _Spill(Path(spill_dir))
+        sums = _OrderedSums(reference.n_points)
+        for index, outcome in iter_items(
+            _register_task if cache is None else _cached_register_task,
+            [
+                (_scan_fields(dataset[scan_id]), landmarks[scan_id], valid[scan_id], transform)
+                for scan_id, transform in transforms.items()
+            ],
             shared=shared,
-            progress=_stage_progress(progress, "refinement"),
+            progress=_stage_progress(progress, "registration"),
             **run,
-        )
-        for scan_id, outcome in zip(list(final), outcomes, strict=True):
+        ):
+            scan_id = ids[index]
             if outcome.ok:
-                final[scan_id] = outcome.value
+                spill.save(scan_id, outcome.value)
+                sums.add(index, outcome.value)
             else:
-                failed[scan_id] = f"non-rigid refinement failed: {outcome.error}"
-                del final[scan_id], registrations[scan_id]
-        if not final:
-            raise MorphableError("no registration could be refined")
-    for scan_id, registration in final.items():
-        scan = dataset[scan_id]
-        target = out / "registered" / f"{scan_id}.ply"
-        write_mesh(target, registration.mesh(reference))
-        summary = {
-            "scan": scan_id,
-            "subject": scan.subject,
-            "emotion": scan.emotion,
-            "source": str(scan.path),
-            "to_aligned": registration.to_aligned.to_dict(),
-            "procrustes_distance_mm": float(distances[scan_id]),
-            "vertex_coverage": registration.coverage,
-            "texture_coverage": registration.texture_coverage,
-            "missing_landmarks": np.flatnonzero(~valid[scan_id]).tolist(),
-        }
-        filled = np.flatnonzero(~registration.covered).tolist()
-        _write_json(target.with_suffix(".json"), {**summary, "filled_vertices": filled})
-        result.registered[scan_id] = summary
-    mean_shape = np.mean([r.to_aligned.apply(r.points) for r in registrations.values()], axis=0)
+                failed[scan_id] = outcome.error
+                sums.add(index, None)
+            del outcome
+        registered = [i for i in ids if i not in failed]
+        if not registered:
+            raise MorphableError("no scan could be registered")
+
+        # Holes take the mean registered face's shape (see fill_from_template).
+        template = sums.template(reference)
+        mean_shape = sums.mean()
+
+        def filled(scan_id: str) -> Registration:
+            registration = spill.load(scan_id, transforms[scan_id])
+            if config.fill == "template":
+                registration = fill_from_template(registration, template, reference)
+            return registration
+
+        def write(scan_id: str, registration: Registration) -> None:
+            scan = dataset[scan_id]
+            target = out / "registered" / f"{scan_id}.ply"
+            write_mesh(target, registration.mesh(reference))
+            summary = {
+                "scan": scan_id,
+                "subject": scan.subject,
+                "emotion": scan.emotion,
+                "source": str(scan.path),
+                "to_aligned": registration.to_aligned.to_dict(),
+                "procrustes_distance_mm": float(distances[scan_id]),
+                "vertex_coverage": registration.coverage,
+                "texture_coverage": registration.texture_coverage,
+                "missing_landmarks": np.flatnonzero(~valid[scan_id]).tolist(),
+            }
+            holes = np.flatnonzero(~registration.covered).tolist()
+            _write_json(target.with_suffix(".json"), {**summary, "filled_vertices": holes})
+            result.registered[scan_id] = summary
+
+        if config.refine != "nicp":
+            for scan_id in registered:
+                write(scan_id, filled(scan_id))
+        else:
+            # per scan and the costliest stage: tasks like the registrations (their items
+            # hold every filled registration in memory)
+            final = {scan_id: filled(scan_id) for scan_id in registered}
+            shared = {
+                "template": template,
+                "reference": reference,
+                "landmark_vertices": landmark_vertices,
+            }
+            if cache is not None:
+                shared["cache_dir"] = str(cache)
+                shared["stage_key"] = _refine_stage_key(template, reference, landmark_vertices)
+            outcomes = map_items(
+                _refine_task if cache is None else _cached_refine_task,
+                [(_scan_fields(dataset[k]), r, landmarks[k], valid[k]) for k, r in final.items()],
+                shared=shared,
+                progress=_stage_progress(progress, "refinement"),
+                **run,
+            )
+            for scan_id, outcome in zip(list(final), outcomes, strict=True):
+                if outcome.ok:
+                    final[scan_id] = outcome.value
+                else:
+                    failed[scan_id] = f"non-rigid refinement failed: {outcome.error}"
+                    del final[scan_id]
+            if not final:
+                raise MorphableError("no registration could be refined")
+            if len(final) < len(registered):  # the mean shape is over the refined scans
+                mean_shape = _mean_aligned(spill.load(k, transforms[k]) for k in final)
+            for scan_id, registration in final.items():
+                write(scan_id, registration)
 
     write_mesh(
         out / "reference.ply",

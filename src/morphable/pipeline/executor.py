@@ -13,13 +13,13 @@ give the same bytes (``tests/correspond/test_parallel.py``).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from morphable.errors import MorphableError
 
-__all__ = ["Outcome", "map_items"]
+__all__ = ["Outcome", "iter_items", "map_items"]
 
 #: Exceptions a per-scan task turns into a recorded failure; anything else is a bug and
 #: propagates (STYLE: no ``except Exception`` around whole stages).
@@ -98,21 +98,53 @@ def map_items(
     >>> map_items(int, ["7", "x"])[1].error
     "invalid literal for int() with base 10: 'x'"
     """
+    outcomes: list[Outcome | None] = [None] * len(items)
+    for index, outcome in iter_items(
+        function, items, shared=shared, workers=workers, scheduler=scheduler, progress=progress
+    ):
+        outcomes[index] = outcome
+    return outcomes  # type: ignore[return-value]
+
+
+def iter_items(
+    function: Callable,
+    items: Sequence,
+    *,
+    shared: Mapping[str, Any] | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Iterator[tuple[int, Outcome]]:
+    """:func:`map_items` as a stream: ``(index, outcome)`` pairs as the items finish.
+
+    In this process the order is the items' order; on Dask it is completion order, and
+    each result is released from the cluster as soon as it has been handed over, so a
+    caller that stores results away (e.g. on disk) as they come holds a bounded number
+    of them in memory. Arguments as :func:`map_items`.
+
+    Examples
+    --------
+    >>> sorted((i, o.value) for i, o in iter_items(abs, [-1, 2]))
+    [(0, 1), (1, 2)]
+    """
     shared = dict(shared or {})
     if workers is not None and workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
     total = len(items)
     if scheduler is None and (workers is None or workers == 1):
-        outcomes = []
-        for done, item in enumerate(items, start=1):
-            outcomes.append(_run(function, item, shared))
-            if progress is not None:
-                progress(done, total)
-        return outcomes
-    return _map_dask(function, items, shared, workers, scheduler, progress)
+        return _iter_local(function, items, shared, progress, total)
+    return _iter_dask(function, items, shared, workers, scheduler, progress)
 
 
-def _map_dask(function, items, shared, workers, scheduler, progress) -> list[Outcome]:
+def _iter_local(function, items, shared, progress, total) -> Iterator[tuple[int, Outcome]]:
+    for done, item in enumerate(items, start=1):
+        outcome = _run(function, item, shared)
+        if progress is not None:
+            progress(done, total)
+        yield done - 1, outcome
+
+
+def _iter_dask(function, items, shared, workers, scheduler, progress):
     import dask
     from distributed import Client, LocalCluster, as_completed
 
@@ -138,12 +170,16 @@ def _map_dask(function, items, shared, workers, scheduler, progress) -> list[Out
         inputs = client.scatter(list(items), hash=False)
         futures = client.map(_run_shared, inputs, function=function, pure=False, **scattered)
         index = {future.key: i for i, future in enumerate(futures)}
-        outcomes: list[Outcome | None] = [None] * len(futures)
-        for done, future in enumerate(as_completed(futures), start=1):
-            outcomes[index[future.key]] = future.result()
+        total = len(futures)
+        pending = as_completed(futures)
+        del futures, inputs  # only `pending` holds them: each is released once handed over
+        for done, future in enumerate(pending, start=1):
+            outcome = future.result()
+            i = index.pop(future.key)
+            del future
             if progress is not None:
-                progress(done, len(futures))
-        return outcomes  # type: ignore[return-value]
+                progress(done, total)
+            yield i, outcome
     finally:
         client.close()
         if cluster is not None:
