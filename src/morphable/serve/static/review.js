@@ -9,7 +9,7 @@ const PICK_RADIUS = 10; // display pixels
 
 const state = {
   scans: [], index: -1, scan: null, image: null, points: null, saved: null,
-  undo: [], selected: -1, scale: 1, drag: null, renders: 0,
+  undo: [], selected: -1, scale: 1, drag: null, renders: 0, opening: 0,
 };
 
 function dirty() {
@@ -148,10 +148,12 @@ async function openScan(index) {
   const id = state.scans[index].id;
   say(`loading ${id} …`, "info");
   state.index = index;
+  const ticket = ++state.opening; // a later openScan wins over a slower earlier one
   markCurrent();
   try {
     const scan = await api(`/api/scan?id=${encodeURIComponent(id)}`);
     const image = await loadImage(`/api/scan/texture?id=${encodeURIComponent(id)}`);
+    if (ticket !== state.opening) return;
     Object.assign(state, {
       scan, image, points: scan.points ? scan.points.map((p) => p.slice()) : null,
       saved: scan.points ? scan.points.map((p) => p.slice()) : null,
@@ -166,6 +168,7 @@ async function openScan(index) {
     updateButtons();
     render3d.request();
   } catch (error) {
+    if (ticket !== state.opening) return;
     Object.assign(state, { scan: null, image: null, points: null, saved: null, undo: [] });
     ctx.clearRect(0, 0, canvas.width, canvas.height);
     view.removeAttribute("src");
@@ -276,7 +279,7 @@ document.addEventListener("keydown", (event) => {
   const ctrl = event.ctrlKey || event.metaKey;
   const n = state.points ? state.points.length : 0;
   if ((ctrl && event.key === "z") || (!ctrl && event.key === "u")) { undo(); event.preventDefault(); return; }
-  if ((ctrl && event.key === "s") || (!ctrl && event.key === "s")) { save(); event.preventDefault(); return; }
+  if (event.key === "s") { save(); event.preventDefault(); return; }
   if (ctrl) return;
   if (event.key === "]" || event.key === "PageDown") { openScan(state.index + 1); event.preventDefault(); return; }
   if (event.key === "[" || event.key === "PageUp") { openScan(state.index - 1); event.preventDefault(); return; }
