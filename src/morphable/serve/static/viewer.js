@@ -7,10 +7,17 @@ let renders = 0;
 
 const render = new Latest(async () => {
   if (!list.value) return;
-  const answer = await api("/api/mesh/render", {
-    path: list.value, ...orbit.camera, size: 640,
-    textured: checked("textured"), wireframe: checked("wireframe"), landmarks: checked("landmarks"),
-  });
+  let answer;
+  try {
+    answer = await api("/api/mesh/render", {
+      path: list.value, ...orbit.camera, size: 640,
+      textured: checked("textured"), wireframe: checked("wireframe"), landmarks: checked("landmarks"),
+    });
+  } catch (error) {
+    view.removeAttribute("src"); // not the previous mesh's picture under this one's name
+    document.getElementById("mesh-info").textContent = "";
+    throw error;
+  }
   view.src = answer.image;
   view.dataset.renders = String(++renders);
   const surface = answer.textured ? "textured" : answer.colours ? "vertex colours" : "no colour";
