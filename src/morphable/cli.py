@@ -490,11 +490,16 @@ def build(
     cache: Annotated[
         bool, typer.Option(help="Keep per-scan results in OUT/cache; a re-run skips them.")
     ] = True,
+    dtype: Annotated[
+        str,
+        typer.Option(help="float64, or float32: faces held and PCA products in half the memory."),
+    ] = "float64",
 ) -> None:
     """Landmark (where missing) -> correspond -> PCA: OUT/model.h5 and OUT/models/<group>.h5."""
-    from morphable.model.build import build_dataset
+    from morphable.model.build import DTYPES, build_dataset
 
     _check_choice("--group-by", group_by, ("emotion", "subject", "none"))
+    _check_choice("--dtype", dtype, DTYPES)
     config = _correspond_config(
         warp=warp,
         grid_step=grid_step,
@@ -516,6 +521,7 @@ def build(
             workers=workers,
             scheduler=scheduler,
             cache=out / "cache" if cache else None,
+            dtype=dtype,
         )
     groups = ", ".join(f"{name} {count}" for name, count in sorted(result.groups.items()))
     _out.print(

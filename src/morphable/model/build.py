@@ -64,8 +64,9 @@ from morphable.io.model_export import write_mean_and_extremes
 from morphable.io.model_h5 import write_model_h5
 from morphable.model.experiments import emotion_separation, projection_experiment
 from morphable.model.metrics import compactness, generalisation, specificity
-from morphable.model.model import MorphableModel, build_model
+from morphable.model.model import MorphableModel, build_model, submodel_from_pca
 from morphable.model.outliers import rank_outliers, screen_outliers
+from morphable.model.pca import fit_pca
 from morphable.transforms.similarity import Similarity
 
 __all__ = [
@@ -215,9 +216,15 @@ def _load_face(folder: Path, scan_id: str, n_points: int):
 
 
 def load_training_set(
-    correspond_dir: Path, *, progress: Callable[[str, int, int], None] | None = None
+    correspond_dir: Path,
+    *,
+    progress: Callable[[str, int, int], None] | None = None,
+    dtype: str = "float64",
 ) -> tuple[TrainingSet, dict[str, str]]:
     """Read every registered face of a correspondence folder (module docstring).
+
+    The faces go straight into two preallocated ``(k, N, 3)`` arrays of ``dtype``
+    (``"float64"`` or ``"float32"``, half the memory); nothing else holds them.
 
     Returns
     -------
@@ -244,7 +251,9 @@ def load_training_set(
         raise MorphableError(f"{folder}: bad correspond.json / reference.json ({error})") from None
     n = ref_mesh.n_points
     skipped = {k: f"{_CORRESPONDENCE_FAILED}{v}" for k, v in failed.items()}
-    ids, subjects, emotions, shapes, colours, textures = [], [], [], [], [], []
+    ids, subjects, emotions, textures = [], [], [], []
+    shapes = np.empty((len(records), n, 3), dtype=_check_dtype(dtype))
+    colours = np.empty_like(shapes)
     for done, record in enumerate(records, start=1):
         scan_id = str(record["scan"])
         try:
@@ -252,11 +261,11 @@ def load_training_set(
         except (MorphableError, ValueError) as error:  # FormatError is both
             skipped[scan_id] = str(error)
         else:
+            shapes[len(ids)] = points
+            colours[len(ids)] = rgb
             ids.append(scan_id)
             subjects.append(str(record.get("subject", "unknown")))
             emotions.append(str(record.get("emotion", "unknown")))
-            shapes.append(points)
-            colours.append(rgb)
             textures.append(texture)
         if progress is not None:
             progress("read", done, len(records))
@@ -269,8 +278,8 @@ def load_training_set(
         tuple(ids),
         tuple(subjects),
         tuple(emotions),
-        np.stack(shapes),
-        np.stack(colours),
+        shapes[: len(ids)],  # a view: the unused rows of failed faces are never touched
+        colours[: len(ids)],
         ref_mesh.triangles,
         landmarks,
         uv,
@@ -279,23 +288,64 @@ def load_training_set(
     return training, dict(sorted(skipped.items()))
 
 
+#: Precisions of the faces held for the build (``morphable build --dtype``).
+DTYPES = ("float64", "float32")
+
+
+def _check_dtype(dtype: str) -> np.dtype:
+    if str(dtype) not in DTYPES:
+        raise ValueError(f"dtype must be one of {DTYPES}, got {dtype!r}")
+    return np.dtype(dtype)
+
+
+def _fit_model(
+    data: TrainingSet, *, tangent: bool, n_components: int | None
+) -> MorphableModel:
+    """:func:`~morphable.model.model.build_model` of ``data`` (shape and colour), with the
+    PCA's products in the faces' own precision and no float64 copy of float32 faces."""
+    k = len(data)
+    dtype = data.shapes.dtype
+    shape, colour = (
+        submodel_from_pca(
+            fit_pca(faces.reshape(k, -1), tangent=tangent, n_components=n_components, dtype=dtype)
+        )
+        for faces in (data.shapes, data.colours)
+    )
+    return MorphableModel(
+        shape=shape,
+        colour=colour,
+        triangles=np.asarray(data.triangles),
+        landmark_indices=np.asarray(data.landmark_indices),
+        sample_ids=data.ids,
+        sample_subjects=data.subjects,
+        sample_emotions=data.emotions,
+        n_samples=k,
+    )
+
+
 def _safe_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "unnamed"
 
 
 def _mean_texture(paths) -> tuple[np.ndarray | None, int]:
-    """Mean of the texture images (uint8), over those of the most common size."""
-    images = [read_image(p) for p in paths if p is not None]
-    if not images:
+    """Mean of the texture images (uint8), over those of the most common size.
+
+    One image is read at a time (a running sum per size), in the given order.
+    """
+    sums: dict[tuple, list] = {}  # image shape -> [float64 total (H, W, 3), count]
+    shapes = []
+    for path in paths:
+        if path is None:
+            continue
+        im = read_image(path)
+        shapes.append(im.shape)
+        entry = sums.setdefault(im.shape, [np.zeros((*im.shape[:2], 3)), 0])
+        entry[0] += im[..., :3] if im.ndim == 3 else np.repeat(im[..., None], 3, axis=2)
+        entry[1] += 1
+    if not shapes:
         return None, 0
-    shapes = [im.shape for im in images]
     common = max(sorted(set(shapes)), key=shapes.count)
-    total = np.zeros(common, dtype=np.float64)
-    count = 0
-    for im in images:
-        if im.shape == common:
-            total += im[..., :3] if im.ndim == 3 else np.repeat(im[..., None], 3, axis=2)
-            count += 1
+    total, count = sums[common]
     return np.clip(np.rint(total / count), 0, 255).astype(np.uint8), count
 
 
@@ -385,6 +435,7 @@ def build_models(
     evaluate: bool = True,
     seed: int = 0,
     progress: Callable[[str, int, int], None] | None = None,
+    dtype: str = "float64",
 ) -> BuildResult:
     """Build the mixed and per-group morphable models of a correspondence folder.
 
@@ -410,6 +461,17 @@ def build_models(
         Seeds every random choice (held-out faces, specificity samples, subsamples).
     progress : callable, optional
         ``progress(stage, done, total)``.
+    dtype : {"float64", "float32"}
+        Precision in which the faces are held and the PCA's matrix products run
+        (:func:`~morphable.model.pca.fit_pca`); float32 halves the memory of the faces.
+        The eigendecomposition, the components and the model files are the same
+        precision either way (float64 in memory, float32 on disk), and float32 changes
+        the leading components by about 1e-5 relative.
+
+    Memory: the faces are held once (``2 k N 3`` values of ``dtype``); the PCA works
+    through them in blocks (no copy), the mixed model is built once (it doubles as the
+    outlier-screening model when nothing is dropped), every other model is evaluated and
+    let go as soon as it is written.
 
     Returns
     -------
@@ -425,24 +487,37 @@ def build_models(
     if not 0.0 <= outlier_fraction < 1.0:
         raise ValueError(f"outlier_fraction must lie in [0, 1), got {outlier_fraction}")
     out = Path(out)
-    data, skipped = load_training_set(correspond_dir, progress=progress)
+    _check_dtype(dtype)
+    data, skipped = load_training_set(correspond_dir, progress=progress, dtype=dtype)
     # correspond.json lists every scan once, registered or failed
     n_scans = len(data) + len(skipped)
     rng = np.random.default_rng(seed)
 
     # outlier screening on shape (LSFM), colour ranked on the same subspace size for reference
     dropped: tuple[str, ...] = ()
+    mixed: MorphableModel | None = None
     if len(data) >= 4:
-        screen = screen_outliers(data.shapes, fraction=outlier_fraction, tangent=tangent)
-        colour_model = build_model(data.colours, None, data.triangles, tangent=tangent).shape
+        if outlier_fraction == 0.0 and n_components is None:
+            # nothing is dropped, so the screening model (all faces, all components) is
+            # the mixed model itself: built once, the same bytes as building it twice
+            mixed = _fit_model(data, tangent=tangent, n_components=None)
+            ranking = rank_outliers(mixed.shape, data.shapes)
+            colour_model = mixed.colour
+            kept = np.arange(len(data))
+        else:
+            screen = screen_outliers(data.shapes, fraction=outlier_fraction, tangent=tangent)
+            ranking, kept = screen.ranking, screen.kept
+            colour_model = build_model(data.colours, None, data.triangles, tangent=tangent).shape
         colour_scores = rank_outliers(
             colour_model,
             data.colours,
-            n_components=min(screen.ranking.n_components, colour_model.n_components),
+            n_components=min(ranking.n_components, colour_model.n_components),
         ).scores
-        dropped = tuple(data.ids[i] for i in screen.dropped)
-        _write_outliers(out / "outliers.csv", data, screen.ranking, colour_scores, set(dropped))
-        data = data.subset(screen.kept)
+        del colour_model
+        dropped = tuple(data.ids[i] for i in np.setdiff1d(np.arange(len(data)), kept))
+        _write_outliers(out / "outliers.csv", data, ranking, colour_scores, set(dropped))
+        if dropped:
+            data = data.subset(kept)
 
     groups: dict[str, np.ndarray] = {MIXED: np.arange(len(data))}
     group_skipped: dict[str, str] = {}
@@ -460,21 +535,15 @@ def build_models(
 
     written: dict[str, Path] = {}
     summaries: dict[str, dict] = {}
-    models: dict[str, MorphableModel] = {}
+    quality: dict[str, dict] = {}
     for done, (name, members) in enumerate(groups.items(), start=1):
-        part = data.subset(members)
-        model = build_model(
-            part.shapes,
-            part.colours,
-            data.triangles,
-            tangent=tangent,
-            n_components=n_components,
-            landmark_indices=data.landmark_indices,
-            sample_ids=part.ids,
-            sample_subjects=part.subjects,
-            sample_emotions=part.emotions,
-        )
-        models[name] = model
+        part = data if name == MIXED else data.subset(members)
+        if name == MIXED and mixed is not None:
+            model = mixed
+        else:
+            model = _fit_model(part, tangent=tangent, n_components=n_components)
+        if name == MIXED:
+            mixed = model
         target = out / "model.h5" if name == MIXED else out / "models" / f"{name}.h5"
         write_model_h5(target, model, build_time=REPRODUCIBLE_BUILD_TIME)
         write_mean_and_extremes(out / "faces" / name, model, PREVIEW_COMPONENTS)
@@ -503,9 +572,16 @@ def build_models(
         }
         if progress is not None:
             progress("models", done, len(groups))
+        if evaluate:
+            # each model is evaluated as soon as it is built and then let go (only the
+            # mixed one is kept): the random draws come in the same group order as before
+            quality[name] = _quality(model, part, rng, tangent)
+            if progress is not None:
+                progress("quality", done, len(groups))
+        del model, part
 
     if evaluate:
-        _evaluate(out, data, groups, models, rng, tangent, progress)
+        _evaluate(out, data, groups, mixed, quality, rng, tangent)
 
     _write_json(
         out / "build.json",
@@ -518,6 +594,7 @@ def build_models(
                 "n_components": n_components,
                 "outlier_fraction": outlier_fraction,
                 "seed": seed,
+                **({} if dtype == "float64" else {"dtype": dtype}),
                 "frame": "aligned (correspondence GPA frame), mm",
             },
             "n_faces": len(data),
@@ -593,18 +670,13 @@ def write_failures(path: Path, failures) -> None:
         handle.write(buffer.getvalue())
 
 
-def _evaluate(out, data: TrainingSet, groups, models, rng, tangent, progress) -> None:
-    quality = {}
-    for done, (name, members) in enumerate(groups.items(), start=1):
-        quality[name] = _quality(models[name], data.subset(members), rng, tangent)
-        if progress is not None:
-            progress("quality", done, len(groups))
+def _evaluate(out, data: TrainingSet, groups, mixed, quality, rng, tangent) -> None:
+    """Write ``quality.json`` (figures computed per model) and the thesis's experiments."""
     _write_json(out / "quality.json", quality)
 
     experiment = projection_experiment(
         data.shapes, data.colours, data.emotions, groups, rng=rng, tangent=tangent
     )
-    mixed = models[MIXED]
     separation = None
     if len(set(data.emotions)) >= 2:
         coefficients = mixed.shape.project(data.shapes.reshape(len(data), -1))
@@ -657,6 +729,7 @@ def build_dataset(
     workers: int | None = None,
     scheduler: str | None = None,
     cache: Path | None = None,
+    dtype: str = "float64",
 ) -> BuildResult:
     """Landmark (where files are missing), correspond into ``out/correspond``, build.
 
@@ -671,7 +744,7 @@ def build_dataset(
         landmark files are looked for. Scans without one are landmarked with
         :func:`~morphable.landmarks.run.landmark_dataset` (only when the suffix is
         ``.pts``, the landmark stage's output).
-    group_by, tangent, n_components, outlier_fraction, evaluate, progress
+    group_by, tangent, n_components, outlier_fraction, evaluate, progress, dtype
         As :func:`build_models`.
     workers, scheduler
         Where the per-scan correspondence stages run (None/1: this process; N: a local
@@ -697,6 +770,7 @@ def build_dataset(
     from morphable.correspond.run import CorrespondConfig, correspond_dataset, landmark_path
     from morphable.dataset import find_scans
 
+    _check_dtype(dtype)  # before the long correspondence
     config = correspond_config or CorrespondConfig()
     dataset = find_scans(Path(dataset_dir))
     missing = [s for s in dataset if not landmark_path(s, config).is_file()]
@@ -734,6 +808,7 @@ def build_dataset(
         outlier_fraction=outlier_fraction,
         evaluate=evaluate,
         progress=progress,
+        dtype=dtype,
     )
     failures = _failures(result.skipped, result.dropped, landmark_failed)
     if failures != result.failures:
