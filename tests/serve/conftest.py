@@ -10,9 +10,18 @@ import pytest
 from serve_helpers import NO_PTS, SCANS
 
 
-def _model_faces(mesh, rng, k: int = 8):
-    """``k`` faces of ``mesh``'s topology: smooth random deformations and colours."""
-    points = mesh.points
+def _front(mesh, depth_mm: float = 45.0):
+    """The front ``depth_mm`` of a head (a face-sized mesh): points, triangles re-indexed."""
+    keep = mesh.points[:, 2] >= mesh.points[:, 2].max() - depth_mm
+    triangles = mesh.triangles[keep[mesh.triangles].all(axis=1)]
+    used = np.unique(triangles)
+    index = np.full(mesh.n_points, -1)
+    index[used] = np.arange(len(used))
+    return mesh.points[used], index[triangles]
+
+
+def _model_faces(points, rng, k: int = 8):
+    """``k`` faces on ``points``: smooth random deformations and colours."""
     centre = points.mean(axis=0)
     span = np.ptp(points, axis=0)
     u = (points - centre) / span  # about [-0.5, 0.5]
@@ -62,10 +71,10 @@ def served(tmp_path_factory) -> Path:
             write_landmarks(root / "scans" / f"{scan_id}.pts", propose_112(read_landmarks(truth)))
 
     rng = np.random.default_rng(7)
-    mesh = read_mesh(root / "scans" / "F001" / "Neutral" / "000.gt.ply")
-    shapes, colours = _model_faces(mesh, rng)
+    points, triangles = _front(read_mesh(root / "scans" / "F001" / "Neutral" / "000.gt.ply"))
+    shapes, colours = _model_faces(points, rng)
     emotions = ["neutral", "happy"] * (len(shapes) // 2)
-    common = dict(triangles=mesh.triangles, tangent=False)
+    common = dict(triangles=triangles, tangent=False)
     write_model_h5(
         root / "build" / "model.h5",
         build_model(shapes, colours, sample_emotions=emotions, **common),

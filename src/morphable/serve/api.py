@@ -680,6 +680,8 @@ class Api:
         return self._models.get(path, lambda: read_model_h5(path), ("raw",))
 
     def _emotion_models(self, path: Path, model) -> tuple[dict, str]:
+        from morphable.io.model_h5 import read_model_h5
+
         labels = sorted({e for e in model.sample_emotions if e and e != "unknown"})
         if len(labels) < 2:
             why = "no emotion labels" if not labels else f"one emotion label ({labels[0]})"
@@ -696,8 +698,8 @@ class Api:
                 continue
             if real == path or not real.is_relative_to(self.root):
                 continue
-            try:
-                other = self._read_model(real)
+            try:  # read once for the directions, not kept: models can be large
+                other = read_model_h5(real)
             except MorphableError:
                 continue
             emotions = set(other.sample_emotions)

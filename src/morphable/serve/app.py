@@ -189,7 +189,9 @@ def start_in_thread(root: str | Path, **options) -> tuple[ThreadingHTTPServer, s
     Call ``server.shutdown()`` and ``server.server_close()`` when done.
     """
     server = make_server(root, **options)
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread = threading.Thread(
+        target=server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True
+    )
     thread.start()
     host, port = server.server_address[:2]
     return server, f"http://{host}:{port}"
