@@ -168,3 +168,19 @@ def test_training_set_reads_sorted_ids(correspond_dir):
     assert list(data.ids) == sorted(data.ids) and not skipped
     assert data.shapes.shape == (9, data.triangles.max() + 1, 3)
     assert 0 <= data.colours.min() and data.colours.max() <= 1
+
+
+def test_float32_build_matches_float64(built, correspond_dir, tmp_path):
+    _, out = built
+    result = build_models(correspond_dir, tmp_path, dtype="float32", evaluate=False)
+    ref = read_model_h5(out / "model.h5")
+    low = read_model_h5(result.models["mixed"])
+    assert low.shape.n_components == ref.shape.n_components
+    np.testing.assert_allclose(low.shape.mean, ref.shape.mean, atol=1e-3)  # mm, float32 file
+    np.testing.assert_allclose(low.shape.variances, ref.shape.variances, rtol=1e-3)
+    np.testing.assert_allclose(low.colour.variances, ref.colour.variances, rtol=1e-3)
+    leading = np.abs(np.sum(low.shape.basis[:, :3] * ref.shape.basis[:, :3], axis=0))
+    np.testing.assert_allclose(leading, 1.0, atol=1e-4)  # same directions (signs too)
+    assert json.loads((tmp_path / "build.json").read_text())["options"]["dtype"] == "float32"
+    with pytest.raises(ValueError, match="dtype"):
+        build_models(correspond_dir, tmp_path / "bad", dtype="float16")

@@ -55,6 +55,8 @@ __all__ = ["GRAM_BLOCK_FACES", "PCAResult", "fit_pca", "to_tangent", "normalise_
 
 #: eigenvalues below this fraction of the largest are numerical zeros (rank deficiency)
 _RELATIVE_EIGENVALUE_FLOOR = 1e-10
+#: the same for float32 products (their rounding leaves ~1e-8 of the largest in the zeros)
+_RELATIVE_EIGENVALUE_FLOOR_32 = 1e-6
 #: entries within this relative distance of the largest magnitude count as ties (signs)
 _SIGN_TIE_TOLERANCE = 1e-9
 #: Faces per block of the Gram route (:func:`fit_pca`): fixed, so rebuilds are bit-identical
@@ -293,7 +295,9 @@ def _gram_eigen(faces: _Faces, dtype) -> tuple[np.ndarray, np.ndarray]:
     eigvals, eigvecs = np.linalg.eigh(gram)
     del gram
     eigvals, eigvecs = eigvals[::-1], eigvecs[:, ::-1]
-    keep = eigvals > _RELATIVE_EIGENVALUE_FLOOR * max(eigvals[0], 0.0)
+    floor = _RELATIVE_EIGENVALUE_FLOOR if dtype == np.float64 else _RELATIVE_EIGENVALUE_FLOOR_32
+    keep = eigvals > floor * max(eigvals[0], 0.0)
+    keep[k - 1 :] = False  # k faces about their mean span at most k - 1 directions
     return eigvals[keep], eigvecs[:, keep]
 
 
@@ -365,7 +369,7 @@ def fit_pca(
     -------
     PCAResult
         At most ``min(k - 1, D)`` components; numerically zero ones (below ``1e-10`` of the
-        largest variance) are dropped.
+        largest variance, ``1e-6`` with float32 products) are dropped.
 
     Examples
     --------
