@@ -8,6 +8,12 @@ every (triangle, bounding-box pixel) pair is expanded, tested with edge function
 the nearest surface per pixel kept with a lexsort. (matplotlib's triangulation
 interpolators would be the other obvious peer; it is not installed here.)
 
+The second peer is Open3D's ``RaycastingScene`` (``pip install open3d-cpu``, the ``peers``
+extra; skipped when absent) casting the same pinhole rays, one through every pixel centre,
+at the same mesh: its time with and without building the BVH, and the agreement (share of
+covered pixels whose front triangle is the same, depth differences in mm). Open3D casts on
+all cores; our rasteriser uses ``NUMBA_NUM_THREADS``.
+
 Run: ``.venv/bin/python benchmarks/bench_rasterise.py [--repeats 5]``
 """
 
@@ -52,10 +58,19 @@ def bumpy_head(n_lat: int, n_lon: int, rng: np.random.Generator):
     return points, triangles
 
 
+#: The camera: this far (mm) in front of the head on +z, looking down -z.
+CAMERA_DISTANCE = 600.0
+
+
+def pinhole_focal(height: int) -> float:
+    """Focal length (pixels) at which the head (~240 mm tall) fills 90% of the height."""
+    return 0.9 * height * CAMERA_DISTANCE / 240.0
+
+
 def frontal_pinhole(points: np.ndarray, width: int, height: int) -> np.ndarray:
     """Camera 600 mm in front of the face looking down -z; (x px, y px down, z > 0)."""
-    distance = 600.0
-    focal = 0.9 * height * distance / 240.0  # the head (~240 mm tall) fills 90%
+    distance = CAMERA_DISTANCE
+    focal = pinhole_focal(height)
     z = distance - points[:, 2]
     return np.column_stack(
         [(width - 1) / 2 + focal * points[:, 0] / z, (height - 1) / 2 - focal * points[:, 1] / z, z]
@@ -111,6 +126,82 @@ def rasterise_numpy(screen: np.ndarray, triangles: np.ndarray, width: int, heigh
     triangle[pixel[keep]] = tri[keep]
     depth_buf[pixel[keep]] = depth[keep]
     return triangle.reshape(height, width), depth_buf.reshape(height, width)
+
+
+def pixel_rays(width: int, height: int) -> np.ndarray:
+    """(h * w, 6) float32 rays of :func:`frontal_pinhole` through every pixel centre.
+
+    Origin at the camera, direction ``((u - cx) / f, -(v - cy) / f, -1)``: its z
+    component is -1, so the hit distance along it is the camera-space depth ``z`` our
+    rasteriser interpolates.
+    """
+    focal = pinhole_focal(height)
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    rays = np.zeros((height * width, 6), dtype=np.float32)
+    rays[:, 2] = CAMERA_DISTANCE
+    rays[:, 3] = ((u - (width - 1) / 2) / focal).ravel()
+    rays[:, 4] = (-(v - (height - 1) / 2) / focal).ravel()
+    rays[:, 5] = -1.0
+    return rays
+
+
+def open3d_scene(points: np.ndarray, triangles: np.ndarray):
+    """Open3D's RaycastingScene of the mesh (its BVH is built on the first cast)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(points.astype(np.float32)), o3d.core.Tensor(triangles.astype(np.uint32))
+    )
+    return scene
+
+
+def open3d_cast(scene, rays: np.ndarray, width: int, height: int):
+    """Triangle id (-1: none) and hit depth per pixel from casting ``rays``."""
+    import open3d as o3d
+
+    hits = scene.cast_rays(o3d.core.Tensor(rays))
+    depth = hits["t_hit"].numpy().reshape(height, width).astype(np.float64)
+    ids = hits["primitive_ids"].numpy().reshape(height, width).astype(np.int64)
+    missed = ~np.isfinite(depth)
+    ids[missed] = -1
+    return ids, depth
+
+
+def compare_open3d(points, triangles, width, height, ours_buffers, repeats: int) -> None:
+    """Time Open3D casting the same pinhole rays as our buffers and print the agreement."""
+    try:
+        import open3d  # noqa: F401
+    except ImportError:
+        print(f"{'  open3d RaycastingScene':<34} open3d not installed — skipped")
+        return
+    rays = pixel_rays(width, height)
+
+    def build_and_cast():
+        return open3d_cast(open3d_scene(points, triangles), rays, width, height)
+
+    t_full = best_of(build_and_cast, repeats)
+    scene = open3d_scene(points, triangles)
+    open3d_cast(scene, rays, width, height)  # builds the BVH
+    t_cast = best_of(lambda: open3d_cast(scene, rays, width, height), repeats)
+    ids, depth = open3d_cast(scene, rays, width, height)
+    ours_ids = np.where(ours_buffers.mask, ours_buffers.triangle, -1)
+    either = (ours_ids >= 0) | (ids >= 0)
+    same = (ours_ids == ids) & either
+    both = (ours_ids >= 0) & (ids >= 0)
+    dz = np.abs(ours_buffers.depth[both] - depth[both])
+    print(
+        f"{'  open3d RaycastingScene':<34} {t_full * 1e3:7.1f}ms build+cast, "
+        f"{t_cast * 1e3:.1f}ms cast only (open3d / ours: {t_full / T_OURS[0]:.1f}x with the "
+        f"BVH build, {t_cast / T_OURS[0]:.1f}x casting only)\n{'':<36}same triangle on "
+        f"{same.sum() / either.sum():.5f} "
+        f"of covered pixels, coverage differs on {np.mean((ours_ids >= 0) != (ids >= 0)):.5f} "
+        f"of all, |dz| median {np.median(dz):.1e} max {dz.max():.1e} mm"
+    )
+
+
+#: our rasteriser's time in the current case (for the ratio to Open3D)
+T_OURS = [float("nan")]
 
 
 def best_of(function, repeats: int) -> float:
@@ -170,6 +261,8 @@ def main() -> None:
         print(f"{'  with cull_backfaces':<34} {t_culled * 1e3:7.1f}ms   (image identical: {same})")
         t_xyz = best_of(lambda b=buffers, p=points, t=triangles: interpolate(b, p, t), args.repeats)
         print(f"{'  interpolate xyz (coord. buffer)':<34} {t_xyz * 1e3:7.1f}ms")
+        T_OURS[0] = t_ours
+        compare_open3d(points, triangles, width, height, buffers, args.repeats)
 
 
 if __name__ == "__main__":
