@@ -6,12 +6,19 @@ Measures, per prior (the built-in procedural prior and, where
 * detection rate of :func:`morphable.landmarks.run.landmark_mesh` (texture first, frontal
   render fallback) — target >= 98 %;
 * normalised mean error (NME) of the automatic 68 texture points against the
-  ground-truth ``.gt.npz`` ``landmarks_2d``: mean point distance over the visible points
-  divided by the distance between the outer eye corners 36 and 45 — targets <= 0.05 for
-  near-frontal scans (|yaw| < 10 deg) and <= 0.08 over all poses;
+  ground-truth ``.gt.npz`` ``annotation_2d`` (the points where an iBUG / 300-W annotator
+  marks them: the anatomical ``landmarks_2d`` except the jaw contour 0-16, which lies on
+  the visible face outline; data written before that key existed fall back to
+  ``landmarks_2d``): mean point distance over the visible points divided by the distance
+  between the outer eye corners 36 and 45 — targets <= 0.05 for near-frontal scans
+  (|yaw| < 10 deg) and <= 0.08 over all poses; also per iBUG group;
 * 3D error (mm) of both texture-to-mesh mappings fed the ground-truth 2D points, against
-  the ground-truth 3D landmarks (visible points) — target <= 0.3 mm mean for
-  ``barycentric``.
+  the ground-truth 3D points under them (``annotation_3d``; visible points) — target
+  <= 0.3 mm mean for ``barycentric``. Reported over all visible points, and separately
+  for those with scanned surface under them (the rest fall in holes of the scan: the
+  face outline itself, where the scanner sees the surface at a grazing angle, and blob
+  holes), with the counts; and, for comparison, for the anatomical ``landmarks_2d`` ->
+  ``landmarks_3d``.
 
 Usage::
 
@@ -37,6 +44,13 @@ from morphable.synth.generate import synthesise_dataset
 ICT = Path(__file__).resolve().parents[2] / "shared" / "data" / "ict-facekit" / "ict_face_model.npz"
 NEAR_FRONTAL_DEG = 10.0
 TARGETS = {"detection": 0.98, "nme_frontal": 0.05, "nme_all": 0.08, "bary_mm": 0.3}
+GROUPS = {
+    "jaw": range(0, 17),
+    "brows": range(17, 27),
+    "nose": range(27, 36),
+    "eyes": range(36, 48),
+    "mouth": range(48, 68),
+}
 
 
 def evaluate(root: Path) -> dict:
@@ -46,17 +60,29 @@ def evaluate(root: Path) -> dict:
     for scan in dataset:
         truth = np.load(scan.path.with_name(scan.path.stem + ".gt.npz"))
         mesh = scan.load()
-        visible = truth["landmarks_visible"].astype(bool)
-        gt2d, gt3d = truth["landmarks_2d"], truth["landmarks_3d"]
+        if "annotation_2d" in truth:
+            visible = truth["annotation_visible"].astype(bool)
+            gt2d, gt3d = truth["annotation_2d"], truth["annotation_3d"]
+        else:
+            visible = truth["landmarks_visible"].astype(bool)
+            gt2d, gt3d = truth["landmarks_2d"], truth["landmarks_3d"]
+        anatomical = (
+            truth["landmarks_2d"],
+            truth["landmarks_3d"],
+            truth["landmarks_visible"].astype(bool),
+        )
         yaw = float(truth["euler_deg"][1])
         start = time.perf_counter()
         result = landmark_mesh(mesh, landmarker=landmarker)
         seconds = time.perf_counter() - start
         nme = np.nan
+        groups = {g: np.full(len(ix), np.nan) for g, ix in GROUPS.items()}
         if result.texture_landmarks is not None:
             iod = np.linalg.norm(gt2d[36] - gt2d[45])
-            err = np.linalg.norm(result.texture_landmarks.points - gt2d, axis=1)
-            nme = float(err[visible].mean() / iod)
+            err = np.linalg.norm(result.texture_landmarks.points - gt2d, axis=1) / iod
+            nme = float(err[visible].mean())
+            err[~visible] = np.nan
+            groups = {g: err[list(ix)] for g, ix in GROUPS.items()}
         mapped = {}
         for method in ("barycentric", "nearest"):
             m = texture_to_mesh(mesh, Landmarks(gt2d), method=method)
@@ -67,6 +93,11 @@ def evaluate(root: Path) -> dict:
                 mapped["bary_on"] = mapped[method][on]
                 # Interior points: not the jaw outline (17-67), on the surface.
                 mapped["bary_inner"] = mapped[method][on & (np.flatnonzero(visible) >= 17)]
+        a2d, a3d, avis = anatomical
+        m = texture_to_mesh(mesh, Landmarks(a2d), method="barycentric")
+        err3 = np.linalg.norm(m.landmarks.points - a3d, axis=1)
+        mapped["anat"] = err3[avis]
+        mapped["anat_on"] = err3[avis & ~m.off_surface]
         rows.append(
             dict(
                 id=scan.id,
@@ -74,6 +105,7 @@ def evaluate(root: Path) -> dict:
                 found=result.mesh_landmarks is not None,
                 source=result.source,
                 nme=nme,
+                groups=groups,
                 seconds=seconds,
                 **mapped,
             )
@@ -107,17 +139,30 @@ def summarise(name: str, rows: list[dict]) -> dict:
         f"NME all poses         {out['nme_all']:.4f}  (target <= {TARGETS['nme_all']})"
         f"  median {np.nanmedian(nme):.4f}  worst {np.nanmax(nme):.4f}"
     )
+    per_group = {g: np.concatenate([r["groups"][g] for r in rows if r["found"]]) for g in GROUPS}
     print(
-        f"3D error barycentric  mean {bary.mean():.3f} mm, median {np.median(bary):.3f},"
-        f" p95 {np.percentile(bary, 95):.3f}  (target mean <= {TARGETS['bary_mm']})"
-        f"; off-surface {sum(r['barycentric_off'] for r in rows)}"
+        "NME by group (all)    "
+        + ", ".join(f"{g} {np.nanmean(v):.4f}" for g, v in per_group.items())
+    )
+    print(
+        f"3D error barycentric  mean {bary.mean():.3f} mm over all {len(bary)} visible points,"
+        f" median {np.median(bary):.3f}, p95 {np.percentile(bary, 95):.3f}"
+        f"  (target mean <= {TARGETS['bary_mm']})"
     )
     on = np.concatenate([r["bary_on"] for r in rows])
     inner = np.concatenate([r["bary_inner"] for r in rows])
+    off = sum(r["barycentric_off"] for r in rows)
     print(
-        f"  of which on the scanned surface: mean {on.mean():.3f} mm ({len(on)} pts);"
+        f"  {len(on)} with scanned surface under them: mean {on.mean():.3f} mm;"
+        f" {off} without (in a hole of the scan: outline, grazing, blobs);"
         f" interior points 17-67 on the surface: mean {inner.mean():.3f} mm,"
-        f" median {np.median(inner):.3f}"
+        f" median {np.median(inner):.3f} ({len(inner)} pts)"
+    )
+    anat = np.concatenate([r["anat"] for r in rows])
+    anat_on = np.concatenate([r["anat_on"] for r in rows])
+    print(
+        f"  anatomical truth (landmarks_2d -> landmarks_3d): mean {anat.mean():.3f} mm"
+        f" ({len(anat)} pts), on the surface {anat_on.mean():.3f} mm ({len(anat_on)} pts)"
     )
     print(
         f"3D error nearest      mean {near.mean():.3f} mm, median {np.median(near):.3f},"

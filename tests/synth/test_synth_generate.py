@@ -94,6 +94,9 @@ def test_files_match_the_in_memory_scan(dataset):
         assert np.linalg.norm(mesh.points - surface, axis=1).max() < 1.0
         pts = read_landmarks(path.with_suffix(".gt.pts"))
         np.testing.assert_allclose(pts.points, gt["landmarks_2d"], atol=1e-3)
+        np.testing.assert_array_equal(gt["annotation_2d"], result.truth.annotation_2d)
+        np.testing.assert_array_equal(gt["annotation_3d"], result.truth.annotation_3d)
+        np.testing.assert_array_equal(gt["annotation_visible"], result.truth.annotation_visible)
         np.testing.assert_allclose(gt["rotation"] @ gt["rotation"].T, np.eye(3), atol=1e-12)
         true_mesh = read_mesh(path.with_suffix(".gt.ply"))
         np.testing.assert_array_equal(true_mesh.points, gt["points"])

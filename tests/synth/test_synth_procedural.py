@@ -120,10 +120,13 @@ def test_albedo_regions(prior):
     pupil = albedo.colour(eye_centre[None] + [0.0, 0.0, 0.0])[0]
     cheek = albedo.colour((lm[2] * 0.5 + lm[30] * 0.5)[None])[0]
     lip = albedo.colour(((lm[51] + lm[62]) / 2)[None])[0]
-    brow = albedo.colour((lm[19] + [0.0, 1.0, 0.0])[None])[0]
+    # the brow points mark the brow's upper edge: hair below them, skin above
+    brow = albedo.colour((lm[19] + [0.0, -2.0, 0.0])[None])[0]
+    above = albedo.colour((lm[19] + [0.0, 3.0, 0.0])[None])[0]
     assert pupil.sum() < 0.3 < cheek.sum()
     assert lip[0] / lip[1] > cheek[0] / cheek[1]  # redder lips
     assert brow.sum() < cheek.sum()
+    assert brow.sum() < 0.8 * above.sum()
 
 
 def test_no_triangle_folds_over(prior):

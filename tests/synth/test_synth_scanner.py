@@ -8,8 +8,10 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from morphable.geometry.conventions import uv_to_pixel
+from morphable.geometry.ops import vertex_normals
 from morphable.raster import sample_texture
 from morphable.synth import Pose, ScannerConfig, procedural_prior, scan
+from morphable.synth.scanner import OUTLINE_LANDMARKS
 
 
 @pytest.fixture(scope="module")
@@ -173,3 +175,48 @@ def test_photograph_shows_the_face_where_the_camera_puts_it(scanned):
         assert pupil.sum() < 0.5 * cheek.sum()
     lip = colour(0.5 * (lm3d[51] + lm3d[62]))
     assert lip[0] / lip[1] > 1.1 * cheek[0] / cheek[1]
+
+
+def test_annotation_is_the_anatomical_truth_off_the_jaw_contour(scanned):
+    result, config = scanned
+    truth = result.truth
+    kept = np.setdiff1d(np.arange(68), OUTLINE_LANDMARKS)
+    np.testing.assert_array_equal(OUTLINE_LANDMARKS, [0, 1, 2, 3, 4, 12, 13, 14, 15, 16])
+    np.testing.assert_array_equal(truth.annotation_2d[kept], truth.landmarks_2d[kept])
+    np.testing.assert_array_equal(truth.annotation_3d[kept], truth.landmarks_3d[kept])
+    np.testing.assert_array_equal(truth.annotation_visible[kept], truth.landmarks_visible[kept])
+    # every contour point is a visible true-surface point seen at its pixel centre
+    contour = truth.annotation_2d[OUTLINE_LANDMARKS]
+    assert truth.annotation_visible[OUTLINE_LANDMARKS].all()
+    np.testing.assert_allclose(config.project(truth.annotation_3d)[:, :2], truth.annotation_2d)
+    np.testing.assert_array_equal(contour, np.round(contour))
+
+
+def test_contour_points_march_to_the_outline_of_a_turned_head(prior):
+    rng = np.random.default_rng(4)
+    albedo = prior.albedo(rng)
+    points = prior.topology.points
+    config = ScannerConfig()
+    frontal = scan(points, prior.topology, albedo, rng, pose=Pose(0.0, 0.0, 0.0, np.zeros(3)))
+    turned = scan(points, prior.topology, albedo, rng, pose=Pose(0.0, 35.0, 0.0, np.zeros(3)))
+    # frontal: the outline is a few pixels from the anatomical contour (0.04 of the
+    # distance between the outer eye corners at most)
+    f = frontal.truth
+    shift = np.linalg.norm(f.annotation_2d - f.landmarks_2d, axis=1)[OUTLINE_LANDMARKS]
+    assert shift.max() < 0.04 * np.linalg.norm(f.landmarks_2d[36] - f.landmarks_2d[45])
+    # turned (nose towards +x, image right): the far contour (iBUG 12-16, +x) is hidden at
+    # its anatomical points but annotated on the cheek's silhouette, nearer the nose
+    t = turned.truth
+    assert not t.landmarks_visible[14:17].any()
+    assert t.annotation_visible[12:17].all()
+    nose = t.landmarks_3d[30]
+    nearer = np.linalg.norm(t.annotation_3d[12:17] - nose, axis=1) + 10.0
+    assert (nearer < np.linalg.norm(t.landmarks_3d[12:17] - nose, axis=1)).all()
+    # on the silhouette: the surface there is seen at a grazing angle
+    view = np.asarray(config.camera_centre) - t.annotation_3d[14]
+    shape = prior.topology
+    normals = vertex_normals(t.points, shape.triangles)
+    nearest = np.argmin(np.linalg.norm(t.points - t.annotation_3d[14], axis=1))
+    assert abs(normals[nearest] @ view / np.linalg.norm(view)) < 0.35
+    # the near contour (0-4) moves back towards the ear: outwards in the image (-x)
+    assert (t.annotation_2d[0:5, 0] < t.landmarks_2d[0:5, 0] - 10.0).all()

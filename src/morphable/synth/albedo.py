@@ -45,6 +45,8 @@ _IRIS_PALETTE = np.array(
 )
 _SCLERA = np.array([0.90, 0.86, 0.82])
 _PUPIL = np.array([0.02, 0.02, 0.02])
+_CARUNCLE = np.array([0.80, 0.50, 0.48])
+_BROW_HEIGHT = 2.6  # brow height at its head (inner end), in units of ``brow_width``
 _MOUTH_INTERIOR = np.array([0.22, 0.07, 0.07])
 _NOSTRIL = np.array([0.12, 0.06, 0.05])
 _ONE, _ONE_AMP = np.ones(1), np.ones((1, 2))  # a single unit octave of the noise
@@ -145,7 +147,9 @@ class SkinAlbedo:
     lip_tint : (3,) float64
         Multiplier of the skin colour on the lips.
     brow_width : float
-        Half-height of the brows, mm.
+        Brow size, mm: the brow is ``2.6 * brow_width`` high at its head (inner end),
+        thinning to 40 % of that at the tail, and hangs below the line of the iBUG brow
+        points (which mark its upper edge).
     hairline : float
         Height of the frontal hairline above the brows' top, mm.
     noise_table : (T, 2) float64
@@ -242,20 +246,35 @@ class SkinAlbedo:
             nostril = np.clip(1.5 - r2, 0.0, 1.0) * 0.85
             rgb[at] += nostril[:, None] * (_NOSTRIL - rgb[at])
 
-        # brows, with strand-like modulation
-        for brow in (slice(17, 22), slice(22, 27)):
-            line = lm[brow, :2] + np.array([0.0, 1.0])
-            at = _near(xy, line, self.brow_width + 1.5)
+        # brows: the iBUG brow points lie on the brow's upper edge (the 300-W markup);
+        # the hair grows below it, thickest at the head (the inner end) and thinning to
+        # the tail, with strand-like modulation
+        height = _BROW_HEIGHT * self.brow_width
+        for brow, inner in ((slice(17, 22), 4), (slice(22, 27), 0)):
+            line = lm[brow, :2]
+            at = _near(xy, line, height + 3.0)
             at = at[self._front(points[at], brow)]
             pxy = xy[at]
-            density = _smoothstep(
-                self.brow_width + 1.0, self.brow_width - 1.0, _segment_distance(pxy, line)
+            order = np.argsort(line[:, 0])
+            top = np.interp(pxy[:, 0], line[order, 0], line[order, 1]) + 0.4
+            span = abs(line[inner, 0] - line[4 - inner, 0])
+            s_out = np.abs(pxy[:, 0] - line[inner, 0]) / span  # 0 at the head, 1 at the tail
+            beyond_head = np.sign(line[4 - inner, 0] - line[inner, 0]) * (
+                pxy[:, 0] - line[inner, 0]
             )
-            # hair strands: noise stretched along the brow (fine across it, long along it)
+            thickness = height * (1.0 - 0.6 * np.clip(s_out, 0.0, 1.0))
+            below = top - pxy[:, 1]
+            density = (
+                _smoothstep(-0.6, 0.6, below)
+                * _smoothstep(thickness + 1.0, thickness - 1.0, below)
+                * _smoothstep(-2.5, 0.5, beyond_head)
+                * _smoothstep(1.0 + 3.0 / span, 1.0 - 1.0 / span, s_out)
+            )
+            # hair strands: noise stretched across the brow (long along it, fine across)
             stretched = points[at] * np.array([0.3, 2.5, 1.0])
             hairs = _value_noise(stretched, self.noise_table, _ONE, self.noise_offsets, _ONE_AMP)
-            strands = 0.7 + 0.6 * hairs[:, 0]
-            amount = 0.9 * density * strands
+            strands = 0.75 + 0.5 * hairs[:, 0]
+            amount = np.clip(0.92 * density * strands, 0.0, 1.0)
             rgb[at] += amount[:, None] * (self.hair - rgb[at])
 
         # scalp hair
@@ -264,7 +283,10 @@ class SkinAlbedo:
         rgb[at] += (0.95 * hair[at])[:, None] * (self.hair * (1.0 + 4.0 * fine[at, None]) - rgb[at])
 
         # eyes: sclera, iris, pupil, and the lash line along the upper lid
-        for eye, upper in ((slice(36, 42), [36, 37, 38, 39]), (slice(42, 48), [42, 43, 44, 45])):
+        for eye, upper, lower in (
+            (slice(36, 42), [36, 37, 38, 39], [40, 41]),
+            (slice(42, 48), [42, 43, 44, 45], [46, 47]),
+        ):
             corners = lm[eye, :2]
             at = _near(xy, corners, 3.0)
             at = at[self._front(points[at], eye)]
@@ -281,10 +303,23 @@ class SkinAlbedo:
             eye_rgb += limbus[:, None] * _SCLERA
             pupil = _smoothstep(pupil_r + 0.3, pupil_r - 0.3, r)
             eye_rgb += pupil[:, None] * (_PUPIL - eye_rgb)
+            # the upper lid and lashes shade the eyeball; the corners are darker and, at
+            # the inner one, pink (the caruncle)
+            upper_lid = lm[upper, :2]
+            lower_lid = lm[[upper[3], *lower, upper[0]], :2]
+            d_upper = _segment_distance(pxy, upper_lid)
+            eye_rgb *= (1.0 - 0.45 * np.exp(-d_upper / 1.3))[:, None]
+            corner_d = np.minimum(np.hypot(*(pxy - corners[0]).T), np.hypot(*(pxy - corners[3]).T))
+            eye_rgb *= (1.0 - 0.25 * np.exp(-corner_d / 2.0))[:, None]
+            inner_corner = lm[upper[3] if upper[0] == 36 else upper[0], :2]
+            caruncle = np.exp(-(((pxy - inner_corner) ** 2).sum(axis=1)) / (2 * 1.2**2))
+            eye_rgb += (0.7 * caruncle)[:, None] * (_CARUNCLE - eye_rgb)
             prgb += opening[:, None] * (eye_rgb - prgb)
-            lash_line = lm[upper, :2] + np.array([0.0, 0.3])
-            lash = np.clip(1.0 - _segment_distance(pxy, lash_line) / 0.8, 0.0, 1.0)
-            prgb += (0.8 * lash)[:, None] * (0.6 * self.hair - prgb)
+            lash_line = upper_lid + np.array([0.0, 0.3])
+            lash = np.clip(1.4 - _segment_distance(pxy, lash_line) / 0.9, 0.0, 1.0)
+            prgb += (0.85 * np.clip(lash, 0.0, 1.0))[:, None] * (0.5 * self.hair - prgb)
+            lower_lash = np.clip(1.0 - _segment_distance(pxy, lower_lid) / 0.6, 0.0, 1.0)
+            prgb += (0.35 * lower_lash)[:, None] * (0.6 * self.hair - prgb)
             rgb[at] = prgb
 
         return np.clip(rgb, 0.0, 1.0)

@@ -20,32 +20,40 @@ scan's expression, pose, light and imperfections from
 reproduces the same files.
 
 Ground truth (``<stem>.gt.*``, never read by the pipeline; discovery ignores stems ending
-in ``.gt``): ``.gt.pts`` the 68 landmarks in texture pixels, ``.gt.json`` human-readable
-metadata, ``.gt.ply`` the true mesh (prior topology, scan frame, albedo as vertex colours),
-and ``.gt.npz`` arrays:
+in ``.gt``): ``.gt.pts`` the 68 landmarks in texture pixels (the anatomical points,
+``landmarks_2d``: the same prior vertices in every scan, as correspondence needs),
+``.gt.json`` human-readable metadata, ``.gt.ply`` the true mesh (prior topology, scan
+frame, albedo as vertex colours), and ``.gt.npz`` arrays:
 
-=====================  ===============  ==============================================
-``points``             (n, 3) float64   true mesh on the prior topology, scan frame, mm
-``triangle``           (p,) int32       true prior triangle of each scan vertex
-``barycentric``        (p, 3) float64   its barycentric coordinates (before noise)
-``noise``              (p,) float64     signed depth noise along the ray, mm
-``pixel``              (p, 2) int32     photograph pixel (x, y) of each scan vertex
-``landmarks_3d``       (68, 3) float64  iBUG landmarks, scan frame, mm
-``landmarks_2d``       (68, 2) float64  in texture pixels (0-based, centres at integers)
-``landmarks_visible``  (68,) bool       False where self-occluded or facing away
-``landmark_vertices``  (68,) int64      prior vertex of each landmark
-``identity``           (k,) float64     identity coefficients
-``expression``         (j,) float64     expression intensities
-``expression_names``   (j,) str
-``rotation``           (3, 3) float64   ``p_scan = rotation @ p_canonical + translation``
-``translation``        (3,) float64     mm
-``euler_deg``          (3,) float64     pitch, yaw, roll (conventions' order)
-``albedo``             (n, 3) uint8     the subject's albedo at the prior's vertices
-``intrinsics``         (3, 3) float64   see :class:`~morphable.synth.scanner.ScannerConfig`
-``camera_centre``      (3,) float64     scan frame, mm; the camera looks along -z
-``image_size``         (2,) int64       width, height of the photograph
+======================  ===============  ==============================================
+``points``              (n, 3) float64   true mesh on the prior topology, scan frame, mm
+``triangle``            (p,) int32       true prior triangle of each scan vertex
+``barycentric``         (p, 3) float64   its barycentric coordinates (before noise)
+``noise``               (p,) float64     signed depth noise along the ray, mm
+``pixel``               (p, 2) int32     photograph pixel (x, y) of each scan vertex
+``landmarks_3d``        (68, 3) float64  iBUG landmarks, scan frame, mm
+``landmarks_2d``        (68, 2) float64  in texture pixels (0-based, centres at integers)
+``landmarks_visible``   (68,) bool       False where self-occluded or facing away
+``annotation_2d``       (68, 2) float64  the 68 points as an iBUG / 300-W annotator
+                                         marks them in the photograph, texture pixels:
+                                         ``landmarks_2d`` except the cheek contour (0-4,
+                                         12-16), on the visible face outline (landmark
+                                         marching, ``scanner._outline_landmarks``)
+``annotation_3d``       (68, 3) float64  the visible true-surface point under each, mm
+``annotation_visible``  (68,) bool       ``landmarks_visible``; contour: outline seen
+``landmark_vertices``   (68,) int64      prior vertex of each landmark
+``identity``            (k,) float64     identity coefficients
+``expression``          (j,) float64     expression intensities
+``expression_names``    (j,) str
+``rotation``            (3, 3) float64   ``p_scan = rotation @ p_canonical + translation``
+``translation``         (3,) float64     mm
+``euler_deg``           (3,) float64     pitch, yaw, roll (conventions' order)
+``albedo``              (n, 3) uint8     the subject's albedo at the prior's vertices
+``intrinsics``          (3, 3) float64   see :class:`~morphable.synth.scanner.ScannerConfig`
+``camera_centre``       (3,) float64     scan frame, mm; the camera looks along -z
+``image_size``          (2,) int64       width, height of the photograph
 ``emotion``, ``subject``, ``prior``  str
-=====================  ===============  ==============================================
+======================  ===============  ==============================================
 """
 
 from __future__ import annotations
@@ -219,6 +227,9 @@ def _run(job: _Job) -> _Written:
             "landmarks_3d": truth.landmarks_3d,
             "landmarks_2d": truth.landmarks_2d,
             "landmarks_visible": truth.landmarks_visible,
+            "annotation_2d": truth.annotation_2d,
+            "annotation_3d": truth.annotation_3d,
+            "annotation_visible": truth.annotation_visible,
             "landmark_vertices": prior.topology.landmarks,
             "identity": instance.identity,
             "expression": instance.expression,

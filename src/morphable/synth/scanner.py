@@ -15,8 +15,12 @@ Scanning (one call of :func:`scan`)
        (:func:`morphable.raster.rasterise`), so each pixel's visible surface point is an
        exact barycentric combination of its true triangle's corners.
     2. Render the photograph: the subject's albedo (a function of template-frame position)
-       under a random directional light (ambient + Lambert with cast shadows from a
-       shadow map + a weak Blinn-Phong highlight) over a noisy background.
+       under a random key light from above the horizon (Lambert with cast shadows from a
+       shadow map + a weak Blinn-Phong highlight) plus a sky-like environment light whose
+       occlusion is taken from shadow maps in :data:`_SKY_DIRECTIONS` directions (so eye
+       sockets, nostrils, mouth corners and the neck under the jaw are darker, as in a
+       photograph), over a backdrop with soft blotches and a vignette; then sensor noise
+       and a slight optical blur (the rasteriser itself does not anti-alias).
     3. Keep a pixel of the vertex grid (every ``step``-th pixel) unless it sees nothing, sees
        the surface at a grazing angle (``normal · view < grazing_cos``), sees hair, or
        is too dark to scan (pupils), or falls in one of a few random blob holes.
@@ -40,7 +44,7 @@ from morphable.synth.albedo import SkinAlbedo
 from morphable.synth.priors import FaceTopology
 from morphable.transforms.rotation import euler_to_rotation
 
-__all__ = ["Pose", "ScanTruth", "ScannerConfig", "SyntheticScan", "scan"]
+__all__ = ["OUTLINE_LANDMARKS", "Pose", "ScanTruth", "ScannerConfig", "SyntheticScan", "scan"]
 
 
 _OCCLUSION_TOLERANCE = 2.0  # mm nearer than a landmark that still counts as "not in front"
@@ -48,6 +52,21 @@ _SHADOW_PIXEL = 0.5  # mm, shadow-map resolution
 _SHADOW_BIAS = 1.5  # mm behind the shadow map that still counts as lit (self-shadow acne)
 _CAVITY = np.array([0.10, 0.04, 0.04])  # colour of back-facing surface seen through a hole
 _LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance weights
+_SKY_DIRECTIONS = 14  # shadow maps of the environment light's occlusion
+_SENSOR_NOISE = 0.008  # standard deviation of the photograph's pixel noise
+_BLUR_SIGMA = 0.6  # pixels, the photograph's optical blur
+
+#: iBUG indices annotated on the visible face outline (the cheek part of the jaw contour,
+#: 0-4 and 12-16), not at a fixed anatomical point: see :func:`_outline_landmarks`. The
+#: chin and the lower jaw (5-11) face the camera in the scanner's poses and keep their
+#: anatomical points (under the chin the surface turns away gradually: no outline there
+#: would be better defined than the anatomical point).
+OUTLINE_LANDMARKS = np.array([0, 1, 2, 3, 4, 12, 13, 14, 15, 16])
+_MARCH_BAND = 0.6  # mm, half-width of a marching line (template frame)
+_MARCH_INWARD = 40.0  # mm a contour point may move towards the face centre
+_MARCH_OUTWARD = 30.0  # mm it may move away from it
+_MARCH_BEHIND = 28.0  # mm behind its anatomical point (template z) it may move back
+_EAR_FRONT_Z = 10.0  # template z (mm) of the front of the ears, in both priors' frames
 
 
 @dataclass(frozen=True)
@@ -185,6 +204,17 @@ class ScanTruth:
         at all four pixel centres around its projection the z-buffer holds a surface more
         than 2 mm nearer than the landmark.
     pose : Pose
+    annotation_2d : (68, 2) float64
+        The 68 points where an iBUG / 300-W annotator marks them in the photograph:
+        ``landmarks_2d`` except the cheek contour (:data:`OUTLINE_LANDMARKS`, iBUG 0-4
+        and 12-16), which lies on the visible outline of the face (see
+        :func:`_outline_landmarks`), pixels.
+    annotation_3d : (68, 3) float64
+        The visible surface point under each of them, scan frame, mm (for 5-67 the
+        same as ``landmarks_3d``).
+    annotation_visible : (68,) bool
+        ``landmarks_visible``, except that a cheek-contour point is visible when its
+        marching line is (it is then on the outline by construction).
     """
 
     points: np.ndarray
@@ -196,6 +226,9 @@ class ScanTruth:
     landmarks_2d: np.ndarray
     landmarks_visible: np.ndarray
     pose: Pose
+    annotation_2d: np.ndarray
+    annotation_3d: np.ndarray
+    annotation_visible: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -206,20 +239,49 @@ class SyntheticScan:
     truth: ScanTruth
 
 
-def _background(config: ScannerConfig, rng: np.random.Generator) -> np.ndarray:
-    """(h, w, 3) float photographic backdrop: a vertical gradient with mild noise."""
+def _smooth_field(shape: tuple[int, int], cell: int, rng: np.random.Generator) -> np.ndarray:
+    """(h, w) smooth random field in about [-1, 1]: bicubic-ish upsampled lattice noise."""
+    from scipy.ndimage import zoom
+
+    h, w = shape
+    coarse = rng.standard_normal((h // cell + 3, w // cell + 3))
+    fine = zoom(coarse, cell, order=3, mode="nearest")
+    return np.clip(fine[:h, :w] / 1.5, -1.0, 1.0)
+
+
+def _background(
+    config: ScannerConfig, rng: np.random.Generator, photo_rng: np.random.Generator
+) -> np.ndarray:
+    """(h, w, 3) float photographic backdrop.
+
+    A vertical gradient with mild noise (drawn from ``rng``, as before), plus soft
+    out-of-focus blotches of two sizes with their own tints and a vignette (drawn from
+    ``photo_rng``): a studio backdrop is not a flat colour.
+    """
     top = rng.uniform(0.25, 0.55, 3)
     bottom = top * rng.uniform(0.6, 0.9)
     ramp = np.linspace(0.0, 1.0, config.height)[:, None, None]
     image = top + (bottom - top) * ramp
     image = np.broadcast_to(image, (config.height, config.width, 3)).copy()
     image += rng.normal(0.0, 0.01, (config.height, config.width, 1))
+    shape = (config.height, config.width)
+    for cell, amount in ((160, 0.12), (40, 0.05)):
+        tint = 1.0 + photo_rng.normal(0.0, 0.15, 3)
+        image *= 1.0 + amount * _smooth_field(shape, cell, photo_rng)[..., None] * tint
+    gy, gx = np.mgrid[0 : config.height, 0 : config.width]
+    r2 = ((gx - config.width / 2) / config.width) ** 2
+    r2 = r2 + ((gy - config.height / 2) / config.height) ** 2
+    image *= (1.0 - photo_rng.uniform(0.2, 0.5) * r2)[..., None]
     return image
 
 
 def _light(rng: np.random.Generator) -> tuple[np.ndarray, float, float, np.ndarray]:
-    """Direction (towards the light), ambient, diffuse strength, RGB tint."""
-    elevation = np.radians(rng.uniform(-10.0, 35.0))
+    """Direction (towards the light), ambient, diffuse strength, RGB tint.
+
+    The key light is above the horizon (elevation 5-45 degrees), as indoors and outdoors
+    photographs mostly are: the shadow under the jaw and the nose then falls as in them.
+    """
+    elevation = np.radians(rng.uniform(5.0, 45.0))
     azimuth = np.radians(rng.uniform(-40.0, 40.0))
     direction = np.array(
         [
@@ -266,6 +328,134 @@ def _lit(
     return lit / 9.0
 
 
+def _sky_directions(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) directions of the environment light and (n,) their weights (sum 1).
+
+    A Fibonacci spiral over the hemisphere facing the camera (z > 0) tilted 20 degrees
+    upwards; weights favour the sky (up) over the floor's bounce (down).
+    """
+    k = np.arange(n) + 0.5
+    z = 1.0 - k / n  # uniform in solid angle over the hemisphere
+    phi = k * np.pi * (3.0 - np.sqrt(5.0))
+    r = np.sqrt(1.0 - z**2)
+    d = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    tilt = np.radians(20.0)
+    rot = np.array(
+        [[1.0, 0.0, 0.0], [0.0, np.cos(tilt), np.sin(tilt)], [0.0, -np.sin(tilt), np.cos(tilt)]]
+    )
+    d = d @ rot.T
+    w = 0.5 + 0.5 * np.clip(d[:, 1] + 0.3, 0.0, 1.0)
+    return d, w / w.sum()
+
+
+def _sky(
+    points: np.ndarray, triangles: np.ndarray, surface: np.ndarray, normal: np.ndarray
+) -> np.ndarray:
+    """(p,) environment irradiance at ``surface`` with its occlusion, about 1 in the open.
+
+    Sum over :func:`_sky_directions` (scan frame) of weight x cosine x shadow-map
+    visibility, divided by the same sum for an unoccluded surface facing the camera:
+    the ambient occlusion of a soft sky light, in effect.
+    """
+    directions, weights = _sky_directions(_SKY_DIRECTIONS)
+    total = np.zeros(len(surface))
+    for d, w in zip(directions, weights, strict=True):
+        cosine = np.clip(normal @ d, 0.0, None)
+        total += w * cosine * _lit(points, triangles, surface, d)
+    open_sky = float((weights * np.clip(directions[:, 2], 0.0, None)).sum())
+    return total / open_sky
+
+
+def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
+    from scipy.ndimage import gaussian_filter
+
+    return gaussian_filter(image, sigma=(sigma, sigma, 0.0), mode="nearest")
+
+
+def _outline_landmarks(
+    topology: FaceTopology,
+    posed: np.ndarray,
+    rotation: np.ndarray,
+    template: np.ndarray,
+    surface: np.ndarray,
+    pixels: np.ndarray,
+    facing: np.ndarray,
+    config: ScannerConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Jaw-contour points on the visible face outline ("landmark marching").
+
+    iBUG / 300-W annotators put the contour points on the outline of the face as the
+    photograph shows it, not on fixed anatomical points: when the head turns, the far
+    cheek's points move onto its silhouette and the near cheek's back towards the ear.
+    As in 3DDFA's landmark marching (Zhu et al., CVPR 2016), each contour point ``k`` of
+    :data:`OUTLINE_LANDMARKS`
+    owns a marching line on the template: the template surface within
+    :data:`_MARCH_BAND` mm of the horizontal (template x) line through the anatomical
+    point, outwards on its side, from
+    :data:`_MARCH_INWARD` mm inside to :data:`_MARCH_OUTWARD` mm outside it, no more
+    than :data:`_MARCH_BEHIND` mm behind it (template z: the chin's line ends under the
+    chin, not on the neck) and not behind the front of the ears (template z
+    :data:`_EAR_FRONT_Z`; the side of the face, as the near cheek of a turned head shows
+    it, ends there). The annotated point is the pixel of the line, among the
+    visible front-facing surface in the z-buffer, farthest along the image direction of
+    that outward normal: the silhouette where the line passes one, else the line's
+    visible end.
+
+    Parameters
+    ----------
+    topology : FaceTopology
+    posed : (n, 3) float64
+        True mesh, scan frame.
+    rotation : (3, 3) float64
+        Pose rotation (template axes to the scan frame).
+    template, surface : (p, 3) float64
+        Template-frame and scan-frame position of the surface seen at each covered pixel.
+    pixels : (p, 2) float64
+        Those pixels (x, y).
+    facing : (p,) float64
+        ``normal · view`` of their triangles.
+    config : ScannerConfig
+
+    Returns
+    -------
+    points_2d : (10, 2) float64
+        Pixels of the :data:`OUTLINE_LANDMARKS`; the anatomical projection where the line
+        is not seen at all.
+    points_3d : (10, 3) float64
+        The surface point at each (the anatomical point where not seen).
+    seen : (10,) bool
+        Whether the line is seen.
+    """
+    jaw = topology.points[topology.landmarks[OUTLINE_LANDMARKS]]
+    # horizontal marching lines (template x), outwards on each point's side
+    normal = np.zeros((len(jaw), 2))
+    normal[:, 0] = np.sign(jaw[:, 0])
+    anatomical = posed[topology.landmarks[OUTLINE_LANDMARKS]]
+    points_2d = config.project(anatomical)[:, :2]
+    points_3d = anatomical.copy()
+    seen = np.zeros(len(jaw), dtype=bool)
+    front = facing > 0.0
+    for k, (p, n) in enumerate(zip(jaw, normal, strict=True)):
+        rel = template[:, :2] - p[:2]
+        along = rel @ n
+        across = rel[:, 0] * n[1] - rel[:, 1] * n[0]
+        band = np.flatnonzero(
+            front
+            & (np.abs(across) < _MARCH_BAND)
+            & (along > -_MARCH_INWARD)
+            & (along < _MARCH_OUTWARD)
+            & (template[:, 2] > max(p[2] - _MARCH_BEHIND, _EAR_FRONT_Z))
+        )
+        if not len(band):
+            continue
+        # image direction of the outward normal at the anatomical point (y down)
+        tip = config.project(np.vstack([anatomical[k], anatomical[k] + rotation[:, :2] @ n]))
+        direction = tip[1, :2] - tip[0, :2]
+        best = band[np.argmax(pixels[band] @ direction)]
+        points_2d[k], points_3d[k], seen[k] = pixels[best], surface[best], True
+    return points_2d, points_3d, seen
+
+
 def scan(
     points: np.ndarray,
     topology: FaceTopology,
@@ -287,6 +477,9 @@ def scan(
     albedo : SkinAlbedo
     rng : numpy.random.Generator
         Draws, in this order: pose (unless given), light, background, blob holes, noise.
+        What only the photograph needs beyond that (backdrop blotches, sensor noise)
+        comes from a stream spawned from it (``rng.spawn``), which leaves its draws, and
+        so the scan's geometry, as they were.
     config : ScannerConfig, optional
     pose : Pose, optional
         A fixed pose instead of a random one.
@@ -327,20 +520,24 @@ def scan(
     facing = np.einsum("pd,pd->p", triangle_normals(posed, triangles)[tri], view)
 
     # 2. the photograph
+    photo_rng = rng.spawn(1)[0]
     direction, ambient, diffuse, tint = _light(rng)
-    image = _background(config, rng)
+    image = _background(config, rng, photo_rng)
     shading_normals = vertex_normals(posed, triangles)
     normal = np.einsum("pk,pkd->pd", bary, shading_normals[corners])
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
     lambert = np.clip(normal @ direction, 0.0, None) * _lit(posed, triangles, surface, direction)
+    sky = _sky(posed, triangles, surface, normal)
     half = view + direction
     half /= np.linalg.norm(half, axis=1, keepdims=True)
     specular = 0.06 * np.clip(np.einsum("pd,pd->p", normal, half), 0.0, None) ** 24
     base = albedo.colour(template)
-    rgb = base * (ambient + diffuse * lambert)[:, None] + specular[:, None]
+    rgb = base * (1.3 * ambient * sky + diffuse * lambert)[:, None] + specular[:, None]
     # the inside of the head, seen through an opening (a mouth without its interior): dark
     rgb[facing < 0.0] = _CAVITY
     image[ys, xs] = np.clip(rgb * tint, 0.0, 1.0)
+    image = _blur(image, _BLUR_SIGMA)
+    image += photo_rng.normal(0.0, _SENSOR_NOISE, image.shape)
     texture = np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8)
 
     # 3. which grid pixels the scanner keeps
@@ -428,6 +625,21 @@ def scan(
         iy = np.clip(y0 + dy, 0, config.height - 1)
         unoccluded |= buffers.depth[iy, ix] > proj[:, 2] - _OCCLUSION_TOLERANCE
     visible = unoccluded & lm_facing
+    outline_2d, outline_3d, outline_seen = _outline_landmarks(
+        topology,
+        posed,
+        pose.rotation,
+        template,
+        surface,
+        np.column_stack([xs, ys]).astype(np.float64),
+        facing,
+        config,
+    )
+    annotation_2d, annotation_3d = proj[:, :2].copy(), lm3d.copy()
+    annotation_visible = visible.copy()
+    annotation_2d[OUTLINE_LANDMARKS] = outline_2d
+    annotation_3d[OUTLINE_LANDMARKS] = outline_3d
+    annotation_visible[OUTLINE_LANDMARKS] = outline_seen
     truth = ScanTruth(
         points=posed,
         triangle=tri[sel],
@@ -438,5 +650,8 @@ def scan(
         landmarks_2d=proj[:, :2],
         landmarks_visible=visible,
         pose=pose,
+        annotation_2d=annotation_2d,
+        annotation_3d=annotation_3d,
+        annotation_visible=annotation_visible,
     )
     return SyntheticScan(mesh=mesh, truth=truth)
