@@ -24,7 +24,9 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m pip install -q -e '.[peers]'
-	for f in benchmarks/bench_*.py; do $(PY) $$f || exit 1; done
+	@# every benchmark runs (quick defaults); a missed target fails `make bench` at the end
+	status=0; for f in benchmarks/bench_*.py; do echo "== $$f"; $(PY) $$f || status=1; done; \
+		exit $$status
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
