@@ -77,7 +77,7 @@ def test_review_drag_nudge_undo_and_save(page, served_copy, server_for):
     page.goto(f"{url}/review?scan={SCAN}")
     page.wait_for_function(
         "(id) => window.review && review.state.points && review.state.scan.id === id", arg=SCAN
-    )
+    )  # the first scan shown, loaded
     wait_renders(page, "#scan-view", 1)
     scale = float(page.get_attribute("#texture", "data-scale"))
     assert scale > 0.5
@@ -120,13 +120,13 @@ def test_review_steps_between_points_and_scans_with_keys(page, served, server_fo
     assert page.evaluate("review.state.selected") == 0
     assert "point 0" in page.inner_text("#point-info")
     here = page.evaluate("review.state.index")
-    away, back = ("[", "]") if here > 0 else ("]", "[")
+    away, back, there = ("[", "]", here - 1) if here > 0 else ("]", "[", 1)
     page.keyboard.press(away)
-    page.wait_for_function("(i) => review.state.index === i", arg=here - 1 if here > 0 else 1)
+    page.wait_for_function("(i) => review.state.loaded === i", arg=there)
+    assert page.evaluate("review.state.scan?.id") != SCAN
     page.keyboard.press(back)
-    page.wait_for_function(
-        "(id) => review.state.scan?.id === id && review.state.points", arg=SCAN
-    )
+    page.wait_for_function("(i) => review.state.loaded === i", arg=here)
+    assert page.evaluate("review.state.scan.id") == SCAN
     assert page.evaluate("review.state.selected") == -1  # a new scan starts unselected
 
 
@@ -158,7 +158,11 @@ def test_explorer_slider_changes_the_face(page, served, server_for):
     shot(page, "explorer-shape-pc1-plus3sd")
 
     page.click("#reset")
-    page.wait_for_function("() => document.querySelector('#stats').textContent.includes('0.00')")
+    page.wait_for_function(
+        "() => document.querySelector('#stats').textContent.startsWith('shape: Mahalanobis "
+        "distance 0.00')"
+    )
+    assert page.input_value("#shape-0") == "0"
 
 
 def test_explorer_hides_emotions_without_labels(page, served, server_for):

@@ -9,7 +9,7 @@ const PICK_RADIUS = 10; // display pixels
 
 const state = {
   scans: [], index: -1, scan: null, image: null, points: null, saved: null,
-  undo: [], selected: -1, scale: 1, drag: null, renders: 0, opening: 0,
+  undo: [], selected: -1, scale: 1, drag: null, renders: 0, opening: 0, loaded: -1,
 };
 
 function dirty() {
@@ -174,6 +174,8 @@ async function openScan(index) {
     view.removeAttribute("src");
     updateButtons();
     fail(error);
+  } finally {
+    if (ticket === state.opening) state.loaded = index; // the scan now shown (or its error)
   }
 }
 
