@@ -113,6 +113,19 @@ def test_symlinked_files_and_folders_pointing_out_are_refused(outside, server_fo
     assert status == 200 and not any(m["path"].startswith("linked/") for m in body["meshes"])
 
 
+def test_a_texture_named_outside_the_folder_is_refused(outside, server_for):
+    root, out = outside
+    (out / "secret.png").write_bytes((root / f"{SCAN}.png").read_bytes())
+    mtl = root / f"{SCAN}.mtl"
+    mtl.write_text(mtl.read_text().replace("map_Kd 000.png", f"map_Kd {out / 'secret.png'}"))
+    url = server_for(root)
+    for status, body, _ in (
+        call(url, f"/api/scan/texture?id={SCAN}"),
+        call(url, "/api/mesh/render", {"path": f"{SCAN}.obj"}),
+    ):
+        assert status == 403 and "texture lies outside" in body["error"], body
+
+
 @pytest.mark.parametrize(
     "target",
     ["/static/../app.py", "/static/..%2fapp.py", "/static/%2e%2e/api.py", "/static/nope.js",
