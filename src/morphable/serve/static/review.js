@@ -170,7 +170,8 @@ async function openScan(index) {
   } catch (error) {
     if (ticket !== state.opening) return;
     Object.assign(state, { scan: null, image: null, points: null, saved: null, undo: [] });
-    ctx.clearRect(0, 0, canvas.width, canvas.height);
+    canvas.width = 0;
+    canvas.height = 0;
     view.removeAttribute("src");
     updateButtons();
     fail(error);
