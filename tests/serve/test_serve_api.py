@@ -254,6 +254,18 @@ def test_a_scan_without_landmarks_is_listed_first_and_saved_as_new(served_copy, 
     assert status == 422 and body["error"].startswith("bad/broken.obj")
 
 
+def test_build_outputs_are_not_scans_to_review(served_copy, server_for):
+    faces = served_copy / "out" / "faces" / "mixed"
+    faces.mkdir(parents=True)
+    (served_copy / "out" / "build.json").write_text("{}")
+    (faces / "mean.obj").write_bytes((served_copy / f"{SCAN}.obj").read_bytes())
+    url = server_for(served_copy)
+    scans = [s["id"] for s in call(url, "/api/scans")[1]["scans"]]
+    meshes = [m["path"] for m in call(url, "/api/meshes")[1]["meshes"]]
+    assert SCAN in scans and not any(i.startswith("out/") for i in scans)
+    assert "out/faces/mixed/mean.obj" in meshes
+
+
 def test_the_qa_report_orders_the_list(served_copy, server_for):
     from morphable.landmarks.qa import QAEntry, write_qa_report
 

@@ -289,8 +289,29 @@ class Api:
 
         with self._dataset_lock:
             if self._dataset is None or refresh:
-                self._dataset = find_scans(self.root)
+                self._dataset = self._without_outputs(find_scans(self.root))
             return self._dataset
+
+    def _without_outputs(self, dataset):
+        """The dataset less the meshes of ``morphable correspond`` / ``build`` outputs.
+
+        Registered faces, references and model previews are not scans to landmark: a
+        folder holding ``correspond.json`` or ``build.json`` (and all below it) is left
+        out of the review list (the mesh viewer still lists them).
+        """
+        from morphable.dataset import Dataset
+
+        outputs: dict[Path, bool] = {}
+
+        def is_output(folder: Path) -> bool:
+            if folder not in outputs:
+                here = (folder / "correspond.json").is_file() or (folder / "build.json").is_file()
+                up = folder != self.root and folder.parent != folder and is_output(folder.parent)
+                outputs[folder] = here or up
+            return outputs[folder]
+
+        keep = tuple(scan for scan in dataset if not is_output(scan.path.parent))
+        return Dataset(dataset.root, dataset.layout, keep)
 
     def _scan(self, data: dict):
         scan_id = _field(data, "id", str)
