@@ -5,11 +5,16 @@ Topology
     front/back depth and squareness are smooth (PCHIP) functions of a vertical parameter
     ``t``: neck (open at the bottom), under-chin, jaw, face, skull, closed at the crown by a
     pole vertex. Rows and columns are denser over the face (about 1.3 mm spacing there).
-    Section key frames are calibrated against the ICT-FaceKit neutral face.
+    Section key frames are calibrated against the ICT-FaceKit neutral face (the jaw,
+    under-chin and neck: midline depth and front widths within ~4 mm RMS of it, so that
+    the jaw line and the chin's lower outline show as in a photograph).
 
 Mean face
     Smooth localised displacements along the base normal (Gaussian / smoothstep bumps in
-    the base surface's x-y coordinates): eye sockets with eyeballs and lids, brow ridge,
+    the base surface's x-y coordinates): eye sockets with eyeballs and lids, brow ridge
+    (socket depth and brow-ridge breadth fitted to ICT-FaceKit's depth profiles through
+    the eyes: 1.9 mm RMS; a narrow ridge over a deep socket cast a dark band across the
+    face that a landmark detector took for the eyes),
     nose (dorsum, tip, alae, columella), maxilla, lips with a mouth groove, mentolabial
     sulcus, chin, cheekbones, and two simple ears.
 
@@ -40,10 +45,10 @@ _SECTIONS = np.array(
     [
         [0.00, -185.0, 57.0, 46.0, -60.0, 2.0],
         [0.10, -140.0, 55.0, 38.0, -60.0, 2.0],
-        [0.19, -104.0, 57.0, 48.0, -64.0, 2.0],
-        [0.25, -92.0, 56.0, 72.0, -68.0, 1.8],
-        [0.30, -82.0, 57.0, 94.0, -70.0, 1.7],
-        [0.36, -68.0, 58.0, 104.0, -71.0, 1.7],
+        [0.19, -104.0, 52.0, 51.0, -64.0, 2.0],
+        [0.25, -89.0, 53.0, 60.0, -68.0, 1.3],
+        [0.30, -80.0, 56.0, 92.0, -70.0, 1.2],
+        [0.36, -68.0, 58.0, 101.0, -71.0, 1.4],
         [0.44, -45.0, 64.0, 107.0, -72.0, 1.9],
         [0.52, -20.0, 70.0, 104.0, -76.0, 2.3],
         [0.60, 8.0, 74.0, 101.0, -82.0, 2.5],
@@ -260,7 +265,7 @@ def _mean_features(f: _Fields) -> dict[str, np.ndarray]:
     """Named normal-displacement amplitudes (n,) of the mean face, mm."""
     X, Y = f.X, f.Y
     feats: dict[str, np.ndarray] = {}
-    feats["socket"] = -7.0 * f.pair(_EYE_X, 36.0, 15.0, 11.0)
+    feats["socket"] = -4.5 * f.pair(_EYE_X, 36.0, 15.0, 11.0)
     eye = np.zeros_like(X)
     for side in (-1.0, 1.0):
         r = f.eye_radius(side)
@@ -272,7 +277,7 @@ def _mean_features(f: _Fields) -> dict[str, np.ndarray]:
         eye += 1.4 * upper * np.exp(-(((r - 1.9) / 0.45) ** 2))  # upper lid fold
     feats["eyes"] = eye * f.front
     brow_y = 57.0 + 3.5 * np.cos(np.clip(X / 60.0, -1.5, 1.5) * 1.6) - 4.0
-    feats["brow"] = 7.0 * np.exp(-(((Y - brow_y) / 7.0) ** 2)) * _smoothstep(
+    feats["brow"] = 7.0 * np.exp(-(((Y - brow_y) / 13.0) ** 2)) * _smoothstep(
         64.0, 44.0, np.abs(X)
     ) * f.front + 2.0 * f.g(0.0, 45.0, 10.0, 8.0)
     # dorsum: height rising about linearly from the nasion (y = 37) to the tip (y = 4),
