@@ -311,6 +311,29 @@ def _mean_aligned(registrations) -> np.ndarray:
     return total / n
 
 
+def _write_registered(
+    out: Path, registration: Registration, reference: ReferenceGrid, record: dict
+) -> dict:
+    """Write ``registered/<id>.ply`` (+ texture) and ``.json``; return the summary."""
+    scan_id = record["scan"]
+    target = out / "registered" / f"{scan_id}.ply"
+    write_mesh(target, registration.mesh(reference))
+    summary = {
+        "scan": scan_id,
+        "subject": record["subject"],
+        "emotion": record["emotion"],
+        "source": record["source"],
+        "to_aligned": registration.to_aligned.to_dict(),
+        "procrustes_distance_mm": record["procrustes_distance_mm"],
+        "vertex_coverage": registration.coverage,
+        "texture_coverage": registration.texture_coverage,
+        "missing_landmarks": record["missing_landmarks"],
+    }
+    holes = np.flatnonzero(~registration.covered).tolist()
+    _write_json(target.with_suffix(".json"), {**summary, "filled_vertices": holes})
+    return summary
+
+
 def _refine_nicp(registration, scan, template, reference, landmark_vertices, points, valid):
     """The registration refined by non-rigid ICP onto its raw scan (issue 9)."""
     from dataclasses import replace
@@ -677,28 +700,29 @@ def correspond_dataset(
                 registration = fill_from_template(registration, template, reference)
             return registration
 
-        def write(scan_id: str, registration: Registration) -> None:
+        def record(scan_id: str) -> dict:
             scan = dataset[scan_id]
-            target = out / "registered" / f"{scan_id}.ply"
-            write_mesh(target, registration.mesh(reference))
-            summary = {
+            return {
                 "scan": scan_id,
                 "subject": scan.subject,
                 "emotion": scan.emotion,
                 "source": str(scan.path),
-                "to_aligned": registration.to_aligned.to_dict(),
                 "procrustes_distance_mm": float(distances[scan_id]),
-                "vertex_coverage": registration.coverage,
-                "texture_coverage": registration.texture_coverage,
                 "missing_landmarks": np.flatnonzero(~valid[scan_id]).tolist(),
             }
-            holes = np.flatnonzero(~registration.covered).tolist()
-            _write_json(target.with_suffix(".json"), {**summary, "filled_vertices": holes})
-            result.registered[scan_id] = summary
+
+        def write(scan_id: str, registration: Registration) -> None:
+            result.registered[scan_id] = _write_registered(
+                out, registration, reference, record(scan_id)
+            )
 
         if config.refine != "nicp":
-            for scan_id in registered:
+            # in this process: filling in a Dask worker changed the filled vertices by
+            # 1e-14 mm on one test scan (not yet understood), which breaks 1 vs N bytes
+            for done, scan_id in enumerate(registered, start=1):
                 write(scan_id, filled(scan_id))
+                if progress is not None:
+                    progress("writing", done, len(registered))
         else:
             # per scan and the costliest stage: tasks like the registrations (their items
             # hold every filled registration in memory)
