@@ -65,7 +65,7 @@ from morphable.io.model_h5 import write_model_h5
 from morphable.model.experiments import emotion_separation, projection_experiment
 from morphable.model.metrics import compactness, generalisation, specificity
 from morphable.model.model import MorphableModel, build_model, submodel_from_pca
-from morphable.model.outliers import rank_outliers, screen_outliers
+from morphable.model.outliers import OutlierRanking, _default_components, screen_outliers
 from morphable.model.pca import fit_pca
 from morphable.transforms.similarity import Similarity
 
@@ -323,6 +323,28 @@ def _fit_model(
     )
 
 
+#: Faces projected at a time when ranking outliers (bounds the projection's temporaries)
+OUTLIER_BLOCK_FACES = 64
+
+
+def _rank(model, faces: np.ndarray, n_components: int | None = None) -> OutlierRanking:
+    """:func:`~morphable.model.outliers.rank_outliers`, projecting a block of faces at a
+    time (each face's coefficients do not depend on the others)."""
+    k = len(faces)
+    kk = _default_components(model, k) if n_components is None else n_components
+    if not 1 <= kk <= model.n_components:
+        raise ValueError(f"n_components must lie in [1, {model.n_components}], got {kk}")
+    flat = faces.reshape(k, -1)
+    scores = np.empty(k)
+    for start in range(0, k, OUTLIER_BLOCK_FACES):
+        block = flat[start : start + OUTLIER_BLOCK_FACES]
+        scores[start : start + len(block)] = np.linalg.norm(
+            model.project(block, n_components=kk), axis=1
+        )
+    order = np.argsort(-scores, kind="stable").astype(np.int64)
+    return OutlierRanking(order, scores, int(kk))
+
+
 def _safe_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "unnamed"
 
@@ -501,14 +523,14 @@ def build_models(
             # nothing is dropped, so the screening model (all faces, all components) is
             # the mixed model itself: built once, the same bytes as building it twice
             mixed = _fit_model(data, tangent=tangent, n_components=None)
-            ranking = rank_outliers(mixed.shape, data.shapes)
+            ranking = _rank(mixed.shape, data.shapes)
             colour_model = mixed.colour
             kept = np.arange(len(data))
         else:
             screen = screen_outliers(data.shapes, fraction=outlier_fraction, tangent=tangent)
             ranking, kept = screen.ranking, screen.kept
             colour_model = build_model(data.colours, None, data.triangles, tangent=tangent).shape
-        colour_scores = rank_outliers(
+        colour_scores = _rank(
             colour_model,
             data.colours,
             n_components=min(ranking.n_components, colour_model.n_components),
