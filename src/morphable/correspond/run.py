@@ -382,21 +382,64 @@ def _scan_fields(scan: Scan) -> tuple:
     return scan.id, scan.path, scan.subject, scan.emotion, scan.texture_path
 
 
-def _landmark_task(fields: tuple, *, config: CorrespondConfig):
-    """Read one scan, check it and its landmarks: ``(points (l, 3), valid (l,))``."""
+#: The arrays of a parsed scan kept between the landmark and registration stages
+_MESH_ARRAYS = ("points", "triangles", "uv", "triangles_uv", "texture", "colours", "normals")
+
+
+def _mesh_file(mesh_dir: str, scan_id: str) -> Path:
+    return Path(mesh_dir) / f"{hashlib.sha1(scan_id.encode()).hexdigest()}.mesh.npz"
+
+
+def _keep_mesh(mesh_dir: str | None, scan_id: str, mesh: TexturedMesh) -> None:
+    """Store the parsed scan for the registration stage (parsing an OBJ costs far more)."""
+    if mesh_dir is None or mesh.landmarks is not None:
+        return
+    arrays = {name: getattr(mesh, name) for name in _MESH_ARRAYS if getattr(mesh, name) is not None}
+    if mesh.texture_path is not None:
+        arrays["texture_path"] = np.array(str(mesh.texture_path))
+    with atomic_write(_mesh_file(mesh_dir, scan_id), "wb") as handle:
+        np.savez(handle, **arrays)
+
+
+def _load_mesh(scan: Scan, mesh_dir: str | None) -> TexturedMesh:
+    """The scan as the landmark stage parsed it (the file is then removed), else read."""
+    if mesh_dir is not None:
+        path = _mesh_file(mesh_dir, scan.id)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {name: data[name] for name in data.files}
+        except (OSError, ValueError, EOFError):  # absent or torn: parse the scan again
+            pass
+        else:
+            path.unlink(missing_ok=True)
+            texture_path = arrays.pop("texture_path", None)
+            return TexturedMesh(
+                **arrays, texture_path=None if texture_path is None else Path(str(texture_path))
+            )
+    return scan.load()
+
+
+def _landmark_task(fields: tuple, *, config: CorrespondConfig, mesh_dir: str | None = None):
+    """Read one scan, check it and its landmarks: ``(points (l, 3), valid (l,))``.
+
+    With ``mesh_dir`` the parsed scan is kept there for the registration stage.
+    """
     scan = Scan(*fields)
     mesh = scan.load()
     check_scan_mesh(scan, mesh)
     points, present = scan_landmarks(scan, mesh, config)
     check_landmarks(points, present, landmark_path(scan, config))
+    _keep_mesh(mesh_dir, scan.id, mesh)
     return points, present
 
 
-def _register_task(item: tuple, *, unwrap, mean_uv, reference, warp, texture_width):
+def _register_task(
+    item: tuple, *, unwrap, mean_uv, reference, warp, texture_width, mesh_dir=None
+):
     """Register one scan (:func:`~morphable.correspond.dense.register_scan`)."""
     fields, points, present, transform = item
     return register_scan(
-        Scan(*fields).load(),
+        _load_mesh(Scan(*fields), mesh_dir),
         points,
         valid=present,
         to_aligned=transform,
@@ -489,7 +532,7 @@ def _cached_register_task(item: tuple, *, cache_dir: str, stage_key: str, **shar
     from morphable.pipeline.cache import NpzStore, digest
 
     fields, points, present, transform = item
-    mesh = Scan(*fields).load()
+    mesh = _load_mesh(Scan(*fields), shared.get("mesh_dir"))
     key = digest(
         stage_key,
         tuple(
@@ -586,9 +629,22 @@ def correspond_dataset(
     MorphableError
         Fewer than two scans could be landmarked.
     """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in out.glob(f"{_SPILL_PREFIX}*"):  # left by a killed run
+        shutil.rmtree(stale, ignore_errors=True)
+    # parsed scans wait here between the landmark and registration stages
+    mesh_dir = tempfile.mkdtemp(prefix=_SPILL_PREFIX, dir=out)
+    try:
+        return _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_dir)
+    finally:
+        shutil.rmtree(mesh_dir, ignore_errors=True)
+
+
+def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_dir):
+    """:func:`correspond_dataset` with a folder ``mesh_dir`` for the parsed scans."""
     from morphable.pipeline.executor import iter_items, map_items
 
-    out = Path(out)
     landmarks: dict[str, np.ndarray] = {}
     valid: dict[str, np.ndarray] = {}
     failed: dict[str, str] = {}
@@ -597,7 +653,7 @@ def correspond_dataset(
     outcomes = map_items(
         _landmark_task,
         [_scan_fields(scan) for scan in scans],
-        shared={"config": config},
+        shared={"config": config, "mesh_dir": mesh_dir},
         progress=_stage_progress(progress, "landmarks"),
         **run,
     )
@@ -653,6 +709,7 @@ def correspond_dataset(
         "reference": reference,
         "warp": config.warp,
         "texture_width": config.texture_width,
+        "mesh_dir": mesh_dir,
     }
     if cache is not None:
         shared["cache_dir"] = str(cache)
@@ -660,9 +717,6 @@ def correspond_dataset(
     transforms = dict(zip(ids, alignment.transforms, strict=True))
     distances = dict(zip(ids, alignment.procrustes_distances, strict=True))
     landmark_vertices = cKDTree(reference.uv_mm).query(mean_uv)[1]
-    out.mkdir(parents=True, exist_ok=True)
-    for stale in out.glob(f"{_SPILL_PREFIX}*"):  # left by a killed run
-        shutil.rmtree(stale, ignore_errors=True)
     with tempfile.TemporaryDirectory(prefix=_SPILL_PREFIX, dir=out) as spill_dir:
         # Registrations stream to disk as they finish; the sums the template and the
         # mean shape need are added in scan order (the same bytes as summing a list).
