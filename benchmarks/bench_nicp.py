@@ -12,13 +12,22 @@ run folder with the same layout and both runs are measured with
 :func:`morphable.evaluate.correspondence.evaluate_correspondence`.
 
 Prints a table (TPS alone, TPS + NICP) and NICP's CPU seconds per scan (scan already in
-memory, one thread). Exits non-zero if a target is missed: NICP correspondence error mean
-<= 1.0 mm and >= 40 % below TPS, surface distance mean <= 0.3 mm, <= 5 s per scan.
+memory, one thread), the correspondence error split into vertices with scan data
+(covered) and vertices TPS filled over holes, by region and by emotion. Exits non-zero if
+a target is missed: NICP correspondence error mean <= 1.0 mm and >= 40 % below TPS,
+surface distance mean <= 0.3 mm (scan noise 0.2 mm + 0.1 mm), <= 5 s per scan.
+
+``--generalisation`` also builds tangent-space PCA models from both correspondences (the
+aligned-frame shapes :func:`morphable.model.build.load_training_set` reads) and prints
+both leave-one-subject-out generalisation curves (:func:`subject_generalisation`: every
+face of a held-out subject rebuilt by a model of the other subjects' faces, mean
+per-vertex error in mm against K); NICP must be below TPS at every K (exit non-zero
+otherwise).
 
 Usage::
 
     NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \\
-        python benchmarks/bench_nicp.py [--subjects 10] [--work DIR]
+        python benchmarks/bench_nicp.py [--subjects 10] [--work DIR] [--generalisation]
 
 ``--work DIR`` keeps (and on a second run reuses) the synthetic scans and the TPS run.
 """
@@ -80,6 +89,7 @@ def refine_run(
     (out / "registered").mkdir(parents=True, exist_ok=True)
     shutil.copy(tps / "correspond.json", out / "correspond.json")
     shutil.copy(tps / "reference.json", out / "reference.json")
+    shutil.copy(tps / "reference.ply", out / "reference.ply")
     times = []
     for entry in json.loads((tps / "correspond.json").read_text())["registered"]:
         scan_id = entry["scan"]
@@ -115,6 +125,74 @@ def refine_run(
     return times
 
 
+def subject_generalisation(
+    shapes: np.ndarray, subjects: list[str], ks: list[int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Leave-one-subject-out generalisation curve of tangent-space PCA models.
+
+    Parameters
+    ----------
+    shapes : (k, N, 3) float
+        Faces in correspondence, mm (aligned frame).
+    subjects : list of str
+        Subject of each face; all faces of a subject are held out together (a subject's
+        other emotions would otherwise be in the model that rebuilds it).
+    ks : list of int
+        Numbers of components.
+
+    Returns
+    -------
+    mean, standard_error : (len(ks),) float64
+        Mean per-vertex distance between each held-out face and its rebuild with its
+        first K components (eq. 7.2), mm, over all faces; standard error over subjects.
+    """
+    from morphable.model.model import submodel_from_pca
+    from morphable.model.pca import fit_pca
+
+    x = shapes.reshape(len(shapes), -1)
+    labels = np.asarray(subjects)
+    per_subject = []
+    for subject in sorted(set(subjects)):
+        held = labels == subject
+        pca = fit_pca(x[~held], tangent=True, n_components=max(ks), route="gram")
+        model = submodel_from_pca(pca)
+        errors = np.empty((int(held.sum()), len(ks)))
+        for i, face in enumerate(x[held]):
+            for j, k in enumerate(ks):
+                rebuilt = model.reconstruct(face, n_components=min(k, model.n_components))
+                errors[i, j] = np.linalg.norm((rebuilt - face).reshape(-1, 3), axis=1).mean()
+        per_subject.append(errors.mean(axis=0))
+    per_subject = np.stack(per_subject)
+    return per_subject.mean(axis=0), per_subject.std(axis=0, ddof=1) / np.sqrt(len(per_subject))
+
+
+def generalisation_table(tps: Path, nicp: Path) -> bool:
+    """Print both leave-one-subject-out curves; True when NICP is below TPS at every K."""
+    from morphable.model.build import load_training_set
+
+    data_tps, _ = load_training_set(tps)
+    data_nicp, _ = load_training_set(nicp)
+    if data_tps.ids != data_nicp.ids:
+        raise SystemExit("TPS and NICP runs hold different scans")
+    n_subjects = len(set(data_tps.subjects))
+    # a model of the other subjects has at most (faces - faces of one subject - 1) modes
+    most = len(data_tps.ids) - len(data_tps.ids) // n_subjects - 1
+    ks = [k for k in (1, 2, 3, 5, 10, 15, 20, 30, 40, 60, 80) if k <= most]
+    ks = ks if ks and ks[-1] == most else [*ks, most]
+    start = time.perf_counter()
+    tps_mean, tps_se = subject_generalisation(data_tps.shapes, list(data_tps.subjects), ks)
+    nicp_mean, nicp_se = subject_generalisation(data_nicp.shapes, list(data_nicp.subjects), ks)
+    print(
+        f"generalisation, leave-one-subject-out ({n_subjects} subjects, {len(data_tps.ids)}"
+        f" faces, tangent-space PCA, {time.perf_counter() - start:.0f} s):"
+        " mean per-vertex error of held-out faces, mm (+- standard error over subjects)"
+    )
+    print(f"{'K':>4} {'TPS':>14} {'TPS + NICP':>14} {'ratio':>6}")
+    for k, a, sa, b, sb in zip(ks, tps_mean, tps_se, nicp_mean, nicp_se, strict=True):
+        print(f"{k:4d} {a:8.3f} +-{sa:4.2f} {b:8.3f} +-{sb:4.2f} {b / a:6.3f}")
+    return bool(np.all(nicp_mean < tps_mean))
+
+
 def row(name: str, ev, times=None) -> str:
     c, s, sc = ev.correspondence, ev.surface, ev.surface_covered
     t = "" if times is None else f" {statistics.median(times):8.2f} {max(times):6.2f}"
@@ -124,12 +202,52 @@ def row(name: str, ev, times=None) -> str:
     )
 
 
+def covered_split(run: Path, data: Path) -> tuple[float, float, float]:
+    """Correspondence error mean on covered and on filled vertices, and the filled fraction.
+
+    The same errors as :func:`evaluate_correspondence` (per-scan means weighted by
+    vertex counts), recomputed here from its per-vertex definition.
+    """
+    from morphable.geometry.closest import closest_points_on_mesh
+
+    entries = json.loads((run / "correspond.json").read_text())["registered"]
+    with np.load(data / "prior.npz") as prior:
+        triangles = prior["triangles"].astype(np.int64)
+    reg, tru, covered = [], [], []
+    for entry in entries:
+        source = Path(entry["source"])
+        with np.load(source.with_name(source.stem + ".gt.npz")) as truth:
+            points, rotation, translation = truth["points"], truth["rotation"], truth["translation"]
+        mesh = read_mesh(run / "registered" / f"{entry['scan']}.ply")
+        summary = json.loads((run / "registered" / f"{entry['scan']}.json").read_text())
+        mask = np.ones(mesh.n_points, dtype=bool)
+        mask[np.asarray(summary["filled_vertices"], dtype=np.int64)] = False
+        reg.append((mesh.points - translation) @ rotation)
+        tru.append((points - translation) @ rotation)
+        covered.append(mask)
+    reg, tru, covered = np.stack(reg), np.stack(tru), np.stack(covered)
+    location = closest_points_on_mesh(tru.mean(axis=0), triangles, reg.mean(axis=0))
+    true_at = np.einsum("nc,kncd->knd", location.barycentric, tru[:, triangles[location.triangles]])
+    errors = np.linalg.norm(reg - true_at, axis=2)
+    filled = errors[~covered]
+    return (
+        float(errors[covered].mean()),
+        float(filled.mean()) if filled.size else np.nan,
+        float((~covered).mean()),
+    )
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--subjects", type=int, default=10)
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--work", type=Path, default=None)
     parser.add_argument("--node-spacing", type=float, default=NICPConfig().node_spacing)
+    parser.add_argument(
+        "--generalisation",
+        action="store_true",
+        help="also compare the generalisation of models built from both correspondences",
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp) if args.work is None else args.work
@@ -140,6 +258,8 @@ def main() -> int:
         times = times[1:] if len(times) > 1 else times  # the first includes numba compilation
         ev_tps = evaluate_correspondence(tps, data)
         ev_nicp = evaluate_correspondence(out, data)
+        split = [covered_split(run, data) for run in (tps, out)]
+        general_ok = generalisation_table(tps, out) if args.generalisation else True
     print(f"{ev_tps.n_scans} scans; NICP {config}")
     print(
         f"{'run':12} {'corr mean':>9} {'median':>7} {'p95':>7} {'surf mean':>9} {'surf p95':>8}"
@@ -149,23 +269,28 @@ def main() -> int:
     print(row("TPS + NICP", ev_nicp, times))
     ratio = ev_nicp.correspondence.mean / ev_tps.correspondence.mean
     print(f"NICP / TPS correspondence error mean: {ratio:.3f}")
+    print(
+        "correspondence error mean, vertices with scan data / filled by TPS (fraction filled):"
+        f" TPS {split[0][0]:.3f} / {split[0][1]:.3f}, NICP {split[1][0]:.3f} / {split[1][1]:.3f}"
+        f" ({split[0][2]:.3f})"
+    )
     print("correspondence error by region, mm (TPS mean -> NICP mean):")
     for region, summary in ev_nicp.by_region.items():
         print(f"  {region:22} {ev_tps.by_region[region].mean:6.3f} -> {summary.mean:6.3f}")
     print("by emotion (TPS mean -> NICP mean):")
     for emotion, summary in ev_nicp.by_emotion.items():
         print(f"  {emotion:22} {ev_tps.by_emotion[emotion].mean:6.3f} -> {summary.mean:6.3f}")
-    ok = (
-        ev_nicp.correspondence.mean <= 1.0
-        and ratio <= 0.6
-        and ev_nicp.surface.mean <= 0.3
-        and statistics.median(times) <= 5.0
-    )
-    print(
-        "targets (corr mean <= 1.0 mm and <= 0.6 x TPS, surface mean <= 0.3 mm, <= 5 s/scan):"
-        f" {'met' if ok else 'MISSED'}"
-    )
-    return 0 if ok else 1
+    checks = {
+        "corr mean <= 1.0 mm": ev_nicp.correspondence.mean <= 1.0,
+        "corr mean <= 0.6 x TPS": ratio <= 0.6,
+        "surface mean <= 0.3 mm": ev_nicp.surface.mean <= 0.3,
+        "<= 5 s/scan": statistics.median(times) <= 5.0,
+    }
+    if args.generalisation:
+        checks["NICP model generalises better at every K"] = general_ok
+    for name, met in checks.items():
+        print(f"target {name}: {'met' if met else 'MISSED'}")
+    return 0 if all(checks.values()) else 1
 
 
 if __name__ == "__main__":

@@ -196,6 +196,31 @@ def test_smooth_across_a_hole():
     assert second.max() < 0.2  # the true bump reaches 0.06 here
 
 
+def test_tangential_anchor_pulls_along_the_surface_towards_initial_points():
+    # The target is a plane; the initial registration lies on it but slides the grid
+    # tangentially by a smooth non-affine field. Closest points constrain only z, so the
+    # slide is invisible to them: only the anchor brings the template towards it.
+    points, triangles = grid()
+    target = TexturedMesh(points, triangles)
+    slide = 1.5 * np.sin(points[:, 1] / 8.0)
+    initial = points + np.column_stack([slide, np.zeros((len(points), 2))])
+    errors = {}
+    for weight in (0.0, 0.5):
+        config = NICPConfig(
+            stiffness=(50.0, 10.0, 3.0),
+            landmark_weight=(0.0, 0.0, 0.0),
+            node_spacing=None,
+            fine_smoothing=None,
+            tangential_anchor=weight,
+        )
+        out = nicp((points, triangles), target, initial_points=initial, config=config)
+        assert np.abs(out.points[:, 2]).max() < 1e-6  # on the plane either way
+        interior = np.abs(points[:, :2]).max(axis=1) < 20.0
+        errors[weight] = np.abs(out.points[interior, 0] - initial[interior, 0]).mean()
+    assert errors[0.5] < 0.5 * errors[0.0]
+    assert errors[0.0] > 0.3  # without the anchor the slide is mostly not followed
+
+
 def test_deterministic():
     points, triangles = grid()
     target = TexturedMesh(bulge(points), triangles)
@@ -246,6 +271,8 @@ def test_bad_template_and_config():
         NICPConfig(stiffness=(1.0, 2.0), landmark_weight=(1.0,))
     with pytest.raises(ValueError, match="node_spacing"):
         NICPConfig(node_spacing=0.0)
+    with pytest.raises(ValueError, match="tangential_anchor"):
+        NICPConfig(tangential_anchor=-1.0)
 
 
 def test_refine_registration_resamples_texture_colours():

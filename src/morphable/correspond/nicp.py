@@ -84,13 +84,13 @@ class NICPConfig:
         template RMS radius 1, ``REFERENCE_VERTICES`` data rows). Large values allow
         little more than one global affine map; the last stages let the template follow
         the target locally. LSFM uses (50, 20, 5, 2, 0.8); on synthetic ICT faces
-        (benchmarks/bench_nicp.py) stopping at 3 keeps the template from sliding
-        along the surface where landmarks are sparse.
+        (benchmarks/bench_nicp.py, 10 subjects x 3) ending at 0.5 gave a lower
+        correspondence error than ending at 3 (1.065 against 1.139 mm) or 10 (1.429 mm).
     landmark_weight : tuple of float
-        ``beta`` of each stage, same length as ``stiffness``: decreasing so landmarks
-        guide the coarse stages more than the fine ones, but kept high (one landmark
-        weighs as ``beta^2`` data rows) because tangential correspondence between
-        landmarks comes only from them and the stiffness.
+        ``beta`` of each stage, same length as ``stiffness``. Kept high through the
+        schedule (one landmark weighs as ``beta^2`` data rows): tangential correspondence
+        between landmarks comes only from them, the stiffness and ``tangential_anchor``;
+        100 throughout beat (50, 30, 20, 20, 20) on the benchmark.
     gamma : float
         Weight of the translation column against the linear part in the stiffness term.
     max_inner : int
@@ -117,10 +117,21 @@ class NICPConfig:
         Relative residual at which the conjugate-gradient solves of a stage's later
         inner iterations stop (the first is a direct SuperLU solve whose factors
         precondition the rest).
+    tangential_anchor : float
+        Weight, relative to a data row, of a spring pulling each vertex with data towards
+        its ``initial_points`` position (the TPS registration) along the target's tangent
+        plane: each closest point ``u`` becomes ``(u + w a) / (1 + w)`` with weight
+        ``1 + w``, ``a`` the initial point projected on ``u``'s tangent plane. The
+        closest-point term constrains only the normal direction, so without it the
+        template slides tangentially wherever stiffness and landmarks leave it free
+        (cheeks under expressions); TPS is right tangentially near landmarks. The spring
+        acts against the stiffness at every iteration, so large values (0.3 and more)
+        pull the whole result back to TPS; 0.04 was best on the benchmark. 0 disables it
+        (also when ``initial_points`` is not given).
     """
 
-    stiffness: tuple[float, ...] = (50.0, 20.0, 10.0, 5.0, 3.0)
-    landmark_weight: tuple[float, ...] = (50.0, 30.0, 20.0, 20.0, 20.0)
+    stiffness: tuple[float, ...] = (50.0, 20.0, 10.0, 5.0, 2.0, 1.0, 0.5)
+    landmark_weight: tuple[float, ...] = (100.0,) * 7
     gamma: float = 1.0
     max_inner: int = 3
     tolerance_mm: float = 0.05
@@ -130,6 +141,7 @@ class NICPConfig:
     node_spacing: float | None = 4.0
     fine_smoothing: float | None = 1.0
     cg_tolerance: float = 1e-6
+    tangential_anchor: float = 0.04
 
     def __post_init__(self) -> None:
         if len(self.stiffness) == 0:
@@ -151,6 +163,10 @@ class NICPConfig:
             raise ValueError(f"node_spacing must be positive or None, got {self.node_spacing}")
         if not 0 < self.cg_tolerance < 1:
             raise ValueError(f"cg_tolerance must be in (0, 1), got {self.cg_tolerance}")
+        if not (np.isfinite(self.tangential_anchor) and self.tangential_anchor >= 0):
+            raise ValueError(
+                f"tangential_anchor must be finite and non-negative, got {self.tangential_anchor}"
+            )
         if self.fine_smoothing is not None and self.fine_smoothing <= 0:
             raise ValueError(f"fine_smoothing must be positive or None, got {self.fine_smoothing}")
 
@@ -450,7 +466,8 @@ def nicp(
     initial_points : (N, 3) float, optional
         Correspondences for the first solve instead of a closest-point search: e.g. a
         thin-plate-spline registration lying on the target (vertices with
-        ``data_mask`` False still get weight 0).
+        ``data_mask`` False still get weight 0). Also the tangential anchor of
+        ``config.tangential_anchor``.
     data_mask : (N,) bool, optional
         Vertices allowed a data term (default all); False e.g. for vertices a previous
         registration filled over a hole. Stiffness carries them.
@@ -542,6 +559,9 @@ def nicp(
     landmark_rhs = landmark_d.T @ goal
 
     x = np.tile(np.vstack([np.eye(3), np.zeros((1, 3))]), (n_nodes, 1))  # identity
+    anchor = None
+    if initial_points is not None and config.tangential_anchor > 0:
+        anchor = (initial_points - centre) / scale
     current = rest.copy()
     first = initial_points is not None
     stages = []
@@ -557,9 +577,11 @@ def nicp(
                 first = False
             else:
                 normals = vertex_normals(current, triangles)
-                corr, weights, _ = _correspond(
+                corr, weights, nearest = _correspond(
                     tgt, current, normals, cos_max, max_distance, config.drop_boundary, allowed
                 )
+                if anchor is not None:
+                    corr, weights = _anchored(corr, weights, nearest, anchor, tgt, config)
             wd = scipy.sparse.diags(weights * row_scale) @ deform
             system = alpha**2 * stiff_normal + (wd.T @ wd).tocsc() + beta**2 * landmark_normal
             rhs = wd.T @ (corr * (weights * row_scale)[:, None]) + beta**2 * landmark_rhs
@@ -604,6 +626,16 @@ def nicp(
         data_mask=weights > 0,
         distances=np.linalg.norm(current - corr, axis=1) * scale,
     )
+
+
+def _anchored(corr, weights, nearest, anchor, target, config):
+    """Data targets pulled tangentially towards ``anchor`` (its projection on each
+    correspondence's tangent plane), with relative weight ``config.tangential_anchor``."""
+    w = config.tangential_anchor
+    normal = target.normals[nearest]
+    offset = np.einsum("nd,nd->n", anchor - corr, normal)
+    on_plane = anchor - offset[:, None] * normal
+    return (corr + w * on_plane) / (1.0 + w), weights * np.sqrt(1.0 + w)
 
 
 def _ridge(n: int, value: float) -> scipy.sparse.csc_matrix:
