@@ -15,6 +15,12 @@ Artefacts under ``OUT``:
     The scan's similarity transform to the aligned frame, coverage, Procrustes distance.
 ``correspond.json``
     Per-scan summary and the scans that failed, with the reason.
+
+Memory is bounded in the number of scans: each parsed scan waits on disk between the
+landmark and registration stages, each registration goes to disk as it finishes (under
+``OUT/.registrations-*``, removed at the end, cleared by the next run after a crash) and is
+written out from there one at a time; only landmarks and per-vertex sums stay in memory.
+(``refine="nicp"`` still holds every filled registration for its tasks.)
 """
 
 from __future__ import annotations
