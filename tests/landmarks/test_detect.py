@@ -32,6 +32,13 @@ def test_no_face_is_a_result_not_an_exception(landmarker):
     assert result.reason == NO_FACE and np.isnan(result.score) and result.box is None
 
 
+def test_noise_gives_no_face_even_at_the_fallback_threshold(landmarker):
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        noise = rng.integers(0, 256, (400, 320, 3)).astype(np.uint8)
+        assert landmarker.detect(noise).reason == NO_FACE
+
+
 def test_bad_images_are_rejected(landmarker):
     with pytest.raises(ValueError, match="uint8"):
         landmarker.detect(np.zeros((10, 10, 3)))

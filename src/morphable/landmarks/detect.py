@@ -47,6 +47,12 @@ _UPSAMPLE_LEVELS = (0, 1)
 #: detection: dlib's detector is slow on multi-megapixel images and the predictor gains
 #: nothing from more than ~400 px across the face. Landmarks are scaled back.
 _MAX_SIDE = 1600
+#: SVM-margin threshold of a second pass (both upsampling levels again) when nothing
+#: clears dlib's default threshold 0: a scan's texture holds one face, so the most
+#: confident candidate is taken even when it is a weak one (its negative ``score`` tells
+#: a reviewer, and a wrong face shows up in QA's Procrustes residual). A flat or noise
+#: image still gives no candidate at all.
+_FALLBACK_THRESHOLD = -0.6
 
 
 @dataclass(frozen=True)
@@ -60,7 +66,8 @@ class DetectionResult:
         centres at integers); None when no face was found.
     score : float
         Detector confidence of the chosen face (dlib's SVM margin; > 0 is a detection at
-        the default threshold); NaN when no face was found.
+        the default threshold, a negative one comes from the fallback pass at
+        :data:`_FALLBACK_THRESHOLD`); NaN when no face was found.
     box : (left, top, right, bottom) tuple of float or None
         The face rectangle in input pixels (inclusive pixel indices, dlib's convention).
     reason : str
@@ -153,7 +160,8 @@ class DlibLandmarker:
         -------
         DetectionResult
             ``found`` False (with ``reason``) when no face is found at the default scale
-            nor after upsampling once.
+            nor after upsampling once, at dlib's default threshold nor at
+            :data:`_FALLBACK_THRESHOLD`.
 
         Raises
         ------
@@ -176,8 +184,11 @@ class DlibLandmarker:
             detector, predictor = self._load()
             import dlib
 
-            for level in _UPSAMPLE_LEVELS:
-                boxes, scores, _ = detector.run(small, level, 0.0)
+            for threshold in (0.0, _FALLBACK_THRESHOLD):
+                for level in _UPSAMPLE_LEVELS:
+                    boxes, scores, _ = detector.run(small, level, threshold)
+                    if len(boxes):
+                        break
                 if len(boxes):
                     break
             else:

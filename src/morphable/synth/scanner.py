@@ -19,8 +19,10 @@ Scanning (one call of :func:`scan`)
        shadow map + a weak Blinn-Phong highlight) plus a sky-like environment light whose
        occlusion is taken from shadow maps in :data:`_SKY_DIRECTIONS` directions (so eye
        sockets, nostrils, mouth corners and the neck under the jaw are darker, as in a
-       photograph), over a backdrop with soft blotches and a vignette; then sensor noise
-       and a slight optical blur (the rasteriser itself does not anti-alias).
+       photograph), over a backdrop with soft blotches and a vignette; then a
+       face-metered exposure (gain ``sqrt(0.5 / median face luminance)``, within
+       0.7-2.0), sensor noise and a slight optical blur (the rasteriser itself does not
+       anti-alias).
     3. Keep a pixel of the vertex grid (every ``step``-th pixel) unless it sees nothing, sees
        the surface at a grazing angle (``normal · view < grazing_cos``), sees hair, or
        is too dark to scan (pupils), or falls in one of a few random blob holes.
@@ -55,6 +57,7 @@ _LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance weights
 _SKY_DIRECTIONS = 14  # shadow maps of the environment light's occlusion
 _SENSOR_NOISE = 0.008  # standard deviation of the photograph's pixel noise
 _BLUR_SIGMA = 0.6  # pixels, the photograph's optical blur
+_EXPOSURE_TARGET = 0.5  # median face luminance the auto-exposure aims at
 
 #: iBUG indices annotated on the visible face outline (the cheek part of the jaw contour,
 #: 0-4 and 12-16), not at a fixed anatomical point: see :func:`_outline_landmarks`. The
@@ -536,6 +539,12 @@ def scan(
     # the inside of the head, seen through an opening (a mouth without its interior): dark
     rgb[facing < 0.0] = _CAVITY
     image[ys, xs] = np.clip(rgb * tint, 0.0, 1.0)
+    # the camera exposes for the face (face-priority auto-exposure, half-way to the
+    # target): a dark face under a dim light is brightened, a light one a little darkened
+    metered = image[ys, xs][topology.face_mask[corners].all(axis=1)] @ _LUMA
+    if len(metered):
+        gain = np.sqrt(_EXPOSURE_TARGET / max(float(np.median(metered)), 1e-3))
+        image *= float(np.clip(gain, 0.7, 2.0))
     image = _blur(image, _BLUR_SIGMA)
     image += photo_rng.normal(0.0, _SENSOR_NOISE, image.shape)
     texture = np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8)
