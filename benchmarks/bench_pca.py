@@ -7,7 +7,9 @@ Two synthetic low-rank-plus-noise matrices of the sizes a real build meets: 200 
 ``sklearn.decomposition.PCA(svd_solver="full")`` on the same matrix in the same run.
 Prints both times and their ratio, and the largest absolute difference of the components
 (after aligning each scikit-learn component's sign to ours) and of the variances
-(relative). Exits non-zero if a component differs by more than 1e-6.
+(relative). Exits non-zero if a component differs by more than 1e-6. Also times the
+float32 option (``dtype="float32"``: the Gram and component products in float32) and
+prints how far its leading components are from the float64 ones.
 
 scikit-learn is a benchmark-only peer (``pip install scikit-learn``).
 
@@ -53,6 +55,14 @@ def compare(name: str, data: np.ndarray) -> float:
     gc.collect()
 
     start = time.perf_counter()
+    low = fit_pca(data, tangent=False, dtype="float32")
+    t_low = time.perf_counter() - start
+    lead = min(10, low.n_components)
+    low_diff = float(np.abs(low.components[:lead] - ours_components[:lead]).max())
+    del low
+    gc.collect()
+
+    start = time.perf_counter()
     peer = PCA(svd_solver="full").fit(data)
     t_peer = time.perf_counter() - start
     count = len(ours_variances)
@@ -71,6 +81,10 @@ def compare(name: str, data: np.ndarray) -> float:
         f"sklearn PCA(full) {t_peer:7.2f} s, ratio ours/sklearn {t_ours / t_peer:5.2f}; "
         f"{count} components, max |component diff| {diff:.2e}, "
         f"max variance diff / largest {var_diff:.2e}"
+    )
+    print(
+        f"{'':8} fit_pca(dtype=float32) {t_low:7.2f} s (ratio to float64 {t_low / t_ours:4.2f}), "
+        f"max |diff| of the first {lead} components from float64 {low_diff:.1e}"
     )
     return diff, t_ours, t_peer
 
