@@ -111,7 +111,9 @@ def _ensure_data(data: Path, n: int, seed: int) -> None:
     print(f"  done in {time.perf_counter() - start:.0f} s", flush=True)
 
 
-def _child(subset: Path, out: Path, truth: Path, workers: int, evaluate: bool) -> None:
+def _child(
+    subset: Path, out: Path, truth: Path, workers: int, evaluate: bool, dtype: str
+) -> None:
     """Run the build (as ``morphable build`` does) and print the time per part as JSON.
 
     Each gap between two progress reports is charged to the part of the later report;
@@ -149,6 +151,7 @@ def _child(subset: Path, out: Path, truth: Path, workers: int, evaluate: bool) -
         cache=out / "cache",
         evaluate=evaluate,
         progress=progress,
+        dtype=dtype,
     )
     total = time.perf_counter() - start
     parts["quality"] += total - last[0]  # the experiments after the last report
@@ -166,7 +169,9 @@ def _child(subset: Path, out: Path, truth: Path, workers: int, evaluate: bool) -
     )
 
 
-def run_size(data: Path, n: int, work: Path, truth: Path, workers: int, evaluate: bool) -> dict:
+def run_size(
+    data: Path, n: int, work: Path, truth: Path, workers: int, evaluate: bool, dtype: str
+) -> dict:
     subset = work / f"scans{n}"
     _subset(data, n, subset)
     out = work / f"build{n}"
@@ -179,6 +184,7 @@ def run_size(data: Path, n: int, work: Path, truth: Path, workers: int, evaluate
         str(truth),
         str(workers),
         str(int(evaluate)),
+        dtype,
     ]
     env = {**os.environ, "NUMBA_NUM_THREADS": os.environ.get("NUMBA_NUM_THREADS", "1")}
     start = time.perf_counter()
@@ -274,11 +280,12 @@ def main() -> int:
         help="JSON file of earlier runs: rows of the same size are replaced, the table and "
         "the projection use all rows (lets the 1,000-scan run be made separately)",
     )
-    parser.add_argument("--child", nargs=5, help=argparse.SUPPRESS)
+    parser.add_argument("--dtype", default="float64", help="morphable build --dtype")
+    parser.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        subset, out, truth, workers, evaluate = args.child
-        _child(Path(subset), Path(out), Path(truth), int(workers), bool(int(evaluate)))
+        subset, out, truth, workers, evaluate, dtype = args.child
+        _child(Path(subset), Path(out), Path(truth), int(workers), bool(int(evaluate)), dtype)
         return 0
 
     from morphable.dataset import find_scans
@@ -293,13 +300,13 @@ def main() -> int:
         truth = write_truth_landmarks(scans, work / "truth3d")
         print(
             f"data: {data} ({len(scans)} scans used); {args.workers} Dask workers; "
-            f"evaluate={args.evaluate}; machine shared with other jobs: "
+            f"evaluate={args.evaluate}; dtype {args.dtype}; machine shared with other jobs: "
             "times are pessimistic",
             flush=True,
         )
         rows = []
         for n in sizes:
-            row = run_size(data, n, work, truth, args.workers, args.evaluate)
+            row = run_size(data, n, work, truth, args.workers, args.evaluate, args.dtype)
             rows.append(row)
             parts = "  ".join(f"{k} {v:.1f}" for k, v in row["parts"].items())
             memory = "  ".join(f"{k} {v / 1024**3:.2f}" for k, v in row["stage_peak"].items())
