@@ -17,8 +17,9 @@ Measures, per prior (the built-in procedural prior and, where
   <= 0.3 mm mean for ``barycentric``. Reported over all visible points, and separately
   for those with scanned surface under them (the rest fall in holes of the scan: the
   face outline itself, where the scanner sees the surface at a grazing angle, and blob
-  holes), with the counts; and, for comparison, for the anatomical ``landmarks_2d`` ->
-  ``landmarks_3d``.
+  holes), with the counts, and how far the scan's surface is from the truth of the
+  latter (a lower bound for any mapping onto the scan); and, for comparison, for the
+  anatomical ``landmarks_2d`` -> ``landmarks_3d``.
 
 Usage::
 
@@ -35,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from morphable.dataset import find_scans
+from morphable.geometry.closest import closest_points_on_mesh
 from morphable.geometry.landmarks import Landmarks
 from morphable.landmarks.detect import default_landmarker
 from morphable.landmarks.run import landmark_mesh
@@ -91,6 +93,14 @@ def evaluate(root: Path) -> dict:
             if method == "barycentric":
                 on = ~m.off_surface[visible]
                 mapped["bary_on"] = mapped[method][on]
+                # how far the scan's surface is from the truth of the points it has
+                # no surface under: a lower bound for any mapping onto the scan
+                off_truth = gt3d[visible][~on]
+                mapped["floor_off"] = (
+                    closest_points_on_mesh(mesh.points, mesh.triangles, off_truth).distances
+                    if len(off_truth)
+                    else np.zeros(0)
+                )
                 # Interior points: not the jaw outline (17-67), on the surface.
                 mapped["bary_inner"] = mapped[method][on & (np.flatnonzero(visible) >= 17)]
         a2d, a3d, avis = anatomical
@@ -158,6 +168,13 @@ def summarise(name: str, rows: list[dict]) -> dict:
         f" interior points 17-67 on the surface: mean {inner.mean():.3f} mm,"
         f" median {np.median(inner):.3f} ({len(inner)} pts)"
     )
+    floor = np.concatenate([r["floor_off"] for r in rows])
+    if len(floor):
+        print(
+            f"  the {len(floor)} without: the scan's surface is {floor.mean():.3f} mm from"
+            f" their truth on average (no mapping onto the scan can do better), median"
+            f" {np.median(floor):.3f}"
+        )
     anat = np.concatenate([r["anat"] for r in rows])
     anat_on = np.concatenate([r["anat_on"] for r in rows])
     print(
