@@ -56,3 +56,29 @@ def test_bad_option_values_are_one_line_errors(tmp_path, args, message):
     assert result.returncode == 1
     assert message in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_build_passes_its_model_options_to_build_dataset(tmp_path, monkeypatch):
+    """--components, --dtype, --plain-pca and --no-cache reach build_dataset unchanged."""
+    from typer.testing import CliRunner
+
+    import morphable.model.build as build_module
+    from morphable.cli import app
+
+    seen = {}
+
+    def fake_build(dataset, out, **kwargs):
+        seen.update(kwargs)
+        raise SystemExit(0)  # the options are what this test checks, not the build
+
+    monkeypatch.setattr(build_module, "build_dataset", fake_build)
+    base = ["build", str(tmp_path), "-o", str(tmp_path / "o")]
+    options = ["--components", "7", "--dtype", "float32", "--plain-pca", "--no-cache"]
+    assert CliRunner().invoke(app, base + options).exit_code == 0
+    assert seen["n_components"] == 7
+    assert seen["dtype"] == "float32"
+    assert seen["tangent"] is False
+    assert seen["cache"] is None
+    seen.clear()
+    assert CliRunner().invoke(app, [*base, "--components", "0"]).exit_code != 0
+    assert seen == {}

@@ -494,6 +494,12 @@ def build(
         str,
         typer.Option(help="float64, or float32: faces held and PCA products in half the memory."),
     ] = "float64",
+    components: Annotated[
+        int | None,
+        typer.Option(
+            min=1, help="Keep at most this many components per model (default: all, n - 1)."
+        ),
+    ] = None,
 ) -> None:
     """Landmark (where missing) -> correspond -> PCA: OUT/model.h5 and OUT/models/<group>.h5."""
     from morphable.model.build import DTYPES, build_dataset
@@ -522,6 +528,7 @@ def build(
             scheduler=scheduler,
             cache=out / "cache" if cache else None,
             dtype=dtype,
+            n_components=components,
         )
     groups = ", ".join(f"{name} {count}" for name, count in sorted(result.groups.items()))
     _out.print(
