@@ -13,6 +13,7 @@ give the same bytes (``tests/correspond/test_parallel.py``).
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -162,6 +163,9 @@ def _iter_dask(function, items, shared, workers, scheduler, progress):
                 threads_per_worker=1,
                 processes=True,
                 dashboard_address=":0",  # any free port: no clash with other clusters
+                # a worker's heartbeat racing the shutdown logs a traceback at ERROR that
+                # means nothing; task failures reach the caller through the futures
+                silence_logs=logging.CRITICAL,
             )
     client = Client(cluster if cluster is not None else scheduler)
     try:
