@@ -29,8 +29,7 @@ from PIL import Image, ImageDraw
 
 from morphable.geometry import TexturedMesh
 from morphable.geometry.landmarks import IBUG_68_GROUPS
-from morphable.raster import rasterise
-from morphable.viz.render import MARGIN, Framing, framing_for, render_mesh, view_rotation
+from morphable.viz.render import Framing, framing_for, project_to_screen, render_with_buffers
 
 __all__ = [
     "GROUP_COLOURS",
@@ -140,18 +139,6 @@ class Camera:
         )
 
 
-def _project(points: np.ndarray, rot: np.ndarray, framing: Framing, size: int) -> np.ndarray:
-    """Screen ``(x, y, depth)`` exactly as :func:`render_mesh` projects (square image)."""
-    cam = np.asarray(points, dtype=np.float64) @ rot.T
-    centre = rot @ np.asarray(framing.centre)
-    scale = (1.0 - 2 * MARGIN) * size / (2.0 * framing.radius)
-    screen = np.empty_like(cam)
-    screen[:, 0] = (cam[:, 0] - centre[0]) * scale + (size - 1) / 2.0
-    screen[:, 1] = (centre[1] - cam[:, 1]) * scale + (size - 1) / 2.0
-    screen[:, 2] = -cam[:, 2]
-    return screen
-
-
 def render_view(
     mesh: TexturedMesh,
     camera: Camera = Camera(),
@@ -190,7 +177,7 @@ def render_view(
     size = camera.size
     base = framing_for(mesh)
     framing = Framing(base.centre, base.radius / camera.zoom)
-    image = render_mesh(
+    rendering = render_with_buffers(
         mesh,
         view=camera.direction,
         size=size,
@@ -199,11 +186,9 @@ def render_view(
         background=(38, 40, 46),
     )
     if not wireframe and landmarks is None:
-        return image
-    rot = view_rotation(camera.direction)
-    screen = _project(mesh.points, rot, framing, size)
-    buffers = rasterise(screen, mesh.triangles, size, size, cull_backfaces=True)
-    canvas = Image.fromarray(image)
+        return rendering.image
+    screen, buffers = rendering.screen, rendering.buffers
+    canvas = Image.fromarray(rendering.image)
     draw = ImageDraw.Draw(canvas)
     if wireframe:
         visible = np.unique(buffers.triangle[buffers.mask])
@@ -215,7 +200,9 @@ def render_view(
         lm = np.asarray(landmarks, dtype=np.float64).reshape(-1, 3)
         groups = landmark_groups or point_groups(len(lm))
         finite = np.isfinite(lm).all(axis=1)
-        lm_screen = _project(np.where(finite[:, None], lm, 0.0), rot, framing, size)
+        lm_screen = project_to_screen(
+            np.where(finite[:, None], lm, 0.0), rendering.rot, framing, (size, size)
+        )
         radius = max(2.0, size / 160)
         tolerance = DEPTH_TOLERANCE * framing.radius
         for i, (x, y, depth) in enumerate(lm_screen):

@@ -28,9 +28,19 @@ from typing import Literal
 import numpy as np
 
 from morphable.geometry import TexturedMesh
-from morphable.raster import interpolate, rasterise, sample_texture
+from morphable.raster import RasterBuffers, interpolate, rasterise, sample_texture
 
-__all__ = ["VIEWS", "Framing", "Light", "framing_for", "render_mesh", "view_rotation"]
+__all__ = [
+    "VIEWS",
+    "Framing",
+    "Light",
+    "Rendering",
+    "framing_for",
+    "project_to_screen",
+    "render_mesh",
+    "render_with_buffers",
+    "view_rotation",
+]
 
 View = Literal["front", "three_quarter", "side"]
 #: view direction (face -> camera) of each named view, mesh frame
@@ -137,6 +147,61 @@ def _albedo(mesh: TexturedMesh, colours, buffers, untextured: bool) -> np.ndarra
     return np.broadcast_to(np.asarray(GREY), (h, w, 3))
 
 
+def project_to_screen(
+    points: np.ndarray, rot: np.ndarray, framing: Framing, size: tuple[int, int]
+) -> np.ndarray:
+    """Screen coordinates of mesh-frame points, as :func:`render_mesh` projects them.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        mm, mesh frame.
+    rot : (3, 3) float
+        :func:`view_rotation` of the view.
+    framing : Framing
+    size : (width, height)
+        Image size, pixels.
+
+    Returns
+    -------
+    (n, 3) float64
+        Column ``x`` and row ``y`` in pixels (centres at integers, y down) and depth
+        (mm, larger is further from the camera).
+    """
+    w, h = size
+    cam = np.asarray(points, dtype=np.float64) @ rot.T  # (n, 3): right, up, towards camera
+    centre = rot @ np.asarray(framing.centre, dtype=np.float64)
+    scale = (1.0 - 2 * MARGIN) * min(w, h) / (2.0 * framing.radius)
+    screen = np.empty_like(cam)
+    screen[:, 0] = (cam[:, 0] - centre[0]) * scale + (w - 1) / 2.0
+    screen[:, 1] = (centre[1] - cam[:, 1]) * scale + (h - 1) / 2.0
+    screen[:, 2] = -cam[:, 2]
+    return screen
+
+
+@dataclass(frozen=True, eq=False)
+class Rendering:
+    """An image from :func:`render_with_buffers` with what drew it.
+
+    Attributes
+    ----------
+    image : (h, w, 3) uint8
+    rot : (3, 3) float64
+        The view rotation.
+    framing : Framing
+    screen : (n, 3) float64
+        The vertices in screen coordinates (:func:`project_to_screen`).
+    buffers : RasterBuffers
+        The triangle / barycentric / depth buffers of the image.
+    """
+
+    image: np.ndarray
+    rot: np.ndarray
+    framing: Framing
+    screen: np.ndarray
+    buffers: RasterBuffers
+
+
 def render_mesh(
     mesh: TexturedMesh,
     *,
@@ -181,18 +246,46 @@ def render_mesh(
     >>> bool((render_mesh(tri, size=9, view=(0.0, 0.0, -1.0)) == 255).all())  # back face
     True
     """
+    return render_with_buffers(
+        mesh,
+        view=view,
+        size=size,
+        colours=colours,
+        light=light,
+        framing=framing,
+        untextured=untextured,
+        background=background,
+    ).image
+
+
+def render_with_buffers(
+    mesh: TexturedMesh,
+    *,
+    view: View | tuple[float, float, float] = "front",
+    size: int | tuple[int, int] = 512,
+    colours: np.ndarray | None = None,
+    light: Light = Light(),
+    framing: Framing | None = None,
+    untextured: bool = False,
+    background: tuple[int, int, int] = (255, 255, 255),
+) -> Rendering:
+    """:func:`render_mesh`, keeping the projection and raster buffers for overlays.
+
+    Parameters as :func:`render_mesh`.
+
+    Examples
+    --------
+    >>> tri = TexturedMesh([[-1, -1, 0], [1, -1, 0], [0, 1, 0]], [[0, 1, 2]])
+    >>> out = render_with_buffers(tri, size=9)
+    >>> bool((out.image == render_mesh(tri, size=9)).all()), bool(out.buffers.mask[4, 4])
+    (True, True)
+    """
     w, h = (size, size) if isinstance(size, int) else size
     if w < 1 or h < 1:
         raise ValueError(f"size must be positive, got {size}")
     frame = framing or framing_for(mesh)
     rot = view_rotation(view)
-    cam = mesh.points @ rot.T  # (n, 3): right, up, towards camera
-    centre = rot @ np.asarray(frame.centre, dtype=np.float64)
-    scale = (1.0 - 2 * MARGIN) * min(w, h) / (2.0 * frame.radius)
-    screen = np.empty_like(cam)
-    screen[:, 0] = (cam[:, 0] - centre[0]) * scale + (w - 1) / 2.0
-    screen[:, 1] = (centre[1] - cam[:, 1]) * scale + (h - 1) / 2.0
-    screen[:, 2] = -cam[:, 2]
+    screen = project_to_screen(mesh.points, rot, frame, (w, h))
     buffers = rasterise(screen, mesh.triangles, w, h, cull_backfaces=True)
     mask = buffers.mask
     image = np.empty((h, w, 3), dtype=np.float64)
@@ -210,4 +303,5 @@ def render_mesh(
         albedo = np.where(np.isfinite(albedo), albedo, np.asarray(GREY))
         shaded = albedo * (light.ambient + light.diffuse * lambert)[:, None]
         image[mask] = shaded + light.specular * spec[:, None]
-    return np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)
+    pixels = np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)
+    return Rendering(pixels, rot, frame, screen, buffers)
