@@ -559,15 +559,29 @@ def serve(
     host: Annotated[
         str, typer.Option(help="Address to bind; other than 127.0.0.1 exposes the files.")
     ] = "127.0.0.1",
+    landmarks: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="DIR",
+            help="Landmark files of `morphable landmark PATH --out DIR` (default: beside scans).",
+        ),
+    ] = None,
 ) -> None:
     """Browser tools on http://HOST:PORT/: landmark review, mesh viewer, model explorer.
 
-    Reads only files under PATH; writes only landmark files of its scans (<scan>.pts,
-    <scan>.pts.manual, <scan>.mesh.csv) when a review is saved. Ctrl-C stops.
+    Reads only files under PATH (and DIR); writes only landmark files of its scans
+    (<scan>.pts, <scan>.pts.manual, <scan>.mesh.csv: beside the scans, or with
+    --landmarks DIR at DIR/<scan id>.*) when a review is saved. Ctrl-C stops.
     """
     from morphable.serve import serve as run_server
 
-    run_server(path, host=host, port=port, announce=lambda text: _out.print(text, markup=False))
+    run_server(
+        path,
+        landmarks=landmarks,
+        host=host,
+        port=port,
+        announce=lambda text: _out.print(text, markup=False),
+    )
 
 
 @app.command()

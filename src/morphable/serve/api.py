@@ -13,12 +13,23 @@ the server goes on:
 500  anything else (a bug): the message, and the server keeps serving    server
 ===  ===================================================================  ==========
 
-Messages name files relative to the served folder.
+Messages name files relative to the served folder, and files of the landmark folder
+(``landmarks``, the ``--landmarks DIR`` of ``morphable serve``) as
+``<landmarks>/<scan id>.pts`` (:data:`morphable.serve.paths.LANDMARKS_LABEL`): that
+folder's real path is never sent.
+
+Landmark files
+    Without a landmark folder a scan's landmark files lie beside it (``<scan>.pts``,
+    where ``morphable landmark SCANS/`` writes them) and the QA report is
+    ``<served folder>/landmarks_qa.csv``. With one, ``DIR/<scan id>.pts`` etc. and
+    ``DIR/landmarks_qa.csv``: the names ``morphable landmark PATH --out DIR`` writes and
+    reads back (:func:`morphable.landmarks.run.landmark_paths`), for the scan ids of the
+    served folder — so serve the folder that was landmarked.
 
 Writes
     Only :meth:`Api.save_landmarks` writes, and only landmark files of a scan of the
-    dataset, under the served folder: ``<scan>.pts`` (iBUG, 1-based texture pixels,
-    :func:`morphable.io.landmarks.write_landmarks`), the hand-correction marker
+    dataset, where they are read from (above): ``<scan>.pts`` (iBUG, 1-based texture
+    pixels, :func:`morphable.io.landmarks.write_landmarks`), the hand-correction marker
     ``<scan>.pts.manual`` (:data:`morphable.landmarks.run.MANUAL_SUFFIX`; ``morphable
     landmark`` then never overwrites the ``.pts``) and ``<scan>.mesh.csv`` re-derived from
     the corrected points (as ``morphable landmark`` would), each atomically
@@ -56,7 +67,13 @@ import numpy as np
 
 from morphable.errors import MorphableError
 from morphable.geometry import Landmarks, TexturedMesh
-from morphable.serve.paths import PathRefused, relative_name, resolve_under
+from morphable.serve.paths import (
+    LANDMARKS_LABEL,
+    PathRefused,
+    labelled_name,
+    relative_name,
+    resolve_under,
+)
 from morphable.serve.scene import GROUP_COLOURS, Camera, encode_png, point_groups, render_view
 
 __all__ = ["Api", "ApiError", "Response"]
@@ -219,15 +236,27 @@ class Api:
     ----------
     root : path-like
         The served folder: a dataset of scans (``morphable info`` lists them), build
-        outputs, model files, or any mix. Only paths under it are read; only landmark
-        files of its scans are written.
+        outputs, model files, or any mix. Only paths under it (and ``landmarks``) are
+        read; only landmark files of its scans are written.
+    landmarks : path-like, keyword-only, optional
+        The folder of the scans' landmark files and QA report, as written by
+        ``morphable landmark ROOT --out landmarks``: ``landmarks/<scan id>.pts``,
+        ``.pts.manual``, ``.mesh.csv`` and ``landmarks/landmarks_qa.csv``. It may lie
+        outside ``root``; nothing outside it is read or written for landmarks (symbolic
+        links leading out are refused). Default: beside each scan, QA report in ``root``.
     """
 
-    def __init__(self, root: str | os.PathLike):
+    def __init__(self, root: str | os.PathLike, *, landmarks: str | os.PathLike | None = None):
         root = Path(root)
         if not root.is_dir():
             raise MorphableError(f"{root}: not a folder")
         self.root = root.resolve()
+        self.landmarks: Path | None = None
+        if landmarks is not None:
+            folder = Path(landmarks)
+            if not folder.is_dir():
+                raise MorphableError(f"{folder}: landmark folder is not a folder")
+            self.landmarks = folder.resolve()
         self._meshes = _Cache(4)
         self._models = _Cache(4)
         self._textures = _Cache(4)
@@ -275,13 +304,35 @@ class Api:
             return Response.json({"error": self._relative(message)}, 500)
 
     def _relative(self, message: str) -> str:
-        return message.replace(str(self.root) + os.sep, "").replace(str(self.root), ".")
+        """``message`` with the served and landmark folders' real paths replaced.
+
+        The longer path first (a file under both is named from the deeper folder; a
+        sibling ``/data/s-lm`` is not taken for ``/data/s``); the landmark folder wins a tie.
+        """
+        bases = [(self.root, "", ".")]
+        if self.landmarks is not None:
+            bases.insert(0, (self.landmarks, LANDMARKS_LABEL + "/", LANDMARKS_LABEL))
+        for base, inside, itself in sorted(bases, key=lambda b: -len(str(b[0]))):
+            message = message.replace(str(base) + os.sep, inside).replace(str(base), itself)
+        return message
 
     def _path(self, data: dict, key: str = "path") -> Path:
         return resolve_under(self.root, _field(data, key, str))
 
     def _name(self, path: Path) -> str:
         return relative_name(self.root, path)
+
+    def _file_name(self, path: Path) -> str:
+        """A landmark file's name in answers: under the served folder, or labelled."""
+        if self.landmarks is not None and Path(path).is_relative_to(self.landmarks):
+            return labelled_name(LANDMARKS_LABEL, self.landmarks, path)
+        return self._name(path)
+
+    def _landmark_folder_file(self, name: str) -> Path:
+        """``name`` (a file of the landmark folder or, without one, the served folder)."""
+        if self.landmarks is None:
+            return resolve_under(self.root, name, must_exist=False)
+        return resolve_under(self.landmarks, name, must_exist=False)
 
     # -- dataset ----------------------------------------------------------------------------
     def _find_dataset(self, refresh: bool = False):
@@ -326,10 +377,11 @@ class Api:
     def _landmark_files(self, scan) -> dict[str, Path]:
         from morphable.landmarks.run import landmark_paths
 
-        paths = landmark_paths(self._find_dataset(), scan, None)
-        # each must stay under the root, links resolved (a linked folder pointing out)
+        paths = landmark_paths(self._find_dataset(), scan, self.landmarks)
+        # each must stay under its folder, links resolved (a linked folder pointing out)
+        base = self.root if self.landmarks is None else self.landmarks
         return {
-            key: resolve_under(self.root, self._name(path), must_exist=False)
+            key: self._landmark_folder_file(relative_name(base, path))
             for key, path in paths.items()
         }
 
@@ -357,13 +409,29 @@ class Api:
         except DatasetError as error:
             problem = self._relative(str(error))
         return Response.json(
-            {"root": self.root.name, "n_scans": n_scans, "layout": layout, "problem": problem}
+            {
+                "root": self.root.name,
+                "n_scans": n_scans,
+                "layout": layout,
+                "problem": problem,
+                # the landmark folder's name only, never its path (None: beside the scans)
+                "landmarks": None if self.landmarks is None else self.landmarks.name,
+            }
         )
 
     def _qa(self, dataset) -> tuple[list[dict], str]:
         """QA entries worst first: ``landmarks_qa.csv`` if present, else computed."""
-        qa_file = self.root / QA_CSV
-        if qa_file.is_file():
+        qa_file, refused = self.root / QA_CSV, False
+        if self.landmarks is not None:
+            qa_file = self.landmarks / QA_CSV
+            try:
+                resolve_under(self.landmarks, QA_CSV, must_exist=False)
+            except PathRefused:
+                refused = True
+        qa_name = self._file_name(qa_file)
+        if refused:
+            note = f"{qa_name} leads outside the landmark folder (not read); ranked from .pts"
+        elif qa_file.is_file():
             try:
                 with qa_file.open(newline="", encoding="utf-8") as handle:
                     rows = list(csv.DictReader(handle))
@@ -377,11 +445,14 @@ class Api:
                     }
                     for row in rows
                 ]
-                return entries, QA_CSV
+                return entries, qa_name
             except (OSError, UnicodeDecodeError, csv.Error, ValueError, KeyError) as error:
-                note = f"{QA_CSV} unreadable ({error}); ranked from the .pts files instead"
-        else:
+                note = f"{qa_name} unreadable ({error}); ranked from the .pts files instead"
+        elif self.landmarks is None:
             note = f"no {QA_CSV} (run `morphable landmark`); ranked from the .pts files"
+        else:
+            note = (f"no {qa_name} (run `morphable landmark PATH --out DIR`); ranked from the "
+                    ".pts files")
         from morphable.io.landmarks import read_landmarks
         from morphable.landmarks.qa import ScanLandmarks, qa_report
 
@@ -428,6 +499,9 @@ class Api:
                     "manual": is_manual(files["pts"]),
                 }
             )
+        if self.landmarks is not None and rows and not any(row["has_pts"] for row in rows):
+            source += (f"; no {LANDMARKS_LABEL}/<scan id>.pts for any scan: serve the folder "
+                       "given to `morphable landmark ... --out DIR`")
         return Response.json({"scans": rows, "qa_source": source, "layout": dataset.layout})
 
     def scan(self, data: dict) -> Response:
@@ -452,7 +526,8 @@ class Api:
             except MorphableError as error:
                 problem = self._relative(str(error))
         else:
-            problem = f"{self._name(files['pts'])}: no landmark file yet (run `morphable landmark`)"
+            problem = (f"{self._file_name(files['pts'])}: no landmark file yet (run "
+                       f"`morphable landmark{'' if self.landmarks is None else ' --out DIR'}`)")
         n = 0 if points is None else len(points)
         groups = point_groups(n)
         names = list(landmark_names(n)) if n in (68, 112) else [f"p{i}" for i in range(n)]
@@ -467,7 +542,7 @@ class Api:
                 "names": names,
                 "colours": {g: list(GROUP_COLOURS.get(g.removesuffix("_extra"), (250,) * 3))
                             for g in set(groups)},
-                "pts": self._name(files["pts"]),
+                "pts": self._file_name(files["pts"]),
                 "manual": is_manual(files["pts"]),
                 "problem": problem,
                 "has_uv": mesh.uv is not None,
@@ -539,7 +614,7 @@ class Api:
             except MorphableError:
                 expected = None
             if expected is not None and len(points) != expected:
-                raise ApiError(400, f"{len(points)} points given; {self._name(files['pts'])} "
+                raise ApiError(400, f"{len(points)} points given; {self._file_name(files['pts'])} "
                                     f"holds {expected}")
         elif len(points) not in (68, 112):
             raise ApiError(400, f"{len(points)} points given; a new file needs 68 or 112")
@@ -556,7 +631,7 @@ class Api:
         stamp = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
         with atomic_write(files["manual"], "w") as handle:
             handle.write(f"corrected by hand in `morphable serve`, {stamp}\n")
-        written = [self._name(files["pts"]), self._name(files["manual"])]
+        written = [self._file_name(files["pts"]), self._file_name(files["manual"])]
         mesh_note = ""
         if mesh.uv is not None:
             mapping = "barycentric"
@@ -567,7 +642,7 @@ class Api:
             try:
                 result = landmark_mesh(mesh, mapping=mapping, texture_landmarks=landmarks)
                 write_mesh_landmarks(files["mesh"], result)
-                written.append(self._name(files["mesh"]))
+                written.append(self._file_name(files["mesh"]))
             except (MorphableError, ValueError) as error:
                 mesh_note = f"mesh landmarks not updated: {self._relative(str(error))}"
         return Response.json({"written": written, "n_points": len(points), "note": mesh_note})
@@ -623,16 +698,31 @@ class Api:
             base = path.with_name(path.name[: -len(path.suffix)])
             csv_path = base.with_name(base.name + ".mesh.csv")
             pts_path = base.with_name(base.name + ".pts")
+            scan = self._scan_at(path) if self.landmarks is not None else None
+            if scan is not None:  # a scan's files are in the landmark folder
+                files = self._landmark_files(scan)
+                csv_path, pts_path = files["mesh"], files["pts"]
             if landmarks is None and csv_path.is_file():
-                landmarks, source = read_mesh_landmarks(csv_path).points, self._name(csv_path)
+                landmarks = read_mesh_landmarks(csv_path).points
+                source = self._file_name(csv_path)
             if landmarks is None and pts_path.is_file() and mesh.uv is not None:
                 landmarks = self._texture_to_mesh(mesh, read_landmarks(pts_path).points)
-                source = self._name(pts_path)
+                source = self._file_name(pts_path)
             if landmarks is None:
                 landmarks, source = self._reference_landmarks(path, mesh)
             return mesh, landmarks, source
 
         return self._meshes.get(path, load, ("mesh",))
+
+    def _scan_at(self, path: Path):
+        """The scan of the dataset whose mesh file is ``path`` (resolved), or None."""
+        from morphable.errors import DatasetError
+
+        try:
+            dataset = self._find_dataset()
+        except DatasetError:
+            return None
+        return next((scan for scan in dataset if scan.path.resolve() == path), None)
 
     def _reference_landmarks(self, path: Path, mesh: TexturedMesh) -> tuple:
         """Landmarks of a registered face: the reference's landmark vertices.

@@ -163,18 +163,26 @@ class _Handler(BaseHTTPRequestHandler):
 
 
 def make_server(
-    root: str | Path, *, host: str = "127.0.0.1", port: int = 0, quiet: bool = True
+    root: str | Path,
+    *,
+    landmarks: str | Path | None = None,
+    host: str = "127.0.0.1",
+    port: int = 0,
+    quiet: bool = True,
 ) -> ThreadingHTTPServer:
     """A server for ``root`` bound to ``host:port`` (port 0: any free port), not started.
+
+    ``landmarks``: the folder of the scans' landmark files (``morphable landmark ROOT
+    --out landmarks``; :class:`~morphable.serve.api.Api`), default beside the scans.
 
     Raises
     ------
     morphable.errors.MorphableError
-        ``root`` is not a folder.
+        ``root`` or ``landmarks`` is not a folder.
     OSError
         The address is taken or cannot be bound.
     """
-    api = Api(root)
+    api = Api(root, landmarks=landmarks)
     handler = type(
         "Handler", (_Handler,), {"api": api, "static": _static_files(), "quiet": quiet}
     )
@@ -197,12 +205,14 @@ def start_in_thread(root: str | Path, **options) -> tuple[ThreadingHTTPServer, s
     return server, f"http://{host}:{port}"
 
 
-def serve(root: str | Path, *, host: str = "127.0.0.1", port: int = 8765,
-          announce=print) -> None:  # fmt: skip
-    """Serve ``root`` until interrupted (Ctrl-C)."""
-    server = make_server(root, host=host, port=port, quiet=False)
+def serve(root: str | Path, *, landmarks: str | Path | None = None, host: str = "127.0.0.1",
+          port: int = 8765, announce=print) -> None:  # fmt: skip
+    """Serve ``root`` until interrupted (Ctrl-C); landmark files in ``landmarks`` if given."""
+    server = make_server(root, landmarks=landmarks, host=host, port=port, quiet=False)
     bound_host, bound_port = server.server_address[:2]
     announce(f"serving {Path(root).resolve()} at http://{bound_host}:{bound_port}/ (Ctrl-C stops)")
+    if landmarks is not None:
+        announce(f"landmark files and QA report: {Path(landmarks).resolve()}")
     try:
         server.serve_forever()
     except KeyboardInterrupt:

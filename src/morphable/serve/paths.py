@@ -8,6 +8,13 @@ anything that lands outside the root anyway (a link pointing out). Query strings
 percent-decoded exactly once by the server before they get here, so ``%2e%2e%2f``
 arrives as ``../`` and is refused; a doubly encoded ``%252e`` arrives as the literal name
 ``%2e`` and simply does not exist.
+
+A second folder, the landmark folder of ``morphable serve PATH --landmarks DIR`` (which
+may lie outside the served one), is guarded the same way: files in it are found with
+:func:`resolve_under` ``(DIR, ...)``. A browser never names a file there — landmark files
+follow from a scan's id — and answers name them :func:`labelled_name` ``(LANDMARKS_LABEL,
+DIR, path)``, e.g. ``<landmarks>/F001/Happy/000.pts``, so the real location of ``DIR`` is
+never sent.
 """
 
 from __future__ import annotations
@@ -15,10 +22,12 @@ from __future__ import annotations
 import os
 from pathlib import Path, PurePosixPath
 
-__all__ = ["PathRefused", "relative_name", "resolve_under"]
+__all__ = ["LANDMARKS_LABEL", "PathRefused", "labelled_name", "relative_name", "resolve_under"]
 
 #: Longest relative path accepted, characters.
 MAX_PATH_LENGTH = 4096
+#: How answers name the landmark folder (``--landmarks DIR``) in place of its real path.
+LANDMARKS_LABEL = "<landmarks>"
 
 
 class PathRefused(ValueError):
@@ -104,3 +113,19 @@ def relative_name(root: str | os.PathLike, path: str | os.PathLike) -> str:
     'F001/Happy/000.obj'
     """
     return Path(path).relative_to(Path(root)).as_posix()
+
+
+def labelled_name(label: str, root: str | os.PathLike, path: str | os.PathLike) -> str:
+    """``path`` under ``root`` as ``label/<relative path>`` (``label`` for ``root`` itself).
+
+    The name shown for a file of a folder whose real path is not sent to the browser.
+
+    Examples
+    --------
+    >>> labelled_name(LANDMARKS_LABEL, "/elsewhere/lm", "/elsewhere/lm/F001/Happy/000.pts")
+    '<landmarks>/F001/Happy/000.pts'
+    >>> labelled_name(LANDMARKS_LABEL, "/elsewhere/lm", "/elsewhere/lm")
+    '<landmarks>'
+    """
+    relative = Path(path).relative_to(Path(root)).as_posix()
+    return label if relative == "." else f"{label}/{relative}"
