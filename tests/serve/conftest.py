@@ -105,13 +105,17 @@ def served_copy(served, tmp_path) -> Path:
 
 @pytest.fixture
 def server_for():
-    """``server_for(root)`` starts a server on 127.0.0.1 (ephemeral port); all stop after."""
+    """``server_for(root, **options)`` starts a server on 127.0.0.1 (ephemeral port).
+
+    ``options`` go to :func:`morphable.serve.start_in_thread` (``landmarks=DIR``); all
+    the servers stop after the test.
+    """
     from morphable.serve import start_in_thread
 
     servers = []
 
-    def start(root: Path) -> str:
-        server, url = start_in_thread(root)
+    def start(root: Path, **options) -> str:
+        server, url = start_in_thread(root, **options)
         servers.append(server)
         return url
 

@@ -332,7 +332,7 @@ class Api:
         """``name`` (a file of the landmark folder or, without one, the served folder)."""
         if self.landmarks is None:
             return resolve_under(self.root, name, must_exist=False)
-        return resolve_under(self.landmarks, name, must_exist=False)
+        return resolve_under(self.landmarks, name, must_exist=False, folder="the landmark folder")
 
     # -- dataset ----------------------------------------------------------------------------
     def _find_dataset(self, refresh: bool = False):

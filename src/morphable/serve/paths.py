@@ -34,7 +34,13 @@ class PathRefused(ValueError):
     """A requested path is not a path under the served folder (HTTP 403)."""
 
 
-def resolve_under(root: str | os.PathLike, relative: str, *, must_exist: bool = True) -> Path:
+def resolve_under(
+    root: str | os.PathLike,
+    relative: str,
+    *,
+    must_exist: bool = True,
+    folder: str = "the served folder",
+) -> Path:
     """The real path of ``relative`` under ``root``, or :class:`PathRefused`.
 
     Parameters
@@ -46,6 +52,8 @@ def resolve_under(root: str | os.PathLike, relative: str, *, must_exist: bool = 
     must_exist : bool, keyword-only
         Require the path to exist (``FileNotFoundError`` otherwise). When False the
         deepest existing ancestor is resolved and must lie under ``root``.
+    folder : str, keyword-only
+        What ``root`` is called in the message of a path resolving outside it.
 
     Returns
     -------
@@ -100,7 +108,7 @@ def resolve_under(root: str | os.PathLike, relative: str, *, must_exist: bool = 
             probe = probe.parent
         real = probe.resolve(strict=True) / target.relative_to(probe)
     if real != base and not real.is_relative_to(base):
-        raise PathRefused(f"{relative!r}: resolves outside the served folder")
+        raise PathRefused(f"{relative!r}: resolves outside {folder}")
     return real
 
 
