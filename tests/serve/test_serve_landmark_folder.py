@@ -135,6 +135,22 @@ def test_round_trip_with_morphable_landmark_out(layout, server_for, monkeypatch)
     assert read_mesh_landmarks(lm / f"{SCAN}.mesh.csv").n_points == 68
 
 
+def test_reading_writes_nothing_in_either_folder(layout, server_for):
+    scans, lm = layout
+    url = server_for(scans, landmarks=lm)
+    before = snapshot(scans), snapshot(lm)
+    for path, body in (
+        ("/api/info", None),
+        ("/api/scans", None),
+        (f"/api/scan?id={SCAN}", None),
+        (f"/api/scan/texture?id={SCAN}", None),
+        ("/api/scan/render", {"id": SCAN, "size": 64, "wireframe": True}),
+        ("/api/mesh/render", {"path": f"{SCAN}.obj", "size": 64}),
+    ):
+        assert call(url, path, body)[0] == 200, path
+    assert (snapshot(scans), snapshot(lm)) == before
+
+
 def test_a_new_landmark_file_is_created_in_the_folder(layout, server_for):
     scans, lm = layout
     for path in lm.joinpath(*NO_PTS.split("/")).parent.glob("000.*"):
