@@ -13,7 +13,9 @@ run folder with the same layout and both runs are measured with
 
 Prints a table (TPS alone, TPS + NICP) and NICP's CPU seconds per scan (scan already in
 memory, one thread), the correspondence error split into vertices with scan data
-(covered) and vertices TPS filled over holes, by region and by emotion. Exits non-zero if
+(covered) and vertices TPS filled over holes, into the part a subject's scans share
+(identity) and the part that varies between them (expression), by region and by emotion.
+Exits non-zero if
 a target is missed: NICP correspondence error mean <= 1.0 mm and >= 40 % below TPS,
 surface distance mean <= 0.3 mm (scan noise 0.2 mm + 0.1 mm), <= 5 s per scan.
 
@@ -202,11 +204,20 @@ def row(name: str, ev, times=None) -> str:
     )
 
 
-def covered_split(run: Path, data: Path) -> tuple[float, float, float]:
-    """Correspondence error mean on covered and on filled vertices, and the filled fraction.
+def error_vectors(run: Path, data: Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Per-vertex correspondence error vectors of a run, canonical frame.
 
-    The same errors as :func:`evaluate_correspondence` (per-scan means weighted by
-    vertex counts), recomputed here from its per-vertex definition.
+    The same errors as :func:`evaluate_correspondence`, recomputed from its per-vertex
+    definition: registered vertex minus the true surface point at its prior location.
+
+    Returns
+    -------
+    diff : (k, N, 3) float64
+        Error vectors, mm.
+    covered : (k, N) bool
+        Vertices with scan data (not filled by TPS).
+    subjects : list of str
+        Subject of each scan.
     """
     from morphable.geometry.closest import closest_points_on_mesh
 
@@ -228,12 +239,39 @@ def covered_split(run: Path, data: Path) -> tuple[float, float, float]:
     reg, tru, covered = np.stack(reg), np.stack(tru), np.stack(covered)
     location = closest_points_on_mesh(tru.mean(axis=0), triangles, reg.mean(axis=0))
     true_at = np.einsum("nc,kncd->knd", location.barycentric, tru[:, triangles[location.triangles]])
-    errors = np.linalg.norm(reg - true_at, axis=2)
+    return reg - true_at, covered, [str(entry.get("subject", "")) for entry in entries]
+
+
+def covered_split(diff: np.ndarray, covered: np.ndarray) -> tuple[float, float, float]:
+    """Correspondence error mean on covered and on filled vertices, and the filled fraction."""
+    errors = np.linalg.norm(diff, axis=2)
     filled = errors[~covered]
     return (
         float(errors[covered].mean()),
         float(filled.mean()) if filled.size else np.nan,
         float((~covered).mean()),
+    )
+
+
+def subject_parts(diff: np.ndarray, subjects: list[str]) -> tuple[float, float]:
+    """Split the error into what a subject's scans share and what varies between them.
+
+    Returns
+    -------
+    shared, within : float
+        Mean length, mm, of each subject's mean error vector (per vertex, over its scans:
+        the part identity causes, which a subject's expressions all inherit) and of each
+        scan's deviation from it (the part expression causes). A registration that put
+        every scan of a subject on the same skin points would leave only ``shared``.
+    """
+    labels = np.asarray(subjects)
+    shared = np.empty_like(diff)
+    for subject in set(subjects):
+        rows = labels == subject
+        shared[rows] = diff[rows].mean(axis=0)
+    return (
+        float(np.linalg.norm(shared, axis=2).mean()),
+        float(np.linalg.norm(diff - shared, axis=2).mean()),
     )
 
 
@@ -258,7 +296,9 @@ def main() -> int:
         times = times[1:] if len(times) > 1 else times  # the first includes numba compilation
         ev_tps = evaluate_correspondence(tps, data)
         ev_nicp = evaluate_correspondence(out, data)
-        split = [covered_split(run, data) for run in (tps, out)]
+        vectors = [error_vectors(run, data) for run in (tps, out)]
+        split = [covered_split(diff, covered) for diff, covered, _ in vectors]
+        parts = [subject_parts(diff, subjects) for diff, _, subjects in vectors]
         general_ok = generalisation_table(tps, out) if args.generalisation else True
     print(f"{ev_tps.n_scans} scans; NICP {config}")
     print(
@@ -273,6 +313,10 @@ def main() -> int:
         "correspondence error mean, vertices with scan data / filled by TPS (fraction filled):"
         f" TPS {split[0][0]:.3f} / {split[0][1]:.3f}, NICP {split[1][0]:.3f} / {split[1][1]:.3f}"
         f" ({split[0][2]:.3f})"
+    )
+    print(
+        "correspondence error shared by a subject's scans / varying between them, mm:"
+        f" TPS {parts[0][0]:.3f} / {parts[0][1]:.3f}, NICP {parts[1][0]:.3f} / {parts[1][1]:.3f}"
     )
     print("correspondence error by region, mm (TPS mean -> NICP mean):")
     for region, summary in ev_nicp.by_region.items():
