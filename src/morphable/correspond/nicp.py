@@ -51,6 +51,7 @@ from scipy.spatial import cKDTree
 from morphable.geometry import TexturedMesh
 from morphable.geometry.closest import closest_points_on_mesh
 from morphable.geometry.ops import vertex_normals
+from morphable.raster.texture import sample_surface_colours
 
 __all__ = [
     "NICPConfig",
@@ -678,20 +679,6 @@ def _fine_stage(current, corr, weights, triangles, smoothing):
     return current + displacement
 
 
-def _surface_colours(scan: TexturedMesh, hit) -> np.ndarray:
-    """(p, 3) float RGB in [0, 1] of the scan at surface points (triangle + barycentric)."""
-    from morphable.raster import sample_texture
-
-    if scan.has_texture:
-        corner_uv = scan.uv[scan.triangles_uv[hit.triangles]]  # (p, 3, 2)
-        uv = np.einsum("pc,pcd->pd", hit.barycentric, corner_uv)
-        return sample_texture(scan.texture, uv)
-    if scan.colours is not None:
-        corners = scan.triangles[hit.triangles]
-        return np.einsum("pc,pcd->pd", hit.barycentric, scan.colours[corners] / 255.0)
-    return np.full((len(hit.triangles), 3), 0.5)
-
-
 def refine_registration(
     registration_points: np.ndarray,
     reference_triangles: np.ndarray,
@@ -766,4 +753,4 @@ def refine_registration(
         config=config,
     )
     hit = closest_points_on_mesh(scan.points, scan.triangles, result.points, k=COLOUR_NEIGHBOURS)
-    return result.points, _surface_colours(scan, hit)
+    return result.points, sample_surface_colours(scan, hit)

@@ -13,7 +13,7 @@ import numpy as np
 
 from morphable.geometry.conventions import uv_to_pixel
 
-__all__ = ["sample_image", "sample_texture"]
+__all__ = ["sample_image", "sample_surface_colours", "sample_texture"]
 
 _MODES = ("bilinear", "nearest")
 _UINT8_SCALE = 255.0  # uint8 images are returned on [0, 1]
@@ -146,3 +146,30 @@ def sample_texture(texture: np.ndarray, uv: np.ndarray, *, mode: str = "bilinear
     uv = _as_points(uv, "uv")
     h, w = texture.shape[:2]
     return sample_image(texture, uv_to_pixel(uv, w, h), mode=mode)
+
+
+def sample_surface_colours(mesh, hit) -> np.ndarray:
+    """Colours of a mesh at surface points given as triangles and barycentric coordinates.
+
+    Parameters
+    ----------
+    mesh : TexturedMesh
+        With a texture (sampled bilinearly at the interpolated per-corner UV), else
+        per-vertex colours (interpolated), else neither (mid grey).
+    hit : ClosestPoints
+        ``triangles`` (p,) and ``barycentric`` (p, 3) of the points, e.g. from
+        :func:`morphable.geometry.closest.closest_points_on_mesh`.
+
+    Returns
+    -------
+    (p, 3) float64
+        RGB in [0, 1].
+    """
+    if mesh.has_texture:
+        corner_uv = mesh.uv[mesh.triangles_uv[hit.triangles]]  # (p, 3, 2)
+        uv = np.einsum("pc,pcd->pd", hit.barycentric, corner_uv)
+        return sample_texture(mesh.texture, uv)
+    if mesh.colours is not None:
+        corners = mesh.triangles[hit.triangles]
+        return np.einsum("pc,pcd->pd", hit.barycentric, mesh.colours[corners] / _UINT8_SCALE)
+    return np.full((len(hit.triangles), 3), 0.5)
