@@ -52,3 +52,20 @@ def test_errors():
         build_reference(np.zeros((10, 2)))
     with pytest.raises(ValueError, match="positive"):
         build_reference(_face_like_landmarks(), step=0)
+
+
+def test_grid_rebuilt_from_its_description():
+    import json
+
+    from morphable.correspond.reference import ReferenceGrid
+
+    grid = build_reference(_face_like_landmarks(), step=2.0, margin=3.0)
+    again = ReferenceGrid.from_dict(json.loads(json.dumps(grid.to_dict())))
+    np.testing.assert_array_equal(again.uv_mm, grid.uv_mm)
+    np.testing.assert_array_equal(again.triangles, grid.triangles)
+    np.testing.assert_array_equal(again.texture_uv, grid.texture_uv)
+    assert again.shape == grid.shape and again.step == grid.step
+    with pytest.raises(ValueError, match="rebuilt with"):
+        ReferenceGrid.from_dict({**grid.to_dict(), "n_points": grid.n_points + 1})
+    with pytest.raises(ValueError, match="bad reference grid"):
+        ReferenceGrid.from_dict({"step_mm": 1.0})

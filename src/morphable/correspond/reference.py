@@ -197,6 +197,29 @@ class ReferenceGrid:
             "n_triangles": len(self.triangles),
         }
 
+    @classmethod
+    def from_dict(cls, data: dict) -> ReferenceGrid:
+        """The grid :meth:`to_dict` described (``reference.json``'s ``grid``), rebuilt.
+
+        Raises
+        ------
+        ValueError
+            A key is missing, or the rebuilt grid's size differs from the one recorded.
+        """
+        try:
+            polygon = np.asarray(data["polygon_uv_mm"], dtype=np.float64)
+            step = float(data["step_mm"])
+            expected = (int(data["n_points"]), int(data["n_triangles"]))
+        except (KeyError, TypeError, ValueError) as error:
+            raise ValueError(f"bad reference grid description ({error})") from None
+        grid = _grid_in_polygon(polygon, step)
+        if (grid.n_points, len(grid.triangles)) != expected:
+            raise ValueError(
+                f"reference grid rebuilt with {grid.n_points} vertices and"
+                f" {len(grid.triangles)} triangles, the description says {expected}"
+            )
+        return grid
+
 
 def build_reference(
     mean_landmarks_uv: np.ndarray, *, step: float = 1.0, margin: float = 0.0
@@ -219,7 +242,11 @@ def build_reference(
     """
     if not (np.isfinite(step) and step > 0):
         raise ValueError(f"grid step must be positive, got {step}")
-    polygon = face_mask_polygon(mean_landmarks_uv, margin=margin)
+    return _grid_in_polygon(face_mask_polygon(mean_landmarks_uv, margin=margin), step)
+
+
+def _grid_in_polygon(polygon: np.ndarray, step: float) -> ReferenceGrid:
+    """The grid cells of spacing ``step`` (mm) inside the face mask ``polygon``."""
     lo, hi = polygon.min(axis=0), polygon.max(axis=0)
     cols = int(np.floor((hi[0] - lo[0]) / step)) + 1
     rows = int(np.floor((hi[1] - lo[1]) / step)) + 1
