@@ -7,6 +7,7 @@ from scipy import ndimage
 from morphable.correspond.reference import _grid_in_polygon
 from morphable.correspond.texture_flow import (
     FlowConfig,
+    NoColourError,
     SurfaceImage,
     chromaticity,
     reference_raster,
@@ -72,9 +73,7 @@ def test_rejoins_two_registrations_slid_apart_under_different_light(reference):
     hub = on_sheet(reference.uv_mm)
     other = on_sheet(reference.uv_mm + slide(reference.uv_mm))
     before = np.linalg.norm(hub - other, axis=1)
-    moved = subject_consensus(
-        [hub_scan, other_scan], [hub, other], reference, hub=0
-    )
+    moved = subject_consensus([hub_scan, other_scan], [hub, other], reference, hub=0)
     after = np.linalg.norm(moved[0] - moved[1], axis=1)
     inner = (np.abs(reference.uv_mm - [30.0, 20.0]) < [18.0, 10.0]).all(axis=1)
     assert before[inner].mean() > 0.5
@@ -105,8 +104,9 @@ def test_bad_input_is_named(reference):
     with pytest.raises(ValueError, match="registration 1"):
         subject_consensus([scan, scan], [points, points[:-1]], reference)
     bare = TexturedMesh(scan.points, scan.triangles)
-    with pytest.raises(ValueError, match="scan 1 has neither"):
-        subject_consensus([scan, bare], [points, points], reference)
+    with pytest.raises(NoColourError, match="scan 1 has neither") as caught:
+        subject_consensus([scan, lambda: bare], [points, points], reference)
+    assert caught.value.index == 1
     with pytest.raises(ValueError, match="smoothing_mm"):
         FlowConfig(smoothing_mm=-1.0)
     with pytest.raises(ValueError, match="coarse_mm"):
@@ -147,3 +147,42 @@ def test_reference_raster_maps_the_layout_onto_the_image(reference):
     inside = buffers.mask[np.rint(pixels[:, 1]).astype(int), np.rint(pixels[:, 0]).astype(int)]
     assert inside.mean() > 0.9
     assert at.shape == (h, w, 2)
+
+
+def test_run_task_leaves_a_scan_without_colour_alone_and_moves_the_others(reference, tmp_path):
+    """The correspondence run's task: scans read from files, a colourless one skipped."""
+    from morphable.correspond.dense import Registration
+    from morphable.correspond.run import _consensus_task
+    from morphable.io import write_mesh
+    from morphable.transforms.similarity import Similarity
+
+    textured = sheet(skin_texture(3))
+    files = []
+    for name, mesh in (
+        ("a", textured),
+        ("b", textured),
+        ("bare", TexturedMesh(textured.points, textured.triangles)),
+    ):
+        path = tmp_path / f"{name}.obj"
+        write_mesh(path, mesh)
+        files.append(path)
+    slid = reference.uv_mm + slide(reference.uv_mm)
+    points = [on_sheet(reference.uv_mm), on_sheet(slid), on_sheet(slid)]
+    registrations = [
+        Registration(
+            points=p,
+            colours=np.zeros((reference.n_points, 3)),
+            texture=None,
+            covered=np.ones(reference.n_points, dtype=bool),
+            texture_coverage=1.0,
+            to_aligned=Similarity.identity(),
+        )
+        for p in points
+    ]
+    fields = [(f.stem, f, "S1", "neutral" if f.stem == "a" else "happy") for f in files]
+    out = _consensus_task((fields, registrations, 0), reference=reference)
+    assert out[2] is None  # no colour: left as it was
+    before = np.linalg.norm(points[0] - points[1], axis=1).mean()
+    after = np.linalg.norm(out[0].points - out[1].points, axis=1).mean()
+    assert after < 0.4 * before
+    assert out[1].colours.std() > 0  # resampled from the texture

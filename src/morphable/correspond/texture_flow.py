@@ -37,6 +37,7 @@ reference: identity) it cannot see, and it stays at 0.76 mm.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -55,6 +56,7 @@ from morphable.raster.texture import sample_surface_colours
 
 __all__ = [
     "FlowConfig",
+    "NoColourError",
     "SurfaceImage",
     "chromaticity",
     "has_colour",
@@ -114,6 +116,20 @@ class FlowConfig:
             raise ValueError(f"coarse_mm ({self.coarse_mm}) must exceed fine_mm ({self.fine_mm})")
         if not (np.isfinite(self.smoothing_mm) and self.smoothing_mm >= 0):
             raise ValueError(f"smoothing_mm must be non-negative, got {self.smoothing_mm}")
+
+
+class NoColourError(ValueError):
+    """A scan given to :func:`subject_consensus` has neither a texture nor vertex colours.
+
+    Attributes
+    ----------
+    index : int
+        Its position in the ``scans`` argument.
+    """
+
+    def __init__(self, index: int):
+        super().__init__(f"scan {index} has neither a texture nor vertex colours")
+        self.index = index
 
 
 class SurfaceImage(NamedTuple):
@@ -249,8 +265,8 @@ def _smoothed(values: np.ndarray, laplacian, sigma: float) -> np.ndarray:
 
 
 def subject_consensus(
-    scans: list[TexturedMesh],
-    registrations: list[np.ndarray],
+    scans: Sequence[TexturedMesh | Callable[[], TexturedMesh]],
+    registrations: Sequence[np.ndarray],
     reference: ReferenceGrid,
     *,
     hub: int = 0,
@@ -260,9 +276,12 @@ def subject_consensus(
 
     Parameters
     ----------
-    scans : list of TexturedMesh
-        The subject's raw scans, mm, each with a texture or per-vertex colours.
-    registrations : list of (N, 3) float
+    scans : sequence of TexturedMesh, or of callables returning one
+        The subject's raw scans, mm, each with a texture or per-vertex colours. Given as
+        callables (e.g. ``scan.load``), each is read once and not kept: a subject's
+        hundreds of BU-4DFE frames then need about 2 MB each (their flow and surface
+        images, float32), not their textures.
+    registrations : sequence of (N, 3) float
         Their registrations on the reference topology, mm, each in its scan's frame.
     reference : ReferenceGrid
         The reference topology (its triangles, texture layout and Laplacian).
@@ -277,8 +296,10 @@ def subject_consensus(
 
     Raises
     ------
+    NoColourError
+        A scan has no colour (a ValueError).
     ValueError
-        Mismatched lengths or shapes, or a scan without colour.
+        Mismatched lengths or shapes.
     """
     from skimage.registration import optical_flow_tvl1
 
@@ -291,40 +312,48 @@ def subject_consensus(
         raise ValueError(f"hub must index one of the {k} scans, got {hub}")
     n, triangles = reference.n_points, reference.triangles
     points = [np.asarray(r, dtype=np.float64) for r in registrations]
-    for index, (p, scan) in enumerate(zip(points, scans, strict=True)):
+    for index, p in enumerate(points):
         if p.shape != (n, 3):
             raise ValueError(f"registration {index}: points {p.shape}, expected ({n}, 3)")
-        if not has_colour(scan):
-            raise ValueError(f"scan {index} has neither a texture nor vertex colours")
     if k == 1:
         return [points[0].copy()]
 
     buffers, pixels = reference_raster(
         reference.texture_uv, triangles, reference.extent, config.pixel_mm
     )
-    images = [
-        surface_image(scan, p, triangles, buffers, config.max_gap_mm)
-        for scan, p in zip(scans, points, strict=True)
-    ]
     fine, coarse = config.fine_mm / config.pixel_mm, config.coarse_mm / config.pixel_mm
-    features = [chromaticity(image, fine, coarse) for image in images]
-    cols, rows = pixels[:, 0], pixels[:, 1]
 
-    # flow from the hub to every scan, zero where either lacks data: (2, h, w) (rows, cols)
-    flows = []
+    def image(index: int) -> SurfaceImage:
+        scan = scans[index] if isinstance(scans[index], TexturedMesh) else scans[index]()
+        if not has_colour(scan):
+            raise NoColourError(index)
+        return surface_image(scan, points[index], triangles, buffers, config.max_gap_mm)
+
+    # one scan in memory at a time; kept per scan: where it has data, its surface points
+    # and the flow from the hub to it, zero where either lacks data ((2, h, w): rows, cols)
+    hub_image = image(hub)
+    hub_feature = chromaticity(hub_image, fine, coarse)
+    valid, surface, flows = [], [], []
     for index in range(k):
+        current = hub_image if index == hub else image(index)
+        both = hub_image.valid & current.valid
         if index == hub:
-            flows.append(np.zeros((2, *buffers.shape)))
-            continue
-        both = images[hub].valid & images[index].valid
-        flow = optical_flow_tvl1(features[hub], features[index], attachment=config.attachment)
-        flows.append(np.where(both, flow, 0.0))
-    at_vertices = [
-        np.stack([ndimage.map_coordinates(f[d], [rows, cols], order=1) for d in range(2)])
-        for f in flows
-    ]
-    consensus_rows = rows - np.mean([f[0] for f in at_vertices], axis=0)
-    consensus_cols = cols - np.mean([f[1] for f in at_vertices], axis=0)
+            flow = np.zeros((2, *buffers.shape), dtype=np.float32)
+        else:
+            flow = optical_flow_tvl1(
+                hub_feature, chromaticity(current, fine, coarse), attachment=config.attachment
+            )
+            flow = np.where(both, flow, 0.0).astype(np.float32)
+        valid.append(both)
+        surface.append(current.points.astype(np.float32))
+        flows.append(flow)
+    del hub_image, current
+    cols, rows = pixels[:, 0], pixels[:, 1]
+    at_vertices = np.stack(
+        [[ndimage.map_coordinates(f[d], [rows, cols], order=1) for d in range(2)] for f in flows]
+    )  # (k, 2, N)
+    consensus_rows = rows - at_vertices[:, 0].mean(axis=0)
+    consensus_cols = cols - at_vertices[:, 1].mean(axis=0)
 
     out = []
     for index, p in enumerate(points):
@@ -335,8 +364,8 @@ def subject_consensus(
         to_cols = consensus_cols + ndimage.map_coordinates(
             flow[1], [consensus_rows, consensus_cols], order=1
         )
-        usable = images[index].valid & images[hub].valid
-        target = _sample(images[index].points, to_rows, to_cols)
+        usable = valid[index]
+        target = _sample(surface[index].astype(np.float64), to_rows, to_cols)
         good = np.isfinite(target).all(axis=1)
         good &= _sample(usable.astype(np.float64), to_rows, to_cols) > 0.99
         good &= _sample(usable.astype(np.float64), rows, cols) > 0.99
