@@ -82,3 +82,25 @@ def test_build_passes_its_model_options_to_build_dataset(tmp_path, monkeypatch):
     seen.clear()
     assert CliRunner().invoke(app, [*base, "--components", "0"]).exit_code != 0
     assert seen == {}
+
+
+def test_refine_and_subject_flow_reach_the_correspondence_config(tmp_path, monkeypatch):
+    """--refine nicp turns the subject flow on unless --no-subject-flow says otherwise."""
+    from typer.testing import CliRunner
+
+    import morphable.model.build as build_module
+    from morphable.cli import app
+
+    seen = {}
+
+    def fake_build(dataset, out, **kwargs):
+        seen.update(kwargs)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(build_module, "build_dataset", fake_build)
+    base = ["build", str(tmp_path), "-o", str(tmp_path / "o"), "--refine", "nicp"]
+    assert CliRunner().invoke(app, base).exit_code == 0
+    config = seen["correspond_config"]
+    assert config.refine == "nicp" and config.subject_flow is True
+    assert CliRunner().invoke(app, [*base, "--no-subject-flow"]).exit_code == 0
+    assert seen["correspond_config"].subject_flow is False

@@ -58,6 +58,12 @@ WorkersOption = Annotated[
 SchedulerOption = Annotated[
     str | None, typer.Option(help="Run per-scan work on this Dask scheduler (tcp://HOST:PORT).")
 ]
+SubjectFlowOption = Annotated[
+    bool,
+    typer.Option(
+        help="With --refine nicp: move each subject's scans onto the same skin by texture flow."
+    ),
+]
 
 
 def _check_choice(option: str, value, choices: tuple) -> None:
@@ -263,6 +269,7 @@ def correspond(
     refine: Annotated[str, typer.Option(help="none or nicp (non-rigid ICP onto the scan).")] = (
         "none"
     ),
+    subject_flow: SubjectFlowOption = True,
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
     cache: Annotated[
@@ -281,6 +288,7 @@ def correspond(
         mask_margin=mask_margin,
         landmarks_dir=landmarks,
         landmark_suffix=landmark_suffix,
+        subject_flow=subject_flow,
     )
     data = find_scans(dataset)
     with _progress("corresponding") as update:
@@ -485,6 +493,7 @@ def build(
     refine: Annotated[str, typer.Option(help="none or nicp (non-rigid ICP onto the scan).")] = (
         "none"
     ),
+    subject_flow: SubjectFlowOption = True,
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
     cache: Annotated[
@@ -513,6 +522,7 @@ def build(
         landmarks_dir=landmarks,
         landmark_suffix=landmark_suffix,
         refine=refine,
+        subject_flow=subject_flow,
     )
     with _progress("building") as update:
         result = build_dataset(

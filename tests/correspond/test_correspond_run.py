@@ -1,6 +1,8 @@
 """End to end: synthetic scans -> correspond -> evaluate against the known truth."""
 
 import json
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +13,29 @@ from morphable.evaluate.correspondence import evaluate_correspondence
 from morphable.geometry.closest import closest_points_on_mesh
 from morphable.io import read_mesh
 from morphable.synth import synthesise_dataset, write_truth_landmarks
+
+
+def within_subject_error(run, data) -> float:
+    """Mean length of each scan's correspondence error minus its subject's mean, mm."""
+    entries = json.loads((run / "correspond.json").read_text())["registered"]
+    with np.load(data / "prior.npz") as prior:
+        triangles = prior["triangles"].astype(np.int64)
+    reg, tru = [], []
+    for entry in entries:
+        source = Path(entry["source"])
+        with np.load(source.with_name(source.stem + ".gt.npz")) as truth:
+            rotation, translation = truth["rotation"], truth["translation"]
+            tru.append((truth["points"] - translation) @ rotation)
+        mesh = read_mesh(run / "registered" / f"{entry['scan']}.ply")
+        reg.append((mesh.points - translation) @ rotation)
+    reg, tru = np.stack(reg), np.stack(tru)
+    location = closest_points_on_mesh(tru.mean(axis=0), triangles, reg.mean(axis=0))
+    true_at = np.einsum("nc,kncd->knd", location.barycentric, tru[:, triangles[location.triangles]])
+    diff = reg - true_at
+    subjects = np.array([entry["subject"] for entry in entries])
+    for subject in set(subjects):
+        diff[subjects == subject] -= diff[subjects == subject].mean(axis=0)
+    return float(np.linalg.norm(diff, axis=2).mean())
 
 
 @pytest.fixture(scope="module")
@@ -96,4 +121,17 @@ def test_nicp_refinement_improves_correspondence(synthetic, corresponded):
     nicp = evaluate_correspondence(out, data)
     assert nicp.correspondence.mean < tps.correspondence.mean
     assert nicp.surface.mean < 0.5
-    assert json.loads((out / "reference.json").read_text())["refine"] == "nicp"
+    reference = json.loads((out / "reference.json").read_text())
+    assert reference["refine"] == "nicp" and reference["subject_flow"]
+    # every subject has two scans: the subject flow moved all of them
+    report = json.loads((out / "correspond.json").read_text())["registered"]
+    assert all(entry["subject_flow"] for entry in report)
+
+    alone = root / "nicp-alone"
+    correspond_dataset(dataset, alone, replace(config, subject_flow=False))
+    assert not any(
+        e["subject_flow"] for e in json.loads((alone / "correspond.json").read_text())["registered"]
+    )
+    # the flow brings a subject's two scans onto the same skin: what varies between them
+    # shrinks (the shared, identity part it cannot see)
+    assert within_subject_error(out, data) < within_subject_error(alone, data)

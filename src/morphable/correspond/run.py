@@ -99,6 +99,11 @@ class CorrespondConfig:
         Refine every registration by optimal-step non-rigid ICP onto its raw scan
         (:mod:`morphable.correspond.nicp`; the reference-layout texture stays the TPS
         one, the per-vertex colours are resampled).
+    subject_flow : bool
+        With ``refine="nicp"``: then move each subject's registrations onto the same
+        skin by optical flow between their textures
+        (:mod:`morphable.correspond.texture_flow`). Subjects with one scan, and scans
+        without a texture or vertex colours, are left as NICP put them.
     """
 
     warp: Warp = "tps"
@@ -110,6 +115,7 @@ class CorrespondConfig:
     fill: Literal["template", "harmonic"] = "template"
     outlier_z: float | None = 3.5
     refine: Literal["none", "nicp"] = "none"
+    subject_flow: bool = True
 
 
 @dataclass
@@ -334,6 +340,7 @@ def _write_registered(
         "vertex_coverage": registration.coverage,
         "texture_coverage": registration.texture_coverage,
         "missing_landmarks": record["missing_landmarks"],
+        "subject_flow": record["subject_flow"],
     }
     holes = np.flatnonzero(~registration.covered).tolist()
     _write_json(target.with_suffix(".json"), {**summary, "filled_vertices": holes})
@@ -439,9 +446,7 @@ def _landmark_task(fields: tuple, *, config: CorrespondConfig, mesh_dir: str | N
     return points, present
 
 
-def _register_task(
-    item: tuple, *, unwrap, mean_uv, reference, warp, texture_width, mesh_dir=None
-):
+def _register_task(item: tuple, *, unwrap, mean_uv, reference, warp, texture_width, mesh_dir=None):
     """Register one scan (:func:`~morphable.correspond.dense.register_scan`)."""
     fields, points, present, transform = item
     return register_scan(
@@ -463,6 +468,59 @@ def _refine_task(item: tuple, *, template, reference, landmark_vertices):
     return _refine_nicp(
         registration, Scan(*fields), template, reference, landmark_vertices, points, present
     )
+
+
+def _consensus_task(item: tuple, *, reference) -> list:
+    """One subject's registrations moved onto the same skin (texture_flow).
+
+    ``item`` is ``(scan fields, registrations, hub)``; returns the registrations, moved
+    ones with their colours resampled and ``None`` for scans left alone (no colour). Scans
+    are read one at a time (a BU-4DFE subject has hundreds).
+    """
+    from dataclasses import replace
+
+    from morphable.correspond.texture_flow import NoColourError, subject_consensus
+    from morphable.geometry.closest import closest_points_on_mesh
+    from morphable.raster.texture import sample_surface_colours
+
+    fields, registrations, hub = item
+    scans = [Scan(*f) for f in fields]
+    usable = list(range(len(scans)))
+    out: list = [None] * len(scans)
+    while True:
+        if len(usable) < 2:
+            return out
+        start = usable.index(hub) if hub in usable else 0
+        try:
+            moved = subject_consensus(
+                [scans[k].load for k in usable],
+                [registrations[k].points for k in usable],
+                reference,
+                hub=start,
+            )
+        except NoColourError as error:  # rare: leave that scan out and start again
+            usable.pop(error.index)
+        else:
+            break
+    for k, points in zip(usable, moved, strict=True):
+        mesh = scans[k].load()
+        hit = closest_points_on_mesh(mesh.points, mesh.triangles, points, k=3)
+        out[k] = replace(registrations[k], points=points, colours=sample_surface_colours(mesh, hit))
+    return out
+
+
+def _subject_groups(scan_ids, dataset) -> list[tuple[list[str], int]]:
+    """Scans of each subject with more than one (sorted), and the hub: the first neutral
+    scan, else the first."""
+    by_subject: dict[str, list[str]] = {}
+    for scan_id in sorted(scan_ids):
+        by_subject.setdefault(dataset[scan_id].subject, []).append(scan_id)
+    groups = []
+    for members in by_subject.values():
+        if len(members) > 1:
+            neutral = [k for k, m in enumerate(members) if dataset[m].emotion == "neutral"]
+            groups.append((members, neutral[0] if neutral else 0))
+    return groups
 
 
 def _refine_stage_key(template, reference, landmark_vertices) -> str:
@@ -760,6 +818,8 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
                 registration = fill_from_template(registration, template, reference)
             return registration
 
+        flowed: set[str] = set()  # scans the subject flow moved
+
         def record(scan_id: str) -> dict:
             scan = dataset[scan_id]
             return {
@@ -769,6 +829,7 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
                 "source": str(scan.path),
                 "procrustes_distance_mm": float(distances[scan_id]),
                 "missing_landmarks": np.flatnonzero(~valid[scan_id]).tolist(),
+                "subject_flow": scan_id in flowed,
             }
 
         def write(scan_id: str, registration: Registration) -> None:
@@ -810,6 +871,29 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
                     del final[scan_id]
             if not final:
                 raise MorphableError("no registration could be refined")
+            if config.subject_flow:
+                groups = _subject_groups(final, dataset)
+                outcomes = map_items(
+                    _consensus_task,
+                    [
+                        (
+                            [_scan_fields(dataset[k]) for k in members],
+                            [final[k] for k in members],
+                            hub,
+                        )
+                        for members, hub in groups
+                    ],
+                    shared={"reference": reference},
+                    progress=_stage_progress(progress, "subject flow"),
+                    **run,
+                )
+                for (members, _), outcome in zip(groups, outcomes, strict=True):
+                    # a subject whose flow failed keeps its NICP registrations
+                    moved = outcome.value if outcome.ok else [None] * len(members)
+                    for scan_id, registration in zip(members, moved, strict=True):
+                        if registration is not None:
+                            final[scan_id] = registration
+                            flowed.add(scan_id)
             if len(final) < len(registered):  # the mean shape is over the refined scans
                 mean_shape = _mean_aligned(spill.load(k, transforms[k]) for k in final)
             for scan_id, registration in final.items():
@@ -825,6 +909,7 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
             "format": "morphable-reference/1",
             "warp": config.warp,
             "refine": config.refine,
+            "subject_flow": config.refine == "nicp" and config.subject_flow,
             "grid": reference.to_dict(),
             "texture_width": config.texture_width,
             "cylinder": unwrap.to_dict(),
