@@ -8,23 +8,27 @@ registered face (``reference.ply``, aligned frame) mapped into each scan's frame
 first correspondences are the TPS result, landmarks are ``reference.json``'s
 ``landmark_vertices`` against the scan's 3D landmarks, and the TPS fill
 (``filled_vertices``) gets no data term. The refined meshes are written to a second
-run folder with the same layout and both runs are measured with
+run folder with the same layout. Then each subject's refined meshes are moved onto the
+same skin by texture flow (:func:`morphable.correspond.texture_flow.subject_consensus`,
+hub the neutral scan), into a third folder: the three runs are what ``morphable
+correspond`` writes with ``--refine none``, ``--refine nicp --no-subject-flow`` and
+``--refine nicp`` (the default), and each is measured with
 :func:`morphable.evaluate.correspondence.evaluate_correspondence`.
 
-Prints a table (TPS alone, TPS + NICP) and NICP's CPU seconds per scan (scan already in
-memory, one thread), the correspondence error split into vertices with scan data
-(covered) and vertices TPS filled over holes, into the part a subject's scans share
-(identity) and the part that varies between them (expression), by region and by emotion.
-Exits non-zero if
-a target is missed: NICP correspondence error mean <= 1.0 mm and >= 40 % below TPS,
+Prints a table (TPS alone, TPS + NICP, TPS + NICP + subject flow) with CPU seconds per
+scan (scan already in memory, one thread; the last row NICP plus the flow), the
+correspondence error split into vertices with scan data (covered) and vertices TPS
+filled over holes, into the part a subject's scans share (identity) and the part that
+varies between them (expression), by region and by emotion. Exits non-zero if a target
+is missed by the final run: correspondence error mean <= 1.0 mm and >= 40 % below TPS,
 surface distance mean <= 0.3 mm (scan noise 0.2 mm + 0.1 mm), <= 5 s per scan.
 
-``--generalisation`` also builds tangent-space PCA models from both correspondences (the
-aligned-frame shapes :func:`morphable.model.build.load_training_set` reads) and prints
-both leave-one-subject-out generalisation curves (:func:`subject_generalisation`: every
-face of a held-out subject rebuilt by a model of the other subjects' faces, mean
-per-vertex error in mm against K); NICP must be below TPS at every K (exit non-zero
-otherwise).
+``--generalisation`` also builds tangent-space PCA models from the TPS and the final
+correspondences (the aligned-frame shapes :func:`morphable.model.build.load_training_set`
+reads) and prints both leave-one-subject-out generalisation curves
+(:func:`subject_generalisation`: every face of a held-out subject rebuilt by a model of
+the other subjects' faces, mean per-vertex error in mm against K); the final one must be
+below TPS at every K (exit non-zero otherwise).
 
 Usage::
 
@@ -127,6 +131,54 @@ def refine_run(
     return times
 
 
+def flow_run(data: Path, tps: Path, nicp: Path, out: Path) -> dict[str, float]:
+    """Subject flow over the refined meshes of ``nicp`` into ``out``; CPU seconds per scan
+    (a subject's time shared among its scans), by scan id.
+
+    Each subject's meshes (hub: its neutral scan) go through
+    :func:`~morphable.correspond.texture_flow.subject_consensus`; colours are resampled
+    from the scans at the moved vertices, as ``morphable correspond`` does.
+    """
+    from morphable.correspond.reference import ReferenceGrid
+    from morphable.correspond.texture_flow import subject_consensus
+    from morphable.geometry.closest import closest_points_on_mesh
+    from morphable.raster.texture import sample_surface_colours
+
+    dataset = find_scans(data)
+    reference = ReferenceGrid.from_dict(json.loads((tps / "reference.json").read_text())["grid"])
+    (out / "registered").mkdir(parents=True, exist_ok=True)
+    for name in ("correspond.json", "reference.json", "reference.ply"):
+        shutil.copy(nicp / name, out / name)
+    entries = json.loads((nicp / "correspond.json").read_text())["registered"]
+    by_subject: dict[str, list[str]] = {}
+    for entry in entries:
+        by_subject.setdefault(entry["subject"], []).append(entry["scan"])
+    times = {}
+    for members in by_subject.values():
+        meshes = [read_mesh(nicp / "registered" / f"{k}.ply") for k in members]
+        scans = [dataset[k].load() for k in members]
+        neutral = [k for k, m in enumerate(members) if dataset[m].emotion == "neutral"]
+        start = time.process_time()
+        moved = subject_consensus(
+            scans,
+            [m.points for m in meshes],
+            reference,
+            hub=neutral[0] if neutral else 0,
+        )
+        colours = [
+            sample_surface_colours(scan, closest_points_on_mesh(scan.points, scan.triangles, p))
+            for scan, p in zip(scans, moved, strict=True)
+        ]
+        times.update(dict.fromkeys(members, (time.process_time() - start) / len(members)))
+        for scan_id, mesh, points, rgb in zip(members, meshes, moved, colours, strict=True):
+            rgb = np.clip(np.rint(rgb * 255), 0, 255).astype(np.uint8)
+            target = out / "registered" / f"{scan_id}.ply"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            write_mesh(target, TexturedMesh(points, mesh.triangles, colours=rgb))
+            shutil.copy(nicp / "registered" / f"{scan_id}.json", target.with_suffix(".json"))
+    return times
+
+
 def subject_generalisation(
     shapes: np.ndarray, subjects: list[str], ks: list[int]
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -168,38 +220,43 @@ def subject_generalisation(
     return per_subject.mean(axis=0), per_subject.std(axis=0, ddof=1) / np.sqrt(len(per_subject))
 
 
-def generalisation_table(tps: Path, nicp: Path) -> bool:
-    """Print both leave-one-subject-out curves; True when NICP is below TPS at every K."""
+def generalisation_table(runs: dict[str, Path]) -> bool:
+    """Print the runs' leave-one-subject-out curves side by side (the first is TPS, the
+    last the final correspondence); True when the last is below the first at every K."""
     from morphable.model.build import load_training_set
 
-    data_tps, _ = load_training_set(tps)
-    data_nicp, _ = load_training_set(nicp)
-    if data_tps.ids != data_nicp.ids:
-        raise SystemExit("TPS and NICP runs hold different scans")
-    n_subjects = len(set(data_tps.subjects))
+    data = {name: load_training_set(run)[0] for name, run in runs.items()}
+    first = next(iter(data.values()))
+    if any(d.ids != first.ids for d in data.values()):
+        raise SystemExit("the runs hold different scans")
+    n_subjects = len(set(first.subjects))
     # a model of the other subjects has at most (faces - faces of one subject - 1) modes
-    most = len(data_tps.ids) - len(data_tps.ids) // n_subjects - 1
+    most = len(first.ids) - len(first.ids) // n_subjects - 1
     ks = [k for k in (1, 2, 3, 5, 10, 15, 20, 30, 40, 60, 80) if k <= most]
     ks = ks if ks and ks[-1] == most else [*ks, most]
     start = time.perf_counter()
-    tps_mean, tps_se = subject_generalisation(data_tps.shapes, list(data_tps.subjects), ks)
-    nicp_mean, nicp_se = subject_generalisation(data_nicp.shapes, list(data_nicp.subjects), ks)
+    curves = {n: subject_generalisation(d.shapes, list(d.subjects), ks) for n, d in data.items()}
     print(
-        f"generalisation, leave-one-subject-out ({n_subjects} subjects, {len(data_tps.ids)}"
+        f"generalisation, leave-one-subject-out ({n_subjects} subjects, {len(first.ids)}"
         f" faces, tangent-space PCA, {time.perf_counter() - start:.0f} s):"
-        " mean per-vertex error of held-out faces, mm (+- standard error over subjects)"
+        " mean per-vertex error of held-out faces, mm (+- standard error over subjects);"
+        " ratio: last / first"
     )
-    print(f"{'K':>4} {'TPS':>14} {'TPS + NICP':>14} {'ratio':>6}")
-    for k, a, sa, b, sb in zip(ks, tps_mean, tps_se, nicp_mean, nicp_se, strict=True):
-        print(f"{k:4d} {a:8.3f} +-{sa:4.2f} {b:8.3f} +-{sb:4.2f} {b / a:6.3f}")
-    return bool(np.all(nicp_mean < tps_mean))
+    print(f"{'K':>4} " + " ".join(f"{name:>15}" for name in curves) + f" {'ratio':>6}")
+    means = np.stack([mean for mean, _ in curves.values()])
+    errors = np.stack([se for _, se in curves.values()])
+    for j, k in enumerate(ks):
+        pairs = zip(means[:, j], errors[:, j], strict=True)
+        cells = " ".join(f"{m:9.3f} +-{e:4.2f}" for m, e in pairs)
+        print(f"{k:4d} {cells} {means[-1, j] / means[0, j]:6.3f}")
+    return bool(np.all(means[-1] < means[0]))
 
 
 def row(name: str, ev, times=None) -> str:
     c, s, sc = ev.correspondence, ev.surface, ev.surface_covered
     t = "" if times is None else f" {statistics.median(times):8.2f} {max(times):6.2f}"
     return (
-        f"{name:12} {c.mean:9.3f} {c.median:7.3f} {c.p95:7.3f} {s.mean:9.3f} {s.p95:8.3f}"
+        f"{name:14} {c.mean:9.3f} {c.median:7.3f} {c.p95:7.3f} {s.mean:9.3f} {s.p95:8.3f}"
         f" {sc.mean:9.3f}{t}"
     )
 
@@ -287,51 +344,70 @@ def main() -> int:
         help="also compare the generalisation of models built from both correspondences",
     )
     args = parser.parse_args()
+    names = ("TPS", "TPS + NICP", "+ subject flow")
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp) if args.work is None else args.work
         data, tps = prepare(work, args.subjects, args.seed)
         config = NICPConfig(node_spacing=args.node_spacing)
-        out = Path(tmp) / "nicp"
-        times = refine_run(data, tps, out, config)
-        times = times[1:] if len(times) > 1 else times  # the first includes numba compilation
-        ev_tps = evaluate_correspondence(tps, data)
-        ev_nicp = evaluate_correspondence(out, data)
-        vectors = [error_vectors(run, data) for run in (tps, out)]
+        nicp, final = Path(tmp) / "nicp", Path(tmp) / "flow"
+        nicp_times = refine_run(data, tps, nicp, config)
+        flow_by_scan = flow_run(data, tps, nicp, final)
+        entries = json.loads((nicp / "correspond.json").read_text())["registered"]
+        order = [entry["scan"] for entry in entries]
+        times = [a + flow_by_scan[k] for a, k in zip(nicp_times, order, strict=True)]
+        flow_times = [flow_by_scan[k] for k in order]
+        # the first NICP includes numba compilation
+        nicp_times, times = (t[1:] if len(t) > 1 else t for t in (nicp_times, times))
+        runs = (tps, nicp, final)
+        evaluations = [evaluate_correspondence(run, data) for run in runs]
+        vectors = [error_vectors(run, data) for run in runs]
         split = [covered_split(diff, covered) for diff, covered, _ in vectors]
         parts = [subject_parts(diff, subjects) for diff, _, subjects in vectors]
-        general_ok = generalisation_table(tps, out) if args.generalisation else True
+        general_ok = (
+            generalisation_table(dict(zip(names, runs, strict=True)))
+            if args.generalisation
+            else True
+        )
+    ev_tps, ev_final = evaluations[0], evaluations[-1]
     print(f"{ev_tps.n_scans} scans; NICP {config}")
     print(
-        f"{'run':12} {'corr mean':>9} {'median':>7} {'p95':>7} {'surf mean':>9} {'surf p95':>8}"
+        f"{'run':14} {'corr mean':>9} {'median':>7} {'p95':>7} {'surf mean':>9} {'surf p95':>8}"
         f" {'surf cov':>9} {'cpu s':>8} {'max':>6}"
     )
-    print(row("TPS", ev_tps))
-    print(row("TPS + NICP", ev_nicp, times))
-    ratio = ev_nicp.correspondence.mean / ev_tps.correspondence.mean
-    print(f"NICP / TPS correspondence error mean: {ratio:.3f}")
+    for name, evaluation, cpu in zip(names, evaluations, (None, nicp_times, times), strict=True):
+        print(row(name, evaluation, cpu))
     print(
-        "correspondence error mean, vertices with scan data / filled by TPS (fraction filled):"
-        f" TPS {split[0][0]:.3f} / {split[0][1]:.3f}, NICP {split[1][0]:.3f} / {split[1][1]:.3f}"
-        f" ({split[0][2]:.3f})"
+        "correspondence error mean / TPS's:"
+        f" NICP {evaluations[1].correspondence.mean / ev_tps.correspondence.mean:.3f},"
+        f" NICP + subject flow {ev_final.correspondence.mean / ev_tps.correspondence.mean:.3f}"
+        f" (subject flow alone {statistics.median(flow_times):.2f} CPU s per scan)"
     )
     print(
-        "correspondence error shared by a subject's scans / varying between them, mm:"
-        f" TPS {parts[0][0]:.3f} / {parts[0][1]:.3f}, NICP {parts[1][0]:.3f} / {parts[1][1]:.3f}"
+        "correspondence error mean, vertices with scan data / filled by TPS (fraction filled "
+        f"{split[0][2]:.3f}): "
+        + ", ".join(f"{n} {c:.3f} / {f:.3f}" for n, (c, f, _) in zip(names, split, strict=True))
     )
-    print("correspondence error by region, mm (TPS mean -> NICP mean):")
-    for region, summary in ev_nicp.by_region.items():
-        print(f"  {region:22} {ev_tps.by_region[region].mean:6.3f} -> {summary.mean:6.3f}")
-    print("by emotion (TPS mean -> NICP mean):")
-    for emotion, summary in ev_nicp.by_emotion.items():
-        print(f"  {emotion:22} {ev_tps.by_emotion[emotion].mean:6.3f} -> {summary.mean:6.3f}")
+    print(
+        "correspondence error shared by a subject's scans / varying between them, mm: "
+        + ", ".join(f"{n} {a:.3f} / {b:.3f}" for n, (a, b) in zip(names, parts, strict=True))
+    )
+    print("correspondence error by region, mm (TPS -> NICP -> + subject flow):")
+    for region in ev_final.by_region:
+        values = " -> ".join(f"{e.by_region[region].mean:6.3f}" for e in evaluations)
+        print(f"  {region:22} {values}")
+    print("by emotion (TPS -> NICP -> + subject flow):")
+    for emotion in ev_final.by_emotion:
+        values = " -> ".join(f"{e.by_emotion[emotion].mean:6.3f}" for e in evaluations)
+        print(f"  {emotion:22} {values}")
+    ratio = ev_final.correspondence.mean / ev_tps.correspondence.mean
     checks = {
-        "corr mean <= 1.0 mm": ev_nicp.correspondence.mean <= 1.0,
+        "corr mean <= 1.0 mm": ev_final.correspondence.mean <= 1.0,
         "corr mean <= 0.6 x TPS": ratio <= 0.6,
-        "surface mean <= 0.3 mm": ev_nicp.surface.mean <= 0.3,
+        "surface mean <= 0.3 mm": ev_final.surface.mean <= 0.3,
         "<= 5 s/scan": statistics.median(times) <= 5.0,
     }
     if args.generalisation:
-        checks["NICP model generalises better at every K"] = general_ok
+        checks["final model generalises better at every K"] = general_ok
     for name, met in checks.items():
         print(f"target {name}: {'met' if met else 'MISSED'}")
     return 0 if all(checks.values()) else 1
