@@ -179,8 +179,7 @@ def reference_raster(
     """
     span = np.asarray(extent_mm, dtype=np.float64)
     width, height = np.maximum(np.rint((span[1] - span[0]) / pixel_mm).astype(int) + 1, 2)
-    # uv_to_pixel maps [0, 1] onto the image's outer edges; the vertices at the layout's
-    # border then sit half a pixel inside it, on pixel centres' grid
+    # as every texture: (u, v) in [0, 1] spans the image's outer edges (conventions)
     pixels = uv_to_pixel(np.asarray(texture_uv, dtype=np.float64), int(width), int(height))
     screen = np.column_stack([pixels, np.zeros(len(pixels))])
     return rasterise(screen, np.asarray(triangles), int(width), int(height)), pixels
