@@ -53,9 +53,9 @@ def reference():
 
 
 def slide(uv_mm: np.ndarray) -> np.ndarray:
-    """A smooth tangential slide up to 1 mm, as an expression's cheek would make."""
+    """A smooth tangential slide up to about 1.2 mm, as an expression's cheek would make."""
     u, v = uv_mm[:, 0], uv_mm[:, 1]
-    return np.column_stack([np.sin(u / 9.0) * np.cos(v / 11.0), 0.6 * np.cos(u / 13.0 + 0.5)])
+    return np.column_stack([np.sin(u / 20.0) * np.cos(v / 25.0), 0.7 * np.cos(u / 25.0 + 0.5)])
 
 
 def on_sheet(uv_mm: np.ndarray) -> np.ndarray:

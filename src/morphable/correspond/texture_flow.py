@@ -85,19 +85,20 @@ class FlowConfig:
         for a face; 0.4 mm was no more accurate on the benchmark and a third slower).
     fine_mm, coarse_mm : float
         Gaussian sigmas of the band-pass, mm: below ``fine_mm`` is sensor noise, above
-        ``coarse_mm`` shading and colour cast. (1.2 mm beat 1.6 and 2.4 mm on the
-        benchmark.)
+        ``coarse_mm`` shading and colour cast. (0.4 / 1.2 mm beat 0.4 / 1.6, 0.4 / 2.4,
+        0.8 / 2.4 and 1.0 / 3.5 mm on the benchmark.)
     attachment : float
         TV-L1 data weight (``optical_flow_tvl1``'s ``attachment``, for features of unit
         standard deviation): larger follows the texture more closely, smaller gives a
-        smoother flow (5 beat 3 and 8).
+        smoother flow (5 beat 2.5, 3, 8 and 10).
     max_gap_mm : float
         A pixel has scan data when its registered point lies within this of the scan, mm.
     smoothing_mm : float
         Width (Gaussian sigma, about) of the smoothing of every vertex's move along the
-        surface, mm: the flow is piecewise smooth, a correspondence field is smooth.
-        Unsmoothed moves gave models that generalised worse (benchmark: 0.942 against
-        0.893 mm at 20 components).
+        surface, mm: the flow is piecewise smooth and noisy where the skin has little
+        pattern, a correspondence field is smooth. Unsmoothed moves also gave models
+        that generalised worse (benchmark: 0.942 against 0.893 mm at 20 components with
+        3.8 mm); 7 mm beat 3.8 and 12 mm on the current synthetic scans.
     """
 
     pixel_mm: float = 0.5
@@ -105,7 +106,7 @@ class FlowConfig:
     coarse_mm: float = 1.2
     attachment: float = 5.0
     max_gap_mm: float = 1.0
-    smoothing_mm: float = 3.8
+    smoothing_mm: float = 7.0
 
     def __post_init__(self) -> None:
         for name in ("pixel_mm", "fine_mm", "coarse_mm", "attachment", "max_gap_mm"):
