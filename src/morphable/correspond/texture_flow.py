@@ -31,8 +31,9 @@ one subject only (different people share no skin pattern):
 
 On the ICT benchmark (``benchmarks/bench_nicp.py``, 30 subjects x 3 emotions) the stage
 takes the part of the correspondence error that varies between a subject's scans from
-0.73 to 0.45 mm after NICP; the part they share (where the subject's skin is put on the
-reference: identity) it cannot see, and it stays at 0.76 mm.
+0.735 to 0.615 mm after NICP (mean error 1.066 -> 0.992 mm; docs/refinement.md); the
+part they share (where the subject's skin is put on the reference: identity) it cannot
+see, and it stays at 0.76 mm.
 """
 
 from __future__ import annotations
