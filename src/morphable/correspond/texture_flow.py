@@ -246,23 +246,26 @@ def _sample(image: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray
     return np.stack([_sample(image[..., d], rows, cols) for d in range(image.shape[2])], axis=1)
 
 
-def _smoothed(values: np.ndarray, laplacian, sigma: float) -> np.ndarray:
+def _smoother(laplacian, sigma: float) -> Callable[[np.ndarray], np.ndarray]:
     """Per-vertex values smoothed over the grid by about a Gaussian of ``sigma`` grid steps.
 
     Repeated averaging of each vertex with its neighbours: on the reference's triangulated
-    grid one step spreads a value by a variance of about 0.57 steps squared per axis.
+    grid one step spreads a value by a variance of about 0.57 steps squared per axis. The
+    averaging matrix is built once, for all of a subject's scans.
     """
     iterations = int(round(sigma**2 / _SPREAD_PER_STEP))
-    if iterations <= 0:
-        return values
     degree = laplacian.diagonal()
     adjacency = scipy.sparse.diags(degree) - laplacian
     average = scipy.sparse.diags(1.0 / (degree + 1.0)) @ (
         adjacency + scipy.sparse.identity(len(degree))
     )
-    for _ in range(iterations):
-        values = average @ values
-    return values
+
+    def smooth(values: np.ndarray) -> np.ndarray:
+        for _ in range(iterations):
+            values = average @ values
+        return values
+
+    return smooth
 
 
 def subject_consensus(
@@ -356,6 +359,7 @@ def subject_consensus(
     consensus_rows = rows - at_vertices[:, 0].mean(axis=0)
     consensus_cols = cols - at_vertices[:, 1].mean(axis=0)
 
+    smooth = _smoother(reference.laplacian, config.smoothing_mm / reference.step)
     out = []
     for index, p in enumerate(points):
         flow = flows[index]
@@ -378,5 +382,5 @@ def subject_consensus(
         # where the face is NICP already put the registration
         normals = vertex_normals(p, triangles)
         move -= np.einsum("nd,nd->n", move, normals)[:, None] * normals
-        out.append(p + _smoothed(move, reference.laplacian, config.smoothing_mm / reference.step))
+        out.append(p + smooth(move))
     return out
