@@ -15,7 +15,13 @@ __all__ = [
 
 def _cross(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     a, b, c = (points[triangles[:, k]] for k in range(3))
-    return np.cross(b - a, c - a)
+    u, v = b - a, c - a
+    # written out: np.cross takes about three times as long on (m, 3) arrays
+    out = np.empty_like(u)
+    out[:, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
+    out[:, 1] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
+    out[:, 2] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+    return out
 
 
 def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -49,9 +55,13 @@ def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     Vertices in no triangle get a zero normal.
     """
     cross = _cross(points, triangles)  # length = 2 x area: area weighting for free
-    accumulated = np.zeros((len(points), 3))
-    for k in range(3):
-        np.add.at(accumulated, triangles[:, k], cross)
+    corners = np.asarray(triangles).T.ravel()  # every triangle's corners, corner by corner
+    n = len(points)
+    # bincount sums in one pass; np.add.at took 14 ms for a 22k-vertex face (x20 per NICP)
+    accumulated = np.stack(
+        [np.bincount(corners, weights=np.tile(cross[:, d], 3), minlength=n) for d in range(3)],
+        axis=1,
+    )
     return _normalise(accumulated)
 
 
