@@ -7,8 +7,10 @@ from scipy import ndimage
 from morphable.correspond.reference import _grid_in_polygon
 from morphable.correspond.texture_flow import (
     FlowConfig,
+    FlowFeature,
     NoColourError,
     SurfaceImage,
+    band_feature,
     chromaticity,
     reference_raster,
     subject_consensus,
@@ -110,7 +112,13 @@ def test_bad_input_is_named(reference):
     with pytest.raises(ValueError, match="smoothing_mm"):
         FlowConfig(smoothing_mm=-1.0)
     with pytest.raises(ValueError, match="coarse_mm"):
-        FlowConfig(fine_mm=1.0, coarse_mm=0.5)
+        FlowFeature("chromaticity", 1.0, 0.5, 5.0)
+    with pytest.raises(ValueError, match="signal"):
+        FlowFeature("hue", 0.4, 1.2, 5.0)
+    with pytest.raises(ValueError, match="attachment"):
+        FlowFeature("luminance", 0.4, 1.2, 0.0)
+    with pytest.raises(ValueError, match="features"):
+        FlowConfig(features=())
     with pytest.raises(ValueError, match="pixel_mm"):
         FlowConfig(pixel_mm=0.0)
 
@@ -126,6 +134,20 @@ def test_chromaticity_ignores_shading_and_holes():
     np.testing.assert_allclose(a, b, atol=1e-9)
     assert (a[~valid] == 0).all()
     assert np.isclose(a[valid].std(), 1.0)
+
+
+def test_luminance_feature_sees_what_chromaticity_cannot():
+    # a grey pattern (all channels alike) has no chromaticity, only luminance
+    rng = np.random.default_rng(1)
+    grey = np.clip(0.5 + 0.1 * ndimage.gaussian_filter(rng.standard_normal((40, 40)), 1.5), 0, 1)
+    image = SurfaceImage(
+        np.repeat(grey[..., None], 3, axis=2), np.zeros((40, 40, 3)), np.ones((40, 40), dtype=bool)
+    )
+    assert float(np.abs(band_feature(image, 1.0, 4.0, "chromaticity")).max()) == 0.0
+    lum = band_feature(image, 1.0, 4.0, "luminance")
+    assert np.isclose(lum.std(), 1.0)
+    with pytest.raises(ValueError, match="signal"):
+        band_feature(image, 1.0, 4.0, "hue")
 
 
 def test_reference_raster_maps_the_layout_onto_the_image(reference):
@@ -186,3 +208,20 @@ def test_run_task_leaves_a_scan_without_colour_alone_and_moves_the_others(refere
     after = np.linalg.norm(out[0].points - out[1].points, axis=1).mean()
     assert after < 0.4 * before
     assert out[1].colours.std() > 0  # resampled from the texture
+
+
+def test_skin_offsets_join_the_scans_that_have_data_without_the_hub():
+    from morphable.correspond.texture_flow import flow_graph, skin_offsets
+
+    edges = flow_graph(3, hub=0)  # (0, 1), (0, 2), (1, 2)
+    # two vertices: the hub has data at the first only; scans 1 and 2 at both
+    observed = np.zeros((3, 2, 2))
+    observed[:, 0, 0] = [-1.0, -2.0, -1.0]  # scan 1 one pixel down of the hub, scan 2 two
+    observed[2, 1, 1] = -3.0  # at the second vertex scan 2 sits 3 pixels right of scan 1
+    weight = np.array([[1.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
+    offsets, seen = skin_offsets(edges, observed, weight, 3)
+    np.testing.assert_allclose(offsets[:, 0, 0], [-1.0, 0.0, 1.0], atol=1e-6)
+    assert seen[:, 1].tolist() == [False, True, True]
+    np.testing.assert_allclose(offsets[:, 1, 1], [0.0, -1.5, 1.5], atol=1e-6)
+    with pytest.raises(ValueError, match="num_warp"):
+        FlowConfig(num_warp=0)

@@ -13,25 +13,27 @@ one subject only (different people share no skin pattern):
    (:meth:`~morphable.correspond.reference.ReferenceGrid.texture_uv`, isotropic pixels of
    ``pixel_mm``): each pixel's point on the registration, its closest point on the scan,
    and the scan's colour there.
-2. Each image becomes a band-passed log red/green chromaticity ``log(R / G)`` (Gaussian
-   ``fine_mm`` minus ``coarse_mm``): skin pattern without the shading, shadows, exposure
-   and colour cast that differ between scans of the subject (they scale all channels
-   alike or vary slowly).
-3. TV-L1 optical flow (:func:`skimage.registration.optical_flow_tvl1`) from the hub scan
-   (the neutral one, else the first) to every other scan of the subject, where both
-   have data.
-4. In the hub's skin coordinates, vertex ``i`` of scan ``k`` sits at ``p_i - f_k(p_i)``
-   (``p_i`` its pixel, ``f_k`` the flow, 0 for the hub); the consensus ``c_i`` is the
-   mean over the subject's scans, and every scan's vertex ``i`` moves to its own surface
-   point at ``c_i + f_k(c_i)``.
-5. Vertices without flow on both sides take the harmonic interpolation of their
-   neighbours' moves; every move keeps only its part along the surface (NICP already
-   put the registration on the scan, and the scan's depth noise should not come back)
-   and is smoothed over the grid (``smoothing_mm``).
+2. Each image becomes a few band-passed features (:data:`DEFAULT_FEATURES`): the log
+   red/green chromaticity ``log(R / G)``, which the shading, shadows and exposure that
+   differ between scans leave alone (they scale all channels alike), at two scales, and
+   the log luminance, which carries the skin's fine grain but also its shading.
+3. TV-L1 optical flow (:func:`morphable.correspond.optical_flow.tvl1`) between the pairs
+   of :func:`flow_graph` (the hub scan, neutral else the first, to every other, and each
+   other scan to the next), one flow per feature, their per-pixel median taken (each
+   feature fails somewhere else, and the median outvotes one), forwards and backwards
+   averaged (``symmetric``).
+4. Each vertex's offset in shared skin coordinates, per scan, solves the pairs' flows
+   in least squares (:func:`skin_offsets`); the consensus is their mean over the scans
+   with data there, and every scan's vertex moves to its own surface point at the
+   consensus.
+5. Vertices without data take the harmonic interpolation of their neighbours' moves;
+   every move keeps only its part along the surface (NICP already put the registration
+   on the scan, and the scan's depth noise should not come back) and is smoothed over
+   the grid (``smoothing_mm``).
 
 On the ICT benchmark (``benchmarks/bench_nicp.py``, 30 subjects x 3 emotions) the stage
 takes the part of the correspondence error that varies between a subject's scans from
-0.735 to 0.615 mm after NICP (mean error 1.066 -> 0.992 mm; docs/refinement.md); the
+0.735 to 0.51 mm after NICP (mean error 1.066 -> 0.934 mm; docs/refinement.md); the
 part they share (where the subject's skin is put on the reference: identity) it cannot
 see, and it stays at 0.76 mm.
 """
@@ -47,6 +49,7 @@ import scipy.sparse
 from scipy import ndimage
 
 from morphable.correspond.dense import harmonic_fill
+from morphable.correspond.optical_flow import tvl1
 from morphable.correspond.reference import ReferenceGrid
 from morphable.geometry import TexturedMesh
 from morphable.geometry.closest import closest_points_on_mesh
@@ -56,12 +59,18 @@ from morphable.raster.rasterise import RasterBuffers, interpolate, rasterise
 from morphable.raster.texture import sample_surface_colours
 
 __all__ = [
+    "DEFAULT_FEATURES",
+    "SIGNALS",
     "FlowConfig",
+    "FlowFeature",
     "NoColourError",
     "SurfaceImage",
+    "band_feature",
     "chromaticity",
+    "flow_graph",
     "has_colour",
     "reference_raster",
+    "skin_offsets",
     "subject_consensus",
     "surface_image",
 ]
@@ -75,6 +84,59 @@ DARKEST = 1e-3
 _SPREAD_PER_STEP = 4.0 / 7.0
 
 
+#: Image signals a flow feature can be taken from: ``"chromaticity"`` ``log(R / G)``,
+#: which shading, shadows and exposure leave alone, and ``"luminance"`` ``log((R + G + B)
+#: / 3)``, which carries the skin's fine grain but also its shading.
+SIGNALS = ("chromaticity", "luminance")
+
+
+@dataclass(frozen=True)
+class FlowFeature:
+    """One band-passed image signal, and how closely the flow follows it.
+
+    Attributes
+    ----------
+    signal : {"chromaticity", "luminance"}
+        See :data:`SIGNALS`.
+    fine_mm, coarse_mm : float
+        Gaussian sigmas of the band-pass, mm: below ``fine_mm`` is sensor noise, above
+        ``coarse_mm`` shading and colour cast.
+    attachment : float
+        TV-L1 data weight (``attachment`` of
+        :func:`~morphable.correspond.optical_flow.tvl1`, for features of unit standard
+        deviation): larger follows the texture more closely, smaller gives a smoother
+        flow.
+    """
+
+    signal: str
+    fine_mm: float
+    coarse_mm: float
+    attachment: float
+
+    def __post_init__(self) -> None:
+        if self.signal not in SIGNALS:
+            raise ValueError(f"signal must be one of {SIGNALS}, got {self.signal!r}")
+        for name in ("fine_mm", "coarse_mm", "attachment"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive, got {value}")
+        if self.coarse_mm <= self.fine_mm:
+            raise ValueError(f"coarse_mm ({self.coarse_mm}) must exceed fine_mm ({self.fine_mm})")
+
+
+#: The default features. Against the true flow between a subject's neutral and
+#: expression scans (6 subjects of the ICT benchmark, flows smoothed as the stage smooths
+#: them), the per-pixel median of these three flows was off by 0.63 mm where fine
+#: chromaticity alone was off by 0.77 mm (the true slide averaged 1.02 mm): each signal
+#: fails somewhere else (fine chromaticity on sensor noise, luminance at cast shadows,
+#: coarse chromaticity where the blotches are large), and the median outvotes one.
+DEFAULT_FEATURES = (
+    FlowFeature("chromaticity", 0.4, 1.2, 5.0),
+    FlowFeature("luminance", 0.4, 1.2, 10.0),
+    FlowFeature("chromaticity", 1.0, 3.0, 5.0),
+)
+
+
 @dataclass(frozen=True)
 class FlowConfig:
     """Options of :func:`subject_consensus`.
@@ -82,16 +144,20 @@ class FlowConfig:
     Attributes
     ----------
     pixel_mm : float
-        Pixel size of the reference-layout images, mm (0.5 mm: about 400 x 270 pixels
-        for a face; 0.4 mm was no more accurate on the benchmark and a third slower).
-    fine_mm, coarse_mm : float
-        Gaussian sigmas of the band-pass, mm: below ``fine_mm`` is sensor noise, above
-        ``coarse_mm`` shading and colour cast. (0.4 / 1.2 mm beat 0.4 / 1.6, 0.4 / 2.4,
-        0.8 / 2.4 and 1.0 / 3.5 mm on the benchmark.)
-    attachment : float
-        TV-L1 data weight (``optical_flow_tvl1``'s ``attachment``, for features of unit
-        standard deviation): larger follows the texture more closely, smaller gives a
-        smoother flow (5 beat 2.5, 3, 8 and 10).
+        Pixel size of the reference-layout images, mm (0.6 mm: about 335 x 220 pixels
+        for a face). On the benchmark (``benchmarks/bench_nicp.py``, 30 subjects; mean
+        correspondence error) 0.6 mm gave 0.934 mm, 0.75 mm 0.940 and 0.5 mm 0.934 at
+        1.5 times the time.
+    features : tuple of FlowFeature
+        The signals a flow is computed from, one TV-L1 flow each; a pair's flow is their
+        per-pixel median (:data:`DEFAULT_FEATURES`).
+    symmetric : bool
+        Also compute every pair's flow backwards and average the two (``(f_ab - f_ba) /
+        2``): TV-L1 is not symmetric, and the mean of both directions is less noisy
+        (benchmark: 0.940 against 0.946 mm at 0.75 mm), at twice the flow time.
+    num_warp : int
+        Warps per pyramid level of every TV-L1 flow (3 was as accurate as 5 at 0.75 mm,
+        0.001 mm less at 0.6 mm).
     max_gap_mm : float
         A pixel has scan data when its registered point lies within this of the scan, mm.
     smoothing_mm : float
@@ -99,23 +165,26 @@ class FlowConfig:
         surface, mm: the flow is piecewise smooth and noisy where the skin has little
         pattern, a correspondence field is smooth. Unsmoothed moves also gave models
         that generalised worse (benchmark: 0.942 against 0.893 mm at 20 components with
-        3.8 mm); 7 mm beat 3.8 and 12 mm on the current synthetic scans.
+        3.8 mm). With the flows of :data:`DEFAULT_FEATURES`, symmetric, 4.5 mm beat 7
+        and 10 mm (0.941, 0.944, 0.951 mm at 0.75 mm pixels) and matched 3 mm.
     """
 
-    pixel_mm: float = 0.5
-    fine_mm: float = 0.4
-    coarse_mm: float = 1.2
-    attachment: float = 5.0
+    pixel_mm: float = 0.6
+    features: tuple[FlowFeature, ...] = DEFAULT_FEATURES
+    symmetric: bool = True
+    num_warp: int = 5
     max_gap_mm: float = 1.0
-    smoothing_mm: float = 7.0
+    smoothing_mm: float = 4.5
 
     def __post_init__(self) -> None:
-        for name in ("pixel_mm", "fine_mm", "coarse_mm", "attachment", "max_gap_mm"):
+        for name in ("pixel_mm", "max_gap_mm"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be positive, got {value}")
-        if self.coarse_mm <= self.fine_mm:
-            raise ValueError(f"coarse_mm ({self.coarse_mm}) must exceed fine_mm ({self.fine_mm})")
+        if not self.features or not all(isinstance(f, FlowFeature) for f in self.features):
+            raise ValueError("features must be a non-empty tuple of FlowFeature")
+        if self.num_warp < 1:
+            raise ValueError(f"num_warp must be at least 1, got {self.num_warp}")
         if not (np.isfinite(self.smoothing_mm) and self.smoothing_mm >= 0):
             raise ValueError(f"smoothing_mm must be non-negative, got {self.smoothing_mm}")
 
@@ -212,31 +281,43 @@ def surface_image(
     return SurfaceImage(colour, surface, valid)
 
 
-def chromaticity(image: SurfaceImage, fine_px: float, coarse_px: float) -> np.ndarray:
-    """(h, w) band-passed ``log(R / G)`` of the valid pixels, unit standard deviation.
+def band_feature(
+    image: SurfaceImage, fine_px: float, coarse_px: float, signal: str = "chromaticity"
+) -> np.ndarray:
+    """(h, w) band-passed ``signal`` (:data:`SIGNALS`) of the valid pixels, unit std.
 
-    Masked Gaussian filters (normalised by the blurred mask, so holes do not darken
-    their rims); 0 at invalid pixels.
+    Masked Gaussian filters of sigma ``fine_px`` minus ``coarse_px`` pixels (normalised by
+    the blurred mask, so holes do not darken their rims); 0 at invalid pixels.
 
     Examples
     --------
     A uniform colour has no pattern:
 
     >>> flat = SurfaceImage(np.full((8, 8, 3), 0.5), np.zeros((8, 8, 3)), np.ones((8, 8), bool))
-    >>> float(np.abs(chromaticity(flat, 1.0, 3.0)).max())
+    >>> float(np.abs(band_feature(flat, 1.0, 3.0)).max())
     0.0
     """
+    if signal not in SIGNALS:
+        raise ValueError(f"signal must be one of {SIGNALS}, got {signal!r}")
     rgb = np.clip(np.nan_to_num(image.colour, nan=0.5), DARKEST, None)
-    signal = np.log(rgb[..., 0] / rgb[..., 1])
+    if signal == "chromaticity":
+        values = np.log(rgb[..., 0] / rgb[..., 1])
+    else:
+        values = np.log(rgb.mean(axis=2))
     weight = image.valid.astype(np.float64)
 
     def blur(sigma: float) -> np.ndarray:
-        total = ndimage.gaussian_filter(signal * weight, sigma)
+        total = ndimage.gaussian_filter(values * weight, sigma)
         return total / np.maximum(ndimage.gaussian_filter(weight, sigma), 1e-6)
 
     band = np.where(image.valid, blur(fine_px) - blur(coarse_px), 0.0)
     spread = band[image.valid].std() if image.valid.any() else 0.0
     return band / spread if spread > 1e-12 else band
+
+
+def chromaticity(image: SurfaceImage, fine_px: float, coarse_px: float) -> np.ndarray:
+    """(h, w) band-passed ``log(R / G)``: :func:`band_feature` of ``"chromaticity"``."""
+    return band_feature(image, fine_px, coarse_px, "chromaticity")
 
 
 def _sample(image: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
@@ -266,6 +347,108 @@ def _smoother(laplacian, sigma: float) -> Callable[[np.ndarray], np.ndarray]:
         return values
 
     return smooth
+
+
+def flow_graph(k: int, hub: int) -> list[tuple[int, int]]:
+    """The scan pairs a subject's flows are computed between: ``(from, to)`` indices.
+
+    Every scan from the hub (a star), and each non-hub scan from the one before it (a
+    chain, in the order given: consecutive frames of a sequence are alike). Each pair
+    is one more measurement of the same slides, so the offsets solved from all of them
+    (:func:`skin_offsets`) are less noisy than the star alone gives; for three scans the
+    graph holds all three pairs.
+
+    >>> flow_graph(3, hub=0)
+    [(0, 1), (0, 2), (1, 2)]
+    """
+    others = [j for j in range(k) if j != hub]
+    return [(hub, j) for j in others] + list(zip(others[:-1], others[1:], strict=True))
+
+
+def skin_offsets(
+    edges: Sequence[tuple[int, int]],
+    observed: np.ndarray,
+    weight: np.ndarray,
+    k: int,
+    *,
+    chunk: int = 4096,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where every scan's vertices sit on the subject's skin, from pairwise flows.
+
+    The flow ``f_ab`` from scan ``a`` to ``b`` says ``o_b - o_a = -f_ab(p)`` for a vertex
+    at pixel ``p`` (``o`` its offset in shared skin coordinates; flows are small against
+    their variation, so both are evaluated at ``p``). Per vertex, the offsets solve these
+    equations in weighted least squares over the edges with data there; only their
+    differences are measured, and a vanishing ridge picks the solution of zero mean in
+    each group of scans the edges connect. So a vertex the hub lacks is still put on the
+    same skin in the scans that have it.
+
+    Parameters
+    ----------
+    edges : sequence of (int, int), length E
+        ``(a, b)`` pairs (:func:`flow_graph`).
+    observed : (E, 2, N) float
+        Each edge's flow at every vertex's pixel, pixels (rows, cols).
+    weight : (E, N) float
+        Each edge's weight at every vertex, 0 where either scan lacks data.
+    k : int
+        Number of scans.
+    chunk : int
+        Vertices solved at a time (bounds memory for long sequences).
+
+    Returns
+    -------
+    offsets : (k, 2, N) float64
+        Each scan's vertex offsets, pixels (rows, cols).
+    seen : (k, N) bool
+        Scans with an edge with data at the vertex; the others have offset 0.
+
+    Examples
+    --------
+    Three scans, the second slid by 1 pixel down, the third by 2 (the flows from the first
+    say so, and from the second to the third, 1):
+
+    >>> observed = np.array([[[-1.0], [0.0]], [[-2.0], [0.0]], [[-1.0], [0.0]]])
+    >>> offsets, seen = skin_offsets([(0, 1), (0, 2), (1, 2)], observed, np.ones((3, 1)), 3)
+    >>> np.round(offsets[:, 0, 0], 6).tolist(), seen[:, 0].tolist()
+    ([-1.0, 0.0, 1.0], [True, True, True])
+    """
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    n = observed.shape[2]
+    on = np.asarray(weight) > 0
+    seen = np.zeros((k, n), dtype=bool)
+    for (a, b), w in zip(edges, on, strict=True):
+        seen[a] |= w
+        seen[b] |= w
+    incidence = np.zeros((len(edges), k))
+    incidence[np.arange(len(edges)), edges[:, 1]] += 1.0
+    incidence[np.arange(len(edges)), edges[:, 0]] -= 1.0
+    offsets = np.zeros((k, 2, n))
+    ridge = 1e-9 * np.eye(k)
+    for start in range(0, n, chunk):
+        w = np.asarray(weight[:, start : start + chunk], dtype=np.float64).T  # (c, E)
+        normal = np.einsum("ce,ei,ej->cij", w, incidence, incidence) + ridge
+        rhs = np.einsum("ce,ei,edc->cid", w, incidence, -observed[:, :, start : start + chunk])
+        offsets[:, :, start : start + chunk] = np.linalg.solve(normal, rhs).transpose(1, 2, 0)
+    offsets[~np.repeat(seen[:, None, :], 2, axis=1)] = 0.0
+    return offsets, seen
+
+
+def _pair_flow(features_a: list, features_b: list, config: FlowConfig) -> np.ndarray:
+    """(2, h, w) flow from one scan's features to another's: the per-pixel median of one
+    TV-L1 flow per feature, averaged with the negated backward flow if ``symmetric``."""
+
+    def median_flow(source: list, target: list) -> np.ndarray:
+        each = [
+            tvl1(x, y, attachment=f.attachment, num_warp=config.num_warp)
+            for x, y, f in zip(source, target, config.features, strict=True)
+        ]
+        return np.median(each, axis=0) if len(each) > 1 else each[0]
+
+    flow = median_flow(features_a, features_b)
+    if config.symmetric:
+        flow = 0.5 * (flow - median_flow(features_b, features_a))
+    return flow
 
 
 def subject_consensus(
@@ -305,8 +488,6 @@ def subject_consensus(
     ValueError
         Mismatched lengths or shapes.
     """
-    from skimage.registration import optical_flow_tvl1
-
     k = len(scans)
     if len(registrations) != k or k < 1:
         raise ValueError(
@@ -325,7 +506,6 @@ def subject_consensus(
     buffers, pixels = reference_raster(
         reference.texture_uv, triangles, reference.extent, config.pixel_mm
     )
-    fine, coarse = config.fine_mm / config.pixel_mm, config.coarse_mm / config.pixel_mm
 
     def image(index: int) -> SurfaceImage:
         scan = scans[index] if isinstance(scans[index], TexturedMesh) else scans[index]()
@@ -333,47 +513,46 @@ def subject_consensus(
             raise NoColourError(index)
         return surface_image(scan, points[index], triangles, buffers, config.max_gap_mm)
 
+    def features(image: SurfaceImage) -> list[np.ndarray]:
+        px = config.pixel_mm
+        return [
+            band_feature(image, f.fine_mm / px, f.coarse_mm / px, f.signal).astype(np.float32)
+            for f in config.features
+        ]
+
     # one scan in memory at a time; kept per scan: where it has data, its surface points
-    # and the flow from the hub to it, zero where either lacks data ((2, h, w): rows, cols)
-    hub_image = image(hub)
-    hub_feature = chromaticity(hub_image, fine, coarse)
-    valid, surface, flows = [], [], []
+    # and its features (float32, about 2 MB a scan at 0.6 mm pixels)
+    valid, surface, scan_features = [], [], []
     for index in range(k):
-        current = hub_image if index == hub else image(index)
-        both = hub_image.valid & current.valid
-        if index == hub:
-            flow = np.zeros((2, *buffers.shape), dtype=np.float32)
-        else:
-            flow = optical_flow_tvl1(
-                hub_feature, chromaticity(current, fine, coarse), attachment=config.attachment
-            )
-            flow = np.where(both, flow, 0.0).astype(np.float32)
-        valid.append(both)
+        current = image(index)
+        valid.append(current.valid)
         surface.append(current.points.astype(np.float32))
-        flows.append(flow)
-    del hub_image, current
+        scan_features.append(features(current))
+        del current
     cols, rows = pixels[:, 0], pixels[:, 1]
-    at_vertices = np.stack(
-        [[ndimage.map_coordinates(f[d], [rows, cols], order=1) for d in range(2)] for f in flows]
-    )  # (k, 2, N)
-    consensus_rows = rows - at_vertices[:, 0].mean(axis=0)
-    consensus_cols = cols - at_vertices[:, 1].mean(axis=0)
+    edges = flow_graph(k, hub)
+    observed = np.zeros((len(edges), 2, n))
+    weight = np.zeros((len(edges), n))
+    for e, (a, b) in enumerate(edges):
+        flow = _pair_flow(scan_features[a], scan_features[b], config)
+        observed[e] = [ndimage.map_coordinates(flow[d], [rows, cols], order=1) for d in range(2)]
+        both = (valid[a] & valid[b]).astype(np.float64)
+        weight[e] = ndimage.map_coordinates(both, [rows, cols], order=1) > 0.99
+    del scan_features
+    offsets, seen = skin_offsets(edges, observed, weight, k)
+    consensus = (offsets * seen[:, None]).sum(axis=0) / np.maximum(seen.sum(axis=0), 1)
 
     smooth = _smoother(reference.laplacian, config.smoothing_mm / reference.step)
     out = []
     for index, p in enumerate(points):
-        flow = flows[index]
-        to_rows = consensus_rows + ndimage.map_coordinates(
-            flow[0], [consensus_rows, consensus_cols], order=1
-        )
-        to_cols = consensus_cols + ndimage.map_coordinates(
-            flow[1], [consensus_rows, consensus_cols], order=1
-        )
-        usable = valid[index]
+        # where the consensus skin point of each vertex lies in this scan's image
+        to_rows = rows + consensus[0] - offsets[index, 0]
+        to_cols = cols + consensus[1] - offsets[index, 1]
+        usable = valid[index].astype(np.float64)
         target = _sample(surface[index].astype(np.float64), to_rows, to_cols)
-        good = np.isfinite(target).all(axis=1)
-        good &= _sample(usable.astype(np.float64), to_rows, to_cols) > 0.99
-        good &= _sample(usable.astype(np.float64), rows, cols) > 0.99
+        good = np.isfinite(target).all(axis=1) & seen[index]
+        good &= _sample(usable, to_rows, to_cols) > 0.99
+        good &= _sample(usable, rows, cols) > 0.99
         move = np.zeros((n, 3))
         move[good] = target[good] - p[good]
         if good.any() and not good.all():
