@@ -146,7 +146,7 @@ class FlowConfig:
     pixel_mm : float
         Pixel size of the reference-layout images, mm (0.6 mm: about 335 x 220 pixels
         for a face). On the benchmark (``benchmarks/bench_nicp.py``, 30 subjects; mean
-        correspondence error) 0.6 mm gave 0.934 mm, 0.75 mm 0.940 and 0.5 mm 0.934 at
+        correspondence error) 0.6 mm gave 0.934 mm, 0.75 mm 0.938 and 0.5 mm 0.934 at
         1.5 times the time.
     features : tuple of FlowFeature
         The signals a flow is computed from, one TV-L1 flow each; a pair's flow is their
@@ -154,10 +154,11 @@ class FlowConfig:
     symmetric : bool
         Also compute every pair's flow backwards and average the two (``(f_ab - f_ba) /
         2``): TV-L1 is not symmetric, and the mean of both directions is less noisy
-        (benchmark: 0.940 against 0.946 mm at 0.75 mm), at twice the flow time.
+        (benchmark: 0.944 against 0.951 mm, 0.75 mm pixels, 7 mm smoothing), at twice the
+        flow time.
     num_warp : int
-        Warps per pyramid level of every TV-L1 flow (3 was as accurate as 5 at 0.75 mm,
-        0.001 mm less at 0.6 mm).
+        Warps per pyramid level of every TV-L1 flow (3 instead of 5 cost about 0.001 mm
+        of accuracy on the benchmark and saved about 30 % of the flow time).
     max_gap_mm : float
         A pixel has scan data when its registered point lies within this of the scan, mm.
     smoothing_mm : float
