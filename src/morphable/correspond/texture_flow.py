@@ -33,7 +33,8 @@ one subject only (different people share no skin pattern):
 
 On the ICT benchmark (``benchmarks/bench_nicp.py``, 30 subjects x 3 emotions) the stage
 takes the part of the correspondence error that varies between a subject's scans from
-0.735 to 0.51 mm after NICP (mean error 1.066 -> 0.934 mm; docs/refinement.md); the
+0.735 to 0.51 mm after NICP (mean error 1.066 -> 0.934 mm, 0.600 x TPS; on a second set
+of subjects 1.001 -> 0.887 mm, 0.615 x TPS; docs/refinement.md); the
 part they share (where the subject's skin is put on the reference: identity) it cannot
 see, and it stays at 0.76 mm.
 """
