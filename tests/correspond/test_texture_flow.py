@@ -11,7 +11,6 @@ from morphable.correspond.texture_flow import (
     NoColourError,
     SurfaceImage,
     band_feature,
-    chromaticity,
     reference_raster,
     subject_consensus,
 )
@@ -130,7 +129,7 @@ def test_chromaticity_ignores_shading_and_holes():
     valid[10:20, 10:20] = False
     image = SurfaceImage(colour, np.zeros((40, 40, 3)), valid)
     darker = SurfaceImage(colour * 0.4, np.zeros((40, 40, 3)), valid)
-    a, b = chromaticity(image, 1.0, 4.0), chromaticity(darker, 1.0, 4.0)
+    a, b = band_feature(image, 1.0, 4.0), band_feature(darker, 1.0, 4.0)
     np.testing.assert_allclose(a, b, atol=1e-9)
     assert (a[~valid] == 0).all()
     assert np.isclose(a[valid].std(), 1.0)

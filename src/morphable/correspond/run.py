@@ -479,7 +479,11 @@ def _consensus_task(item: tuple, *, reference) -> list:
     """
     from dataclasses import replace
 
-    from morphable.correspond.texture_flow import NoColourError, subject_consensus
+    from morphable.correspond.texture_flow import (
+        CLOSEST_NEIGHBOURS,
+        NoColourError,
+        subject_consensus,
+    )
     from morphable.geometry.closest import closest_points_on_mesh
     from morphable.raster.texture import sample_surface_colours
 
@@ -504,7 +508,7 @@ def _consensus_task(item: tuple, *, reference) -> list:
             break
     for k, points in zip(usable, moved, strict=True):
         mesh = scans[k].load()
-        hit = closest_points_on_mesh(mesh.points, mesh.triangles, points, k=3)
+        hit = closest_points_on_mesh(mesh.points, mesh.triangles, points, k=CLOSEST_NEIGHBOURS)
         out[k] = replace(registrations[k], points=points, colours=sample_surface_colours(mesh, hit))
     return out
 

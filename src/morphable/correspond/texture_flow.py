@@ -67,7 +67,6 @@ __all__ = [
     "NoColourError",
     "SurfaceImage",
     "band_feature",
-    "chromaticity",
     "flow_graph",
     "has_colour",
     "reference_raster",
@@ -317,11 +316,6 @@ def band_feature(
     return band / spread if spread > 1e-12 else band
 
 
-def chromaticity(image: SurfaceImage, fine_px: float, coarse_px: float) -> np.ndarray:
-    """(h, w) band-passed ``log(R / G)``: :func:`band_feature` of ``"chromaticity"``."""
-    return band_feature(image, fine_px, coarse_px, "chromaticity")
-
-
 def _sample(image: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """Bilinear samples of an (h, w) or (h, w, c) image at fractional pixels; NaN outside."""
     if image.ndim == 2:
@@ -552,9 +546,9 @@ def subject_consensus(
         to_cols = cols + consensus[1] - offsets[index, 1]
         usable = valid[index].astype(np.float64)
         target = _sample(surface[index].astype(np.float64), to_rows, to_cols)
+        # (seen: a pair with data at the vertex, so this scan has data there)
         good = np.isfinite(target).all(axis=1) & seen[index]
         good &= _sample(usable, to_rows, to_cols) > 0.99
-        good &= _sample(usable, rows, cols) > 0.99
         move = np.zeros((n, 3))
         move[good] = target[good] - p[good]
         if good.any() and not good.all():
