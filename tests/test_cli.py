@@ -85,7 +85,8 @@ def test_build_passes_its_model_options_to_build_dataset(tmp_path, monkeypatch):
 
 
 def test_refine_and_subject_flow_reach_the_correspondence_config(tmp_path, monkeypatch):
-    """--refine nicp turns the subject flow on unless --no-subject-flow says otherwise."""
+    """--refine nicp turns the subject flow and the landmark prior on unless --no-subject-flow
+    and --no-landmark-prior say otherwise."""
     from typer.testing import CliRunner
 
     import morphable.model.build as build_module
@@ -104,3 +105,6 @@ def test_refine_and_subject_flow_reach_the_correspondence_config(tmp_path, monke
     assert config.refine == "nicp" and config.subject_flow is True
     assert CliRunner().invoke(app, [*base, "--no-subject-flow"]).exit_code == 0
     assert seen["correspond_config"].subject_flow is False
+    assert seen["correspond_config"].landmark_prior is not None
+    assert CliRunner().invoke(app, [*base, "--no-landmark-prior"]).exit_code == 0
+    assert seen["correspond_config"].landmark_prior is None

@@ -65,6 +65,14 @@ SubjectFlowOption = Annotated[
     ),
 ]
 
+LandmarkPriorOption = Annotated[
+    bool,
+    typer.Option(
+        help="With --refine nicp: last, pull each registration along its surface towards the"
+        " shape the other subjects' registrations predict from its landmarks."
+    ),
+]
+
 
 def _check_choice(option: str, value, choices: tuple) -> None:
     """One-line error unless ``value`` is one of ``choices``."""
@@ -87,11 +95,13 @@ def _user_input(function):
 
 def _correspond_config(*, warp: str, refine: str, **options):
     """The correspondence stage's options from the command line, validated."""
+    from morphable.correspond.landmark_prior import LandmarkPriorConfig
     from morphable.correspond.run import CorrespondConfig
 
     _check_choice("--warp", warp, ("tps", "pwa"))
     _check_choice("--refine", refine, ("none", "nicp"))
-    return CorrespondConfig(warp=warp, refine=refine, **options)
+    prior = LandmarkPriorConfig() if options.pop("landmark_prior", True) else None
+    return CorrespondConfig(warp=warp, refine=refine, landmark_prior=prior, **options)
 
 
 def _summary_table(dataset, summaries) -> Table:
@@ -270,6 +280,7 @@ def correspond(
         "none"
     ),
     subject_flow: SubjectFlowOption = True,
+    landmark_prior: LandmarkPriorOption = True,
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
     cache: Annotated[
@@ -289,6 +300,7 @@ def correspond(
         landmarks_dir=landmarks,
         landmark_suffix=landmark_suffix,
         subject_flow=subject_flow,
+        landmark_prior=landmark_prior,
     )
     data = find_scans(dataset)
     with _progress("corresponding") as update:
@@ -494,6 +506,7 @@ def build(
         "none"
     ),
     subject_flow: SubjectFlowOption = True,
+    landmark_prior: LandmarkPriorOption = True,
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
     cache: Annotated[
@@ -523,6 +536,7 @@ def build(
         landmark_suffix=landmark_suffix,
         refine=refine,
         subject_flow=subject_flow,
+        landmark_prior=landmark_prior,
     )
     with _progress("building") as update:
         result = build_dataset(

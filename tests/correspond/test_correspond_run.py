@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from morphable.correspond.landmark_prior import LandmarkPriorConfig
 from morphable.correspond.run import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.evaluate.correspondence import evaluate_correspondence
@@ -114,6 +115,8 @@ def test_nicp_refinement_improves_correspondence(synthetic, corresponded):
         grid_step=2.0,
         texture_width=128,
         refine="nicp",
+        # three subjects of two scans: each has four scans of others to learn from
+        landmark_prior=LandmarkPriorConfig(min_training=4),
     )
     out = root / "nicp"
     correspond_dataset(dataset, out, config)
@@ -123,15 +126,15 @@ def test_nicp_refinement_improves_correspondence(synthetic, corresponded):
     assert nicp.surface.mean < 0.5
     reference = json.loads((out / "reference.json").read_text())
     assert reference["refine"] == "nicp" and reference["subject_flow"]
-    # every subject has two scans: the subject flow moved all of them
+    assert reference["landmark_prior"]
+    # every subject has two scans: the subject flow and the landmark prior moved all
     report = json.loads((out / "correspond.json").read_text())["registered"]
-    assert all(entry["subject_flow"] for entry in report)
+    assert all(entry["subject_flow"] and entry["landmark_prior"] for entry in report)
 
     alone = root / "nicp-alone"
-    correspond_dataset(dataset, alone, replace(config, subject_flow=False))
-    assert not any(
-        e["subject_flow"] for e in json.loads((alone / "correspond.json").read_text())["registered"]
-    )
+    correspond_dataset(dataset, alone, replace(config, subject_flow=False, landmark_prior=None))
+    report = json.loads((alone / "correspond.json").read_text())["registered"]
+    assert not any(e["subject_flow"] or e["landmark_prior"] for e in report)
     # the flow brings a subject's two scans onto the same skin: what varies between them
     # shrinks (the shared, identity part it cannot see)
     assert within_subject_error(out, data) < within_subject_error(alone, data)

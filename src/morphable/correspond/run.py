@@ -45,6 +45,7 @@ from morphable.correspond.dense import (
     harmonic_fill,
     register_scan,
 )
+from morphable.correspond.landmark_prior import LandmarkPriorConfig
 from morphable.correspond.reference import ReferenceGrid, build_reference
 from morphable.dataset import Dataset, Scan
 from morphable.errors import MorphableError
@@ -104,6 +105,11 @@ class CorrespondConfig:
         skin by optical flow between their textures
         (:mod:`morphable.correspond.texture_flow`). Subjects with one scan, and scans
         without a texture or vertex colours, are left as NICP put them.
+    landmark_prior : LandmarkPriorConfig or None
+        With ``refine="nicp"``: last, pull every registration along its surface towards
+        the shape the other subjects' registrations predict from its landmarks
+        (:mod:`morphable.correspond.landmark_prior`); None skips it. A subject with too
+        few scans of other subjects (``min_training``) is left alone.
     """
 
     warp: Warp = "tps"
@@ -116,6 +122,7 @@ class CorrespondConfig:
     outlier_z: float | None = 3.5
     refine: Literal["none", "nicp"] = "none"
     subject_flow: bool = True
+    landmark_prior: LandmarkPriorConfig | None = LandmarkPriorConfig()
 
 
 @dataclass
@@ -341,6 +348,7 @@ def _write_registered(
         "texture_coverage": registration.texture_coverage,
         "missing_landmarks": record["missing_landmarks"],
         "subject_flow": record["subject_flow"],
+        "landmark_prior": record["landmark_prior"],
     }
     holes = np.flatnonzero(~registration.covered).tolist()
     _write_json(target.with_suffix(".json"), {**summary, "filled_vertices": holes})
@@ -513,6 +521,20 @@ def _consensus_task(item: tuple, *, reference) -> list:
     return out
 
 
+def _recolour_task(item: tuple) -> Registration:
+    """A registration at new points, its colours resampled from its scan there."""
+    from dataclasses import replace
+
+    from morphable.correspond.texture_flow import CLOSEST_NEIGHBOURS
+    from morphable.geometry.closest import closest_points_on_mesh
+    from morphable.raster.texture import sample_surface_colours
+
+    fields, registration, points = item
+    mesh = Scan(*fields).load()
+    hit = closest_points_on_mesh(mesh.points, mesh.triangles, points, k=CLOSEST_NEIGHBOURS)
+    return replace(registration, points=points, colours=sample_surface_colours(mesh, hit))
+
+
 def _subject_groups(scan_ids, dataset) -> list[tuple[list[str], int]]:
     """Scans of each subject with more than one (sorted), and the hub: the first neutral
     scan, else the first."""
@@ -525,6 +547,37 @@ def _subject_groups(scan_ids, dataset) -> list[tuple[list[str], int]]:
             neutral = [k for k, m in enumerate(members) if dataset[m].emotion == "neutral"]
             groups.append((members, neutral[0] if neutral else 0))
     return groups
+
+
+def _apply_landmark_prior(
+    final, dataset, reference, landmark_vertices, prior_config, progress, run
+) -> set:
+    """Move the registrations ``final`` (scan id -> Registration, updated in place) by the
+    landmark prior and resample their colours; the ids of those it moved."""
+    from morphable.correspond.landmark_prior import landmark_prior
+    from morphable.pipeline.executor import map_items
+
+    ids = list(final)
+    moved, predicted = landmark_prior(
+        [final[k].points for k in ids],
+        reference.triangles,
+        landmark_vertices,
+        [dataset[k].subject for k in ids],
+        prior_config,
+    )
+    todo = [k for k, ok in enumerate(predicted) if ok]
+    outcomes = map_items(
+        _recolour_task,
+        [(_scan_fields(dataset[ids[k]]), final[ids[k]], moved[k]) for k in todo],
+        progress=_stage_progress(progress, "landmark prior"),
+        **run,
+    )
+    pulled = set()
+    for k, outcome in zip(todo, outcomes, strict=True):
+        if outcome.ok:  # a scan that cannot be read again keeps its registration
+            final[ids[k]] = outcome.value
+            pulled.add(ids[k])
+    return pulled
 
 
 def _refine_stage_key(template, reference, landmark_vertices) -> str:
@@ -823,6 +876,7 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
             return registration
 
         flowed: set[str] = set()  # scans the subject flow moved
+        pulled: set[str] = set()  # scans the landmark prior moved
 
         def record(scan_id: str) -> dict:
             scan = dataset[scan_id]
@@ -834,6 +888,7 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
                 "procrustes_distance_mm": float(distances[scan_id]),
                 "missing_landmarks": np.flatnonzero(~valid[scan_id]).tolist(),
                 "subject_flow": scan_id in flowed,
+                "landmark_prior": scan_id in pulled,
             }
 
         def write(scan_id: str, registration: Registration) -> None:
@@ -898,6 +953,16 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
                         if registration is not None:
                             final[scan_id] = registration
                             flowed.add(scan_id)
+            if config.landmark_prior is not None:
+                pulled = _apply_landmark_prior(
+                    final,
+                    dataset,
+                    reference,
+                    landmark_vertices,
+                    config.landmark_prior,
+                    progress,
+                    run,
+                )
             if len(final) < len(registered):  # the mean shape is over the refined scans
                 mean_shape = _mean_aligned(spill.load(k, transforms[k]) for k in final)
             for scan_id, registration in final.items():
@@ -914,6 +979,7 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
             "warp": config.warp,
             "refine": config.refine,
             "subject_flow": config.refine == "nicp" and config.subject_flow,
+            "landmark_prior": config.refine == "nicp" and config.landmark_prior is not None,
             "grid": reference.to_dict(),
             "texture_width": config.texture_width,
             "cylinder": unwrap.to_dict(),
