@@ -10,16 +10,18 @@ first correspondences are the TPS result, landmarks are ``reference.json``'s
 (``filled_vertices``) gets no data term. The refined meshes are written to a second
 run folder with the same layout. Then each subject's refined meshes are moved onto the
 same skin by texture flow (:func:`morphable.correspond.texture_flow.subject_consensus`,
-hub the neutral scan), into a third folder: the three runs are what ``morphable
-correspond`` writes with ``--refine none``, ``--refine nicp --no-subject-flow`` and
-``--refine nicp`` (the default), and each is measured with
+hub the neutral scan), into a third folder, and all of them pulled along the surface
+towards their landmark prediction (:func:`morphable.correspond.landmark_prior.landmark_prior`)
+into a fourth: the four runs are what ``morphable correspond`` writes with ``--refine
+none``, ``--refine nicp --no-subject-flow --no-landmark-prior``, ``--refine nicp
+--no-landmark-prior`` and ``--refine nicp`` (the default), and each is measured with
 :func:`morphable.evaluate.correspondence.evaluate_correspondence`.
 
-Prints a table (TPS alone, TPS + NICP, TPS + NICP + subject flow) with CPU seconds per
-scan (scan already in memory, one thread; the last row NICP plus the flow), the
-correspondence error split into vertices with scan data (covered) and vertices TPS
-filled over holes, into the part a subject's scans share (identity) and the part that
-varies between them (expression), by region and by emotion. Exits non-zero if a target
+Prints a table (TPS alone, TPS + NICP, + subject flow, + landmark prior) with CPU
+seconds per scan (scan already in memory, one thread; each row adds its stage to the
+one above), the correspondence error split into vertices with scan data (covered) and
+vertices TPS filled over holes, into the part a subject's scans share (identity) and
+the part that varies between them (expression), by region and by emotion. Exits non-zero if a target
 is missed by the final run: correspondence error mean <= 1.0 mm and >= 40 % below TPS,
 surface distance mean <= 0.3 mm (scan noise 0.2 mm + 0.1 mm), <= 5 s per scan.
 
@@ -179,6 +181,52 @@ def flow_run(data: Path, tps: Path, nicp: Path, out: Path) -> dict[str, float]:
     return times
 
 
+def prior_run(data: Path, tps: Path, flow: Path, out: Path) -> dict[str, float]:
+    """Landmark prior over the meshes of ``flow`` into ``out``; CPU seconds per scan (the
+    population's regression shared among the scans, plus each scan's colour resampling),
+    by scan id.
+
+    All meshes go through :func:`~morphable.correspond.landmark_prior.landmark_prior`
+    (subjects as groups, ``reference.json``'s ``landmark_vertices``); colours are
+    resampled from the scans at the moved vertices, as ``morphable correspond`` does.
+    """
+    from morphable.correspond.landmark_prior import landmark_prior
+    from morphable.geometry.closest import closest_points_on_mesh
+    from morphable.raster.texture import sample_surface_colours
+
+    dataset = find_scans(data)
+    reference = json.loads((tps / "reference.json").read_text())
+    landmark_vertices = np.asarray(reference["landmark_vertices"], dtype=np.int64)
+    (out / "registered").mkdir(parents=True, exist_ok=True)
+    for name in ("correspond.json", "reference.json", "reference.ply"):
+        shutil.copy(flow / name, out / name)
+    entries = json.loads((flow / "correspond.json").read_text())["registered"]
+    ids = [entry["scan"] for entry in entries]
+    meshes = [read_mesh(flow / "registered" / f"{k}.ply") for k in ids]
+    start = time.process_time()
+    moved, _ = landmark_prior(
+        [m.points for m in meshes],
+        meshes[0].triangles,
+        landmark_vertices,
+        [entry["subject"] for entry in entries],
+    )
+    shared = (time.process_time() - start) / len(ids)
+    times = {}
+    for scan_id, mesh, points in zip(ids, meshes, moved, strict=True):
+        scan = dataset[scan_id].load()
+        start = time.process_time()
+        rgb = sample_surface_colours(
+            scan, closest_points_on_mesh(scan.points, scan.triangles, points)
+        )
+        times[scan_id] = shared + time.process_time() - start
+        rgb = np.clip(np.rint(rgb * 255), 0, 255).astype(np.uint8)
+        target = out / "registered" / f"{scan_id}.ply"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        write_mesh(target, TexturedMesh(points, mesh.triangles, colours=rgb))
+        shutil.copy(flow / "registered" / f"{scan_id}.json", target.with_suffix(".json"))
+    return times
+
+
 def subject_generalisation(
     shapes: np.ndarray, subjects: list[str], ks: list[int]
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -256,7 +304,7 @@ def row(name: str, ev, times=None) -> str:
     c, s, sc = ev.correspondence, ev.surface, ev.surface_covered
     t = "" if times is None else f" {statistics.median(times):8.2f} {max(times):6.2f}"
     return (
-        f"{name:14} {c.mean:9.3f} {c.median:7.3f} {c.p95:7.3f} {s.mean:9.3f} {s.p95:8.3f}"
+        f"{name:16} {c.mean:9.3f} {c.median:7.3f} {c.p95:7.3f} {s.mean:9.3f} {s.p95:8.3f}"
         f" {sc.mean:9.3f}{t}"
     )
 
@@ -344,21 +392,24 @@ def main() -> int:
         help="also compare the generalisation of models built from both correspondences",
     )
     args = parser.parse_args()
-    names = ("TPS", "TPS + NICP", "+ subject flow")
+    names = ("TPS", "TPS + NICP", "+ subject flow", "+ landmark prior")
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp) if args.work is None else args.work
         data, tps = prepare(work, args.subjects, args.seed)
         config = NICPConfig(node_spacing=args.node_spacing)
-        nicp, final = Path(tmp) / "nicp", Path(tmp) / "flow"
+        nicp, flow, final = (Path(tmp) / name for name in ("nicp", "flow", "prior"))
         nicp_times = refine_run(data, tps, nicp, config)
-        flow_by_scan = flow_run(data, tps, nicp, final)
+        flow_by_scan = flow_run(data, tps, nicp, flow)
+        prior_by_scan = prior_run(data, tps, flow, final)
         entries = json.loads((nicp / "correspond.json").read_text())["registered"]
         order = [entry["scan"] for entry in entries]
-        times = [a + flow_by_scan[k] for a, k in zip(nicp_times, order, strict=True)]
-        flow_times = [flow_by_scan[k] for k in order]
+        flow_times = [a + flow_by_scan[k] for a, k in zip(nicp_times, order, strict=True)]
+        times = [a + prior_by_scan[k] for a, k in zip(flow_times, order, strict=True)]
         # the first NICP includes numba compilation
-        nicp_times, times = (t[1:] if len(t) > 1 else t for t in (nicp_times, times))
-        runs = (tps, nicp, final)
+        nicp_times, flow_times, times = (
+            t[1:] if len(t) > 1 else t for t in (nicp_times, flow_times, times)
+        )
+        runs = (tps, nicp, flow, final)
         evaluations = [evaluate_correspondence(run, data) for run in runs]
         vectors = [error_vectors(run, data) for run in runs]
         split = [covered_split(diff, covered) for diff, covered, _ in vectors]
@@ -371,16 +422,21 @@ def main() -> int:
     ev_tps, ev_final = evaluations[0], evaluations[-1]
     print(f"{ev_tps.n_scans} scans; NICP {config}")
     print(
-        f"{'run':14} {'corr mean':>9} {'median':>7} {'p95':>7} {'surf mean':>9} {'surf p95':>8}"
+        f"{'run':16} {'corr mean':>9} {'median':>7} {'p95':>7} {'surf mean':>9} {'surf p95':>8}"
         f" {'surf cov':>9} {'cpu s':>8} {'max':>6}"
     )
-    for name, evaluation, cpu in zip(names, evaluations, (None, nicp_times, times), strict=True):
-        print(row(name, evaluation, cpu))
+    cpu = (None, nicp_times, flow_times, times)
+    for name, evaluation, seconds in zip(names, evaluations, cpu, strict=True):
+        print(row(name, evaluation, seconds))
     print(
-        "correspondence error mean / TPS's:"
-        f" NICP {evaluations[1].correspondence.mean / ev_tps.correspondence.mean:.3f},"
-        f" NICP + subject flow {ev_final.correspondence.mean / ev_tps.correspondence.mean:.3f}"
-        f" (subject flow alone {statistics.median(flow_times):.2f} CPU s per scan)"
+        "correspondence error mean / TPS's: "
+        + ", ".join(
+            f"{n} {e.correspondence.mean / ev_tps.correspondence.mean:.3f}"
+            for n, e in zip(names[1:], evaluations[1:], strict=True)
+        )
+        + " (CPU s per scan, median: subject flow"
+        f" {statistics.median(flow_by_scan.values()):.2f}, landmark prior"
+        f" {statistics.median(prior_by_scan.values()):.2f})"
     )
     print(
         "correspondence error mean, vertices with scan data / filled by TPS (fraction filled "
@@ -391,11 +447,11 @@ def main() -> int:
         "correspondence error shared by a subject's scans / varying between them, mm: "
         + ", ".join(f"{n} {a:.3f} / {b:.3f}" for n, (a, b) in zip(names, parts, strict=True))
     )
-    print("correspondence error by region, mm (TPS -> NICP -> + subject flow):")
+    print("correspondence error by region, mm (" + " -> ".join(names) + "):")
     for region in ev_final.by_region:
         values = " -> ".join(f"{e.by_region[region].mean:6.3f}" for e in evaluations)
         print(f"  {region:22} {values}")
-    print("by emotion (TPS -> NICP -> + subject flow):")
+    print("by emotion (" + " -> ".join(names) + "):")
     for emotion in ev_final.by_emotion:
         values = " -> ".join(f"{e.by_emotion[emotion].mean:6.3f}" for e in evaluations)
         print(f"  {emotion:22} {values}")
