@@ -36,7 +36,8 @@ takes the part of the correspondence error that varies between a subject's scans
 0.735 to 0.51 mm after NICP (mean error 1.066 -> 0.934 mm, 0.600 x TPS; on a second set
 of subjects 1.001 -> 0.887 mm, 0.615 x TPS; docs/refinement.md); the
 part they share (where the subject's skin is put on the reference: identity) it cannot
-see, and it stays at 0.76 mm.
+see, and it stays at 0.76 mm. The landmark prior
+(:mod:`morphable.correspond.landmark_prior`) runs after it.
 """
 
 from __future__ import annotations
