@@ -82,6 +82,13 @@ def test_map_items_keeps_order_and_records_failures_on_dask():
     assert dask[3].error == "item 3 is odd"
 
 
+def test_no_items_start_no_cluster():
+    # Dask cannot scatter an empty list; a stage with nothing to do (the landmark prior
+    # on a dataset too small for it) must still pass
+    assert map_items(_fail_on_odd, [], shared={"scale": 1}, workers=2) == []
+    assert map_items(_fail_on_odd, [], scheduler="tcp://127.0.0.1:1") == []
+
+
 def test_workers_must_be_positive():
     with pytest.raises(ValueError, match="workers"):
         map_items(_fail_on_odd, [1], shared={"scale": 1}, workers=0)

@@ -132,6 +132,8 @@ def iter_items(
     if workers is not None and workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
     total = len(items)
+    if total == 0:  # nothing to run: no cluster to start (and Dask cannot scatter [])
+        return iter(())
     if scheduler is None and (workers is None or workers == 1):
         return _iter_local(function, items, shared, progress, total)
     return _iter_dask(function, items, shared, workers, scheduler, progress)
