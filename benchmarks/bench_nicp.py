@@ -21,9 +21,10 @@ Prints a table (TPS alone, TPS + NICP, + subject flow, + landmark prior) with CP
 seconds per scan (scan already in memory, one thread; each row adds its stage to the
 one above), the correspondence error split into vertices with scan data (covered) and
 vertices TPS filled over holes, into the part a subject's scans share (identity) and
-the part that varies between them (expression), by region and by emotion. Exits non-zero if a target
-is missed by the final run: correspondence error mean <= 1.0 mm and >= 40 % below TPS,
-surface distance mean <= 0.3 mm (scan noise 0.2 mm + 0.1 mm), <= 5 s per scan.
+the part that varies between them (expression), by region and by emotion. Exits
+non-zero if a target is missed by the final run: correspondence error mean <= 1.0 mm
+and >= 40 % below TPS, surface distance mean <= 0.3 mm (scan noise 0.2 mm + 0.1 mm),
+<= 5 s per scan.
 
 ``--generalisation`` also builds tangent-space PCA models from the TPS and the final
 correspondences (the aligned-frame shapes :func:`morphable.model.build.load_training_set`
