@@ -72,13 +72,16 @@ class LandmarkPriorConfig:
         worse (0.904 against 0.900 mm with one weight of 0.3).
     min_training : int
         Fewest scans of other subjects a prediction needs; a subject with fewer is left
-        as it is (all of them when the dataset is one subject).
+        as it is. On subsets of the benchmark's flow output (datasets of n subjects x k
+        emotions) the prior made the error worse on small ones (6 x 2: +3.9 %, 6 x 3:
+        +2.3 %), broke even near 16-20 scans (8 x 2: +0.1 %, 10 x 2: -0.9 %) and gained
+        2-3 % from about 30 (15 x 2: -2.9 %, 12 x 3: -2.8 %; all 30 x 3: -5.3 %).
     """
 
     shared_weight: float = 0.2
     within_weight: float = 0.75
     ridge_mm2: float = 100.0
-    min_training: int = 10
+    min_training: int = 30
 
     def __post_init__(self) -> None:
         for name in ("shared_weight", "within_weight"):
