@@ -174,12 +174,18 @@ def flow_run(data: Path, tps: Path, nicp: Path, out: Path) -> dict[str, float]:
         ]
         times.update(dict.fromkeys(members, (time.process_time() - start) / len(members)))
         for scan_id, mesh, points, rgb in zip(members, meshes, moved, colours, strict=True):
-            rgb = np.clip(np.rint(rgb * 255), 0, 255).astype(np.uint8)
-            target = out / "registered" / f"{scan_id}.ply"
-            target.parent.mkdir(parents=True, exist_ok=True)
-            write_mesh(target, TexturedMesh(points, mesh.triangles, colours=rgb))
-            shutil.copy(nicp / "registered" / f"{scan_id}.json", target.with_suffix(".json"))
+            write_moved(nicp, out, scan_id, TexturedMesh(points, mesh.triangles), rgb)
     return times
+
+
+def write_moved(source: Path, out: Path, scan_id: str, mesh: TexturedMesh, rgb) -> None:
+    """Write ``out/registered/<scan_id>.ply`` (``mesh`` with colours ``rgb``, (N, 3) in
+    [0, 1]) and copy the scan's summary ``.json`` from the run ``source``."""
+    rgb = np.clip(np.rint(np.asarray(rgb) * 255), 0, 255).astype(np.uint8)
+    target = out / "registered" / f"{scan_id}.ply"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    write_mesh(target, TexturedMesh(mesh.points, mesh.triangles, colours=rgb))
+    shutil.copy(source / "registered" / f"{scan_id}.json", target.with_suffix(".json"))
 
 
 def prior_run(data: Path, tps: Path, flow: Path, out: Path) -> dict[str, float]:
@@ -220,11 +226,7 @@ def prior_run(data: Path, tps: Path, flow: Path, out: Path) -> dict[str, float]:
             scan, closest_points_on_mesh(scan.points, scan.triangles, points)
         )
         times[scan_id] = shared + time.process_time() - start
-        rgb = np.clip(np.rint(rgb * 255), 0, 255).astype(np.uint8)
-        target = out / "registered" / f"{scan_id}.ply"
-        target.parent.mkdir(parents=True, exist_ok=True)
-        write_mesh(target, TexturedMesh(points, mesh.triangles, colours=rgb))
-        shutil.copy(flow / "registered" / f"{scan_id}.json", target.with_suffix(".json"))
+        write_moved(flow, out, scan_id, TexturedMesh(points, mesh.triangles), rgb)
     return times
 
 

@@ -485,15 +485,7 @@ def _consensus_task(item: tuple, *, reference) -> list:
     ones with their colours resampled and ``None`` for scans left alone (no colour). Scans
     are read one at a time (a BU-4DFE subject has hundreds).
     """
-    from dataclasses import replace
-
-    from morphable.correspond.texture_flow import (
-        CLOSEST_NEIGHBOURS,
-        NoColourError,
-        subject_consensus,
-    )
-    from morphable.geometry.closest import closest_points_on_mesh
-    from morphable.raster.texture import sample_surface_colours
+    from morphable.correspond.texture_flow import NoColourError, subject_consensus
 
     fields, registrations, hub = item
     scans = [Scan(*f) for f in fields]
@@ -515,24 +507,27 @@ def _consensus_task(item: tuple, *, reference) -> list:
         else:
             break
     for k, points in zip(usable, moved, strict=True):
-        mesh = scans[k].load()
-        hit = closest_points_on_mesh(mesh.points, mesh.triangles, points, k=CLOSEST_NEIGHBOURS)
-        out[k] = replace(registrations[k], points=points, colours=sample_surface_colours(mesh, hit))
+        out[k] = _moved_to(registrations[k], scans[k].load(), points)
     return out
 
 
-def _recolour_task(item: tuple) -> Registration:
-    """A registration at new points, its colours resampled from its scan there."""
+def _moved_to(registration: Registration, mesh: TexturedMesh, points) -> Registration:
+    """``registration`` at ``points`` (N, 3, scan frame, mm), its colours resampled from
+    its scan ``mesh`` at their closest surface points."""
     from dataclasses import replace
 
     from morphable.correspond.texture_flow import CLOSEST_NEIGHBOURS
     from morphable.geometry.closest import closest_points_on_mesh
     from morphable.raster.texture import sample_surface_colours
 
-    fields, registration, points = item
-    mesh = Scan(*fields).load()
     hit = closest_points_on_mesh(mesh.points, mesh.triangles, points, k=CLOSEST_NEIGHBOURS)
     return replace(registration, points=points, colours=sample_surface_colours(mesh, hit))
+
+
+def _recolour_task(item: tuple) -> Registration:
+    """A registration at new points, its colours resampled from its scan there."""
+    fields, registration, points = item
+    return _moved_to(registration, Scan(*fields).load(), points)
 
 
 def _subject_groups(scan_ids, dataset) -> list[tuple[list[str], int]]:
