@@ -325,7 +325,8 @@ def correspond(
 
 def _error_table(title: str, rows: dict) -> Table:
     table = Table(title=title)
-    for column in ("", "mean mm", "median mm", "95th pct mm", "n"):
+    columns = ("", "mean mm", "median mm", "p95 mm", "p99 mm", "max mm", "> 5 mm", "> 10 mm", "n")
+    for column in columns:
         table.add_column(column, justify="right" if column else "left")
     for name, summary in rows.items():
         table.add_row(
@@ -333,7 +334,29 @@ def _error_table(title: str, rows: dict) -> Table:
             f"{summary.mean:.3f}",
             f"{summary.median:.3f}",
             f"{summary.p95:.3f}",
+            f"{summary.p99:.3f}",
+            f"{summary.max:.2f}",
+            f"{100 * summary.over_5mm:.2f} %",
+            f"{100 * summary.over_10mm:.2f} %",
             f"{summary.count:,}",
+        )
+    return table
+
+
+def _plausibility_table(result) -> Table:
+    """Folds and spikes of the registered faces beside those of the true surfaces."""
+    table = Table(title="plausibility: folds (normals > 60° apart) and spikes (> 4x median edge)")
+    for column in ("", "folds", "worst face", "spikes", "worst face", "implausible faces"):
+        table.add_column(column, justify="right" if column else "left")
+    rows = (("registered", result.plausibility), ("truth", result.truth_plausibility))
+    for name, summary in rows:
+        table.add_row(
+            name,
+            f"{100 * summary.fold_share:.3f} %",
+            f"{100 * summary.worst_fold_share:.3f} %",
+            f"{100 * summary.spike_share:.3f} %",
+            f"{100 * summary.worst_spike_share:.3f} %",
+            f"{len(summary.implausible)} of {summary.count}",
         )
     return table
 
@@ -364,6 +387,9 @@ def evaluate_correspondence_command(
     )
     _out.print(_error_table("correspondence error by region", result.by_region))
     _out.print(_error_table("correspondence error by emotion", result.by_emotion))
+    _out.print(_plausibility_table(result))
+    for scan_id, reason in sorted(result.plausibility.implausible.items()):
+        _out.print(f"implausible {scan_id}: {reason}", markup=False, highlight=False)
     if json_out is not None:
         with atomic_write(json_out, "w") as handle:
             json.dump(result.as_dict(), handle, indent=1)

@@ -14,9 +14,15 @@ dense correspondence error
     triangle and barycentric coordinates; on every scan the error is the distance between
     the registered vertex and the true surface point at that same prior location.
 
-Both are summarised by mean, median and 95th percentile, by face region (eyes, nose,
-mouth, jaw line, cheeks and forehead — each reference vertex takes the region of the
-nearest group of true mean landmarks within :data:`REGION_RADIUS_MM`) and per emotion.
+Both are summarised by mean, median, 95th and 99th percentile, maximum and the shares of
+vertices over 5 and 10 mm, by face region (eyes, nose, mouth, jaw line, cheeks and
+forehead — each reference vertex takes the region of the nearest group of true mean
+landmarks within :data:`REGION_RADIUS_MM`) and per emotion.
+
+A third figure asks whether each registered face is a face at all: its folds and spikes
+(:mod:`morphable.geometry.plausibility`). The floor beside them is the same count on the
+true surface sampled at the reference vertices' true locations (the points the error is
+measured against) with the reference's triangles: the truth, edge for edge.
 """
 
 from __future__ import annotations
@@ -30,9 +36,16 @@ import numpy as np
 
 from morphable.errors import MorphableError
 from morphable.geometry.closest import closest_points_on_mesh
+from morphable.geometry.plausibility import Plausibility, PlausibilityCheck
 from morphable.io import read_mesh
 
-__all__ = ["REGIONS", "CorrespondenceEvaluation", "ErrorSummary", "evaluate_correspondence"]
+__all__ = [
+    "REGIONS",
+    "CorrespondenceEvaluation",
+    "ErrorSummary",
+    "PlausibilitySummary",
+    "evaluate_correspondence",
+]
 
 #: Regions and the iBUG landmarks that define them.
 REGIONS = {
@@ -47,25 +60,39 @@ REGION_RADIUS_MM = 15.0
 OTHER_REGION = "cheeks and forehead"
 
 
+#: Errors above these, mm, are counted as a share of all vertices (the tail).
+TAIL_THRESHOLDS_MM = (5.0, 10.0)
+
+
 @dataclass(frozen=True)
 class ErrorSummary:
-    """Mean, median, 95th percentile and count of a set of errors, mm."""
+    """Mean, median, 95th and 99th percentile, maximum, tail shares and count of a set of
+    errors, mm. ``over_5mm`` and ``over_10mm`` are fractions of ``count`` in [0, 1]."""
 
     mean: float
     median: float
     p95: float
     count: int
+    p99: float = float("nan")
+    max: float = float("nan")
+    over_5mm: float = float("nan")
+    over_10mm: float = float("nan")
 
     @classmethod
     def of(cls, errors: np.ndarray) -> ErrorSummary:
         errors = np.asarray(errors, dtype=np.float64).ravel()
         if errors.size == 0:
             return cls(float("nan"), float("nan"), float("nan"), 0)
+        over_5, over_10 = (float(np.mean(errors > t)) for t in TAIL_THRESHOLDS_MM)
         return cls(
             float(errors.mean()),
             float(np.median(errors)),
             float(np.percentile(errors, 95)),
             int(errors.size),
+            p99=float(np.percentile(errors, 99)),
+            max=float(errors.max()),
+            over_5mm=over_5,
+            over_10mm=over_10,
         )
 
     def as_dict(self) -> dict:
@@ -73,6 +100,49 @@ class ErrorSummary:
             "mean_mm": self.mean,
             "median_mm": self.median,
             "p95_mm": self.p95,
+            "p99_mm": self.p99,
+            "max_mm": self.max,
+            "share_over_5mm": self.over_5mm,
+            "share_over_10mm": self.over_10mm,
+            "count": self.count,
+        }
+
+
+@dataclass(frozen=True)
+class PlausibilitySummary:
+    """Folds and spikes of a set of meshes: pooled shares, the worst mesh, and the
+    implausible ones (:attr:`Plausibility.plausible` false) with their reasons."""
+
+    fold_share: float
+    spike_share: float
+    worst_fold_share: float
+    worst_spike_share: float
+    implausible: dict[str, str]
+    count: int
+
+    @classmethod
+    def of(cls, faces: dict[str, Plausibility]) -> PlausibilitySummary:
+        values = list(faces.values())
+        if not values:
+            return cls(0.0, 0.0, 0.0, 0.0, {}, 0)
+        interior = sum(p.interior_edges for p in values)
+        edges = sum(p.edges for p in values)
+        return cls(
+            fold_share=sum(p.folds for p in values) / interior if interior else 0.0,
+            spike_share=sum(p.spikes for p in values) / edges if edges else 0.0,
+            worst_fold_share=max(p.fold_share for p in values),
+            worst_spike_share=max(p.spike_share for p in values),
+            implausible={k: p.reason() for k, p in faces.items() if not p.plausible},
+            count=len(values),
+        )
+
+    def as_dict(self) -> dict:
+        return {
+            "fold_share": self.fold_share,
+            "spike_share": self.spike_share,
+            "worst_fold_share": self.worst_fold_share,
+            "worst_spike_share": self.worst_spike_share,
+            "implausible": self.implausible,
             "count": self.count,
         }
 
@@ -84,7 +154,9 @@ class CorrespondenceEvaluation:
     ``surface`` and ``correspondence`` summarise all vertices of all scans;
     ``surface_covered`` only the vertices that had scan data (not filled);
     ``by_region`` / ``by_emotion`` split the correspondence error; ``per_scan`` holds
-    each scan's mean errors.
+    each scan's mean errors and its fold and spike shares. ``plausibility`` counts folds
+    and spikes on the registered faces, ``truth_plausibility`` on the true surfaces of
+    the same scans sampled at the reference vertices' true locations (the floor).
     """
 
     surface: ErrorSummary
@@ -94,6 +166,8 @@ class CorrespondenceEvaluation:
     by_emotion: dict[str, ErrorSummary]
     per_scan: dict[str, dict]
     n_scans: int
+    plausibility: PlausibilitySummary | None = None
+    truth_plausibility: PlausibilitySummary | None = None
 
     def as_dict(self) -> dict:
         return {
@@ -103,6 +177,10 @@ class CorrespondenceEvaluation:
             "correspondence_error": self.correspondence.as_dict(),
             "correspondence_by_region": {k: v.as_dict() for k, v in self.by_region.items()},
             "correspondence_by_emotion": {k: v.as_dict() for k, v in self.by_emotion.items()},
+            "plausibility": self.plausibility.as_dict() if self.plausibility else None,
+            "truth_plausibility": (
+                self.truth_plausibility.as_dict() if self.truth_plausibility else None
+            ),
             "per_scan": self.per_scan,
         }
 
@@ -147,6 +225,7 @@ def evaluate_correspondence(
 
     canonical_reg, canonical_true, emotions, ids = [], [], [], []
     surface, surface_covered, per_scan = [], [], {}
+    registered_check, faces = None, {}
     for done, entry in enumerate(registered, start=1):
         scan_id = entry["scan"]
         gt_path = _truth_path(truth, Path(entry["source"]), scan_id)
@@ -165,7 +244,14 @@ def evaluate_correspondence(
         canonical_true.append((true_points - translation) @ rotation)
         emotions.append(entry.get("emotion", "unknown"))
         ids.append(scan_id)
-        per_scan[scan_id] = {"surface_distance_mean_mm": float(hit.distances.mean())}
+        if registered_check is None:
+            registered_check = PlausibilityCheck(mesh.triangles)
+        faces[scan_id] = registered_check.of(mesh.points)
+        per_scan[scan_id] = {
+            "surface_distance_mean_mm": float(hit.distances.mean()),
+            "fold_share": faces[scan_id].fold_share,
+            "spike_share": faces[scan_id].spike_share,
+        }
         if progress is not None:
             progress(done, 2 * len(registered))
 
@@ -177,8 +263,12 @@ def evaluate_correspondence(
     # true surface point of every reference vertex on every scan: (k, N, 3)
     true_at = np.einsum("nc,kncd->knd", location.barycentric, tru[:, corners])
     errors = np.linalg.norm(reg - true_at, axis=2)  # (k, N)
+    true_faces = {}
     for k, scan_id in enumerate(ids):
         per_scan[scan_id]["correspondence_error_mean_mm"] = float(errors[k].mean())
+        # the floor: the true surface sampled at the reference's own vertices and drawn
+        # with its triangles, so truth and registration compare edge for edge
+        true_faces[scan_id] = registered_check.of(true_at[k])
 
     with np.load(truth / "prior.npz") as prior:
         landmark_vertices = prior["landmarks"].astype(np.int64)
@@ -197,6 +287,8 @@ def evaluate_correspondence(
         by_emotion=by_emotion,
         per_scan=per_scan,
         n_scans=len(ids),
+        plausibility=PlausibilitySummary.of(faces),
+        truth_plausibility=PlausibilitySummary.of(true_faces),
     )
 
 

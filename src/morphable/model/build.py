@@ -32,8 +32,10 @@ Artefacts under ``OUT``
     faces and their reconstructions for figures 7.8-7.11 (float32).
 ``build.json``
     What went in (scans, subjects, emotions), how many scans of how many went into the
-    model (``n_faces`` of ``n_scans``), what was skipped and why, dropped outliers, and
-    each model's size.
+    model (``n_faces`` of ``n_scans``), what was skipped and why, dropped outliers,
+    ``implausible_faces`` (training faces with too many folds or spikes,
+    :mod:`morphable.geometry.plausibility`), and each model's size and the plausibility
+    of its mean and mean ± 3 sigma faces (:func:`~morphable.model.plausibility.model_plausibility`).
 ``failures.csv``
     (:func:`build_dataset` only) one row per scan that did not go into the model:
     ``scan, stage, reason`` with stage ``landmark``, ``correspond``, ``build`` or
@@ -57,6 +59,7 @@ from types import MappingProxyType
 import numpy as np
 
 from morphable.errors import MorphableError
+from morphable.geometry.plausibility import PlausibilityCheck
 from morphable.io import read_mesh
 from morphable.io.atomic import atomic_write
 from morphable.io.images import read_image, write_image
@@ -67,6 +70,7 @@ from morphable.model.metrics import compactness, generalisation, specificity
 from morphable.model.model import MorphableModel, build_model, submodel_from_pca
 from morphable.model.outliers import OutlierRanking, _default_components, screen_outliers
 from morphable.model.pca import fit_pca
+from morphable.model.plausibility import model_plausibility
 from morphable.transforms.similarity import Similarity
 
 __all__ = [
@@ -418,6 +422,17 @@ def _quality(model: MorphableModel, data: TrainingSet, rng: np.random.Generator,
     return out
 
 
+def _implausible_faces(data: TrainingSet) -> dict[str, str]:
+    """Training faces with too many folds or spikes, and why (scan id -> reason)."""
+    check = PlausibilityCheck(data.triangles)
+    found = {}
+    for scan_id, shape in zip(data.ids, data.shapes, strict=True):
+        result = check.of(shape)
+        if not result.plausible:
+            found[scan_id] = result.reason()
+    return found
+
+
 def _write_json(path: Path, data) -> None:
     with atomic_write(path, "w") as handle:
         json.dump(data, handle, indent=1, allow_nan=True)
@@ -514,6 +529,7 @@ def build_models(
     # correspond.json lists every scan once, registered or failed
     n_scans = len(data) + len(skipped)
     rng = np.random.default_rng(seed)
+    implausible = _implausible_faces(data)
 
     # outlier screening on shape (LSFM), colour ranked on the same subspace size for reference
     dropped: tuple[str, ...] = ()
@@ -591,6 +607,9 @@ def build_models(
             "mean_texture": texture_file,
             "textures_averaged": n_textures,
             "faces_preview": f"faces/{name}",
+            "plausibility": {
+                face: check.as_dict() for face, check in model_plausibility(model).items()
+            },
         }
         if progress is not None:
             progress("models", done, len(groups))
@@ -630,6 +649,7 @@ def build_models(
             ],
             "skipped": [{"scan": k, "reason": v} for k, v in skipped.items()],
             "dropped_outliers": list(dropped),
+            "implausible_faces": [{"scan": k, "reason": v} for k, v in implausible.items()],
             "groups_skipped": group_skipped,
             "models": summaries,
             "evaluated": evaluate,
