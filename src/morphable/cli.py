@@ -188,10 +188,37 @@ def synth(
         int, typer.Option(help="Instead of scans, render N photographs from --model.")
     ] = 0,
     model: Annotated[Path | None, typer.Option(help="Model file (.h5) for --photos.")] = None,
+    conditions: Annotated[
+        str, typer.Option(help="Scan conditions: none (plain scanner) or hard (all below).")
+    ] = "none",
+    open_mouths: Annotated[
+        float | None,
+        typer.Option(min=0.0, max=1.0, help="Share of expressive scans with an open mouth."),
+    ] = None,
+    eye_holes: Annotated[
+        bool | None, typer.Option("--eye-holes/--no-eye-holes", help="Eyes left as holes.")
+    ] = None,
+    rim_triangles: Annotated[
+        bool | None,
+        typer.Option(
+            "--rim-triangles/--no-rim-triangles", help="Grazing rim and flying-pixel fins."
+        ),
+    ] = None,
+    beyond_face: Annotated[
+        bool | None,
+        typer.Option("--beyond-face/--no-beyond-face", help="Hair and shoulders."),
+    ] = None,
+    annotator: Annotated[
+        bool | None,
+        typer.Option(
+            "--annotator/--no-annotator", help="Write <scan>.annot.pts (a person's clicks)."
+        ),
+    ] = None,
 ) -> None:
     """Synthesise textured scans with known ground-truth correspondence, or (--photos N
     --model MODEL) photographs from a model's own distribution with known parameters."""
     from morphable.synth import synthesise_dataset
+    from morphable.synth.conditions import PRESETS, ScanConditions
 
     if photos:
         from morphable.fitting.photos import synthesise_photos
@@ -204,6 +231,17 @@ def synth(
         return
     names = tuple(e.strip().lower() for e in emotions.split(",") if e.strip())
     _check_choice("--format", format, ("obj", "wrl", "mixed"))
+    _check_choice("--conditions", conditions, tuple(PRESETS))
+    overrides = {
+        "open_mouths": open_mouths,
+        "eye_holes": eye_holes,
+        "rim_triangles": rim_triangles,
+        "beyond_face": beyond_face,
+        "annotator": annotator,
+    }
+    scan_conditions = ScanConditions.preset(
+        conditions, **{k: v for k, v in overrides.items() if v is not None}
+    )
     with _progress("synthesising scans") as progress:
         paths = _user_input(synthesise_dataset)(
             out,
@@ -213,6 +251,7 @@ def synth(
             prior=prior,
             format=format,
             progress=progress,
+            conditions=scan_conditions,
         )
     _out.print(f"wrote {len(paths)} scans under {out}")
 

@@ -75,6 +75,13 @@ from morphable.geometry import Landmarks, TexturedMesh
 from morphable.io import write_mesh
 from morphable.io.atomic import atomic_write
 from morphable.io.landmarks import write_landmarks
+from morphable.synth.conditions import (
+    CONDITIONS_STREAM,
+    ScanConditions,
+    imperfections,
+    mouth_opens,
+    open_mouth,
+)
 from morphable.synth.priors import (
     FaceInstance,
     FacePrior,
@@ -154,6 +161,7 @@ class _Job:
     emotion: str
     suffix: str
     scanner: ScannerConfig = field(default_factory=ScannerConfig)
+    conditions: ScanConditions = field(default_factory=ScanConditions)
 
 
 @dataclass(frozen=True)
@@ -172,11 +180,14 @@ def synthesise_scan(
     subject: int,
     emotion: str,
     scanner: ScannerConfig | None = None,
+    conditions: ScanConditions | None = None,
 ):
     """One synthetic scan (in memory): ``(SyntheticScan, FaceInstance)``.
 
     The seeding is that of :func:`synthesise_dataset` (module docstring), so this returns
-    exactly the scan that the dataset holds for ``subject`` and ``emotion``.
+    exactly the scan that the dataset holds for ``subject`` and ``emotion``. With active
+    ``conditions`` (:mod:`~morphable.synth.conditions`) their draws come from a stream of
+    their own, ``default_rng([seed, subject, 1 + emotion code, CONDITIONS_STREAM])``.
     """
     code = emotion_code(emotion)
     subject_rng = np.random.default_rng([seed, subject, 0])
@@ -184,8 +195,18 @@ def synthesise_scan(
     albedo = prior.albedo(subject_rng)
     rng = np.random.default_rng([seed, subject, 1 + code])
     expression = prior.expression(emotion, rng)
-    points = prior.shape(identity, expression)
-    result = scan(points, prior.topology, albedo, rng, config=scanner)
+    hard = None
+    if conditions is not None and conditions.active:
+        condition_rng = np.random.default_rng([seed, subject, 1 + code, CONDITIONS_STREAM])
+        names = tuple(getattr(prior, "expression_names", ()))
+        if mouth_opens(subject, code, conditions.open_mouths):
+            expression = open_mouth(expression, names, condition_rng)
+        points = prior.shape(identity, expression)
+        closed = prior.shape(identity, np.zeros_like(expression))
+        hard = imperfections(conditions, prior.topology, closed, points, albedo, condition_rng)
+    else:
+        points = prior.shape(identity, expression)
+    result = scan(points, prior.topology, albedo, rng, config=scanner, imperfections=hard)
     instance = FaceInstance(identity, expression, emotion, points, albedo)
     return result, instance
 
@@ -203,10 +224,31 @@ def _write_json(path: Path, data: dict) -> None:
         handle.write("\n")
 
 
+def _hard_summary(truth, conditions: ScanConditions) -> dict:
+    """The ``.gt.json`` lines of a scan with conditions."""
+    source = truth.source
+    summary = {
+        "conditions": asdict(conditions),
+        "vertices_on_face": int((source == 0).sum()),
+        "vertices_beyond_face": int((source == 1).sum()),
+        "vertices_flying": int((source == 2).sum()),
+        "lip_gap_triangles": int(truth.absent_triangles.sum()),
+        "eye_hole_triangles": int(truth.unscanned_triangles.sum()),
+    }
+    if truth.annotator_2d is not None:
+        summary["annotator_points_off_surface"] = int((~truth.annotator_on_surface).sum())
+    return summary
+
+
 def _run(job: _Job) -> _Written:
     prior = _prior(job.prior)
     result, instance = synthesise_scan(
-        prior, seed=job.seed, subject=job.subject, emotion=job.emotion, scanner=job.scanner
+        prior,
+        seed=job.seed,
+        subject=job.subject,
+        emotion=job.emotion,
+        scanner=job.scanner,
+        conditions=job.conditions,
     )
     sid = subject_id(job.subject)
     folder = job.out / sid / job.emotion.capitalize()
@@ -216,6 +258,22 @@ def _run(job: _Job) -> _Written:
     truth, config, pose = result.truth, job.scanner, result.truth.pose
     albedo = instance.albedo.vertex_colours(prior.topology.points)
     names = getattr(prior, "expression_names", ())
+    hard = {}
+    if truth.source is not None:
+        hard = {
+            "source": truth.source,
+            "absent_triangles": truth.absent_triangles,
+            "unscanned_triangles": truth.unscanned_triangles,
+        }
+    if truth.annotator_2d is not None:
+        hard.update(
+            annotator_2d=truth.annotator_2d,
+            annotator_on_surface=truth.annotator_on_surface,
+            annotator_offset_px=truth.annotator_offset_px,
+        )
+        write_landmarks(
+            folder / f"{_STEM}.annot.pts", Landmarks(truth.annotator_2d, space="image")
+        )
     _save_npz(
         folder / f"{_STEM}.gt.npz",
         {
@@ -244,6 +302,7 @@ def _run(job: _Job) -> _Written:
             "emotion": np.array(job.emotion),
             "subject": np.array(sid),
             "prior": np.array(prior.name),
+            **hard,
         },
     )
     write_landmarks(folder / f"{_STEM}.gt.pts", Landmarks(truth.landmarks_2d, space="image"))
@@ -282,6 +341,7 @@ def _run(job: _Job) -> _Written:
             "vertices": result.mesh.n_points,
             "triangles": result.mesh.n_triangles,
             "landmarks_visible": int(truth.landmarks_visible.sum()),
+            **(_hard_summary(truth, job.conditions) if truth.source is not None else {}),
         },
     )
     return _Written(
@@ -304,6 +364,7 @@ def synthesise_dataset(
     progress: Callable[[int, int], None] | None = None,
     workers: int | None = None,
     scanner: ScannerConfig | None = None,
+    conditions: ScanConditions | str | None = None,
 ) -> list[Path]:
     """Write synthetic textured scans with ground truth in the BU-4DFE layout.
 
@@ -329,6 +390,10 @@ def synthesise_dataset(
         usual ``if __name__ == "__main__":`` guard. The files do not depend on it.
     scanner : ScannerConfig, optional
         Camera and imperfection settings.
+    conditions : ScanConditions or str, optional
+        Hard conditions (:mod:`~morphable.synth.conditions`) or the name of a preset
+        (``"none"``, ``"hard"``). None or ``"none"``: the plain scanner, and the files
+        are those of a run without the argument.
 
     Returns
     -------
@@ -371,9 +436,11 @@ def synthesise_dataset(
             raise ValueError(f"prior {face_prior.name!r} cannot make {e!r}; it makes {known}")
     config = scanner or ScannerConfig()
     seed = int(seed)
+    if conditions is None or isinstance(conditions, str):
+        conditions = ScanConditions.preset(conditions or "none")
 
     jobs = [
-        _Job(out, spec, seed, s, e, _suffix(format, s, e), config)
+        _Job(out, spec, seed, s, e, _suffix(format, s, e), config, conditions)
         for s in range(subjects)
         for e in names
     ]
@@ -432,6 +499,7 @@ def synthesise_dataset(
             "prior_source": None if spec == "procedural" else spec,
             "format": format,
             "scanner": asdict(config),
+            **({"conditions": asdict(conditions)} if conditions.active else {}),
             "scans": total,
             "vertices": {
                 "min": min(r.n_points for r in results),

@@ -30,6 +30,26 @@ Scanning (one call of :func:`scan`)
        Gaussian depth noise. Two triangles per 2 x 2 block of kept pixels, dropping those
        across depth discontinuities; unreferenced vertices are removed. Texture
        coordinates point at each vertex's pixel of the photograph.
+
+Imperfections (``imperfections=``, :class:`Imperfections`; none by default, and then the
+scan is exactly the one described above)
+    * ``absent`` prior triangles are no surface at all (the skin a parted mouth would need
+      between its lips): neither photographed nor scanned; the camera looks through them
+      into the head, which the scanner drops (it faces away) and the photograph shows dark.
+    * ``unscanned`` prior triangles are photographed but return no depth (the eyeballs:
+      a structured-light scanner sees no surface on the cornea).
+    * ``extra`` geometry (hair, shoulders) is photographed and scanned like the face but
+      has no ground truth: its scan vertices have ``triangle == -1`` and ``source == 1``.
+    * ``rim``: pixels down to ``normal · view`` :data:`_RIM_COS` are kept with their depth
+      noise grown as ``grazing_cos / (normal · view)`` (up to :data:`_RIM_NOISE_MAX` x),
+      and grid pixels just beyond a grazing silhouette become "flying pixels" with
+      probability :data:`_FLYAWAY_P`: a vertex on that pixel's ray, farther than its
+      surface neighbour by an exponential depth of mean :data:`_FLYAWAY_DEPTH` mm. Their
+      triangles, kept whatever their depth span, are the long thin fins a
+      structured-light scanner leaves at silhouettes (``source == 2``, no ground truth).
+    * ``annotator_noise`` > 0: the 68 points as a person clicks them in the photograph
+      (``annotation_2d`` plus Gaussian noise of that many pixels per axis, clipped at
+      3 sigma), with whether each lands on the scan's textured surface.
 """
 
 from __future__ import annotations
@@ -46,7 +66,16 @@ from morphable.synth.albedo import SkinAlbedo
 from morphable.synth.priors import FaceTopology
 from morphable.transforms.rotation import euler_to_rotation
 
-__all__ = ["OUTLINE_LANDMARKS", "Pose", "ScanTruth", "ScannerConfig", "SyntheticScan", "scan"]
+__all__ = [
+    "OUTLINE_LANDMARKS",
+    "ExtraGeometry",
+    "Imperfections",
+    "Pose",
+    "ScanTruth",
+    "ScannerConfig",
+    "SyntheticScan",
+    "scan",
+]
 
 
 _OCCLUSION_TOLERANCE = 2.0  # mm nearer than a landmark that still counts as "not in front"
@@ -70,6 +99,15 @@ _MARCH_INWARD = 40.0  # mm a contour point may move towards the face centre
 _MARCH_OUTWARD = 30.0  # mm it may move away from it
 _MARCH_BEHIND = 28.0  # mm behind its anatomical point (template z) it may move back
 _EAR_FRONT_Z = 10.0  # template z (mm) of the front of the ears, in both priors' frames
+_RIM_COS = 0.03  # with rim imperfections, pixels are kept down to this normal · view
+_RIM_NOISE_MAX = 10.0  # ... with their depth noise grown by at most this factor
+_FLYAWAY_FACING = 0.35  # a flying pixel borders a kept pixel seen below this normal · view
+_FLYAWAY_P = 0.3  # chance that such a border pixel becomes a flying pixel
+_FLYAWAY_DEPTH = 12.0  # mm, mean of its exponential depth beyond its surface neighbour
+_ANNOTATOR_CLIP = 3.0  # annotator click noise is clipped at this many standard deviations
+
+#: ``ScanTruth.source`` values: what each scan vertex is.
+SOURCE_FACE, SOURCE_EXTRA, SOURCE_FLYAWAY = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -218,6 +256,19 @@ class ScanTruth:
     annotation_visible : (68,) bool
         ``landmarks_visible``, except that a cheek-contour point is visible when its
         marching line is (it is then on the outline by construction).
+    source : (p,) int8, optional
+        With imperfections: what each scan vertex is, :data:`SOURCE_FACE` (0, on the
+        true surface: ``triangle`` and ``barycentric`` hold), :data:`SOURCE_EXTRA` (1,
+        hair or shoulders) or :data:`SOURCE_FLYAWAY` (2, a flying pixel); for 1 and 2
+        ``triangle`` is -1, ``barycentric`` and ``noise`` are 0.
+    absent_triangles, unscanned_triangles : (m,) bool, optional
+        The imperfections' prior-triangle masks (lip gap; eyes), as scanned.
+    annotator_2d : (68, 2) float64, optional
+        The points as a person clicks them, pixels (see the module docstring).
+    annotator_on_surface : (68,) bool, optional
+        Whether the pixel nearest each lies inside a scan triangle's texture footprint.
+    annotator_offset_px : (68,) float64, optional
+        Its distance to the nearest pixel that does, pixels (0 where on the surface).
     """
 
     points: np.ndarray
@@ -232,6 +283,62 @@ class ScanTruth:
     annotation_2d: np.ndarray
     annotation_3d: np.ndarray
     annotation_visible: np.ndarray
+    source: np.ndarray | None = None
+    absent_triangles: np.ndarray | None = None
+    unscanned_triangles: np.ndarray | None = None
+    annotator_2d: np.ndarray | None = None
+    annotator_on_surface: np.ndarray | None = None
+    annotator_offset_px: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class ExtraGeometry:
+    """Geometry beyond the face (hair, shoulders): scanned, not in correspondence.
+
+    Parameters
+    ----------
+    points : (q, 3) float64
+        Canonical frame (posed with the face), mm.
+    triangles : (r, 3) int64
+        Counter-clockwise seen from outside.
+    colours : (q, 3) float64
+        Albedo, RGB in [0, 1].
+    scannable : (q,) bool
+        Where the scanner returns depth (hair only in part); interpolated per pixel.
+    """
+
+    points: np.ndarray
+    triangles: np.ndarray
+    colours: np.ndarray
+    scannable: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Imperfections:
+    """What a hard scan adds to the scanner's usual holes and noise (module docstring).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Every draw the imperfections need (flying pixels, annotator clicks), so that the
+        scanner's own stream is left as it is.
+    absent : (m,) bool, optional
+        Prior triangles with no surface (a parted mouth's lip gap).
+    unscanned : (m,) bool, optional
+        Prior triangles photographed but not scanned (eyes).
+    extra : ExtraGeometry, optional
+    rim : bool
+        Grazing-angle rim pixels and flying pixels.
+    annotator_noise : float
+        Standard deviation of an annotator's clicks, pixels per axis; 0: no annotator.
+    """
+
+    rng: np.random.Generator
+    absent: np.ndarray | None = None
+    unscanned: np.ndarray | None = None
+    extra: ExtraGeometry | None = None
+    rim: bool = False
+    annotator_noise: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -459,6 +566,86 @@ def _outline_landmarks(
     return points_2d, points_3d, seen
 
 
+def _scene(
+    posed: np.ndarray, triangles: np.ndarray, pose: Pose, imp: Imperfections
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The surfaces in front of the camera: the face less its absent triangles, + extras.
+
+    Returns scene points (n + q, 3), scene triangles (M, 3), each scene triangle's prior
+    triangle (M,) (-1 for extra geometry), extra colours per scene vertex (n + q, 3) and
+    scannability per scene vertex (n + q,) float.
+    """
+    kept = np.arange(len(triangles))
+    if imp.absent is not None:
+        kept = np.flatnonzero(~np.asarray(imp.absent, dtype=bool))
+    n = len(posed)
+    scene_triangles, owner = triangles[kept], kept
+    colours, scannable = np.zeros((n, 3)), np.ones(n)
+    points = posed
+    if imp.extra is not None:
+        extra = imp.extra
+        points = np.vstack([posed, pose.apply(extra.points)])
+        scene_triangles = np.vstack([scene_triangles, np.asarray(extra.triangles) + n])
+        owner = np.concatenate([owner, np.full(len(extra.triangles), -1, dtype=np.int64)])
+        colours = np.vstack([colours, extra.colours])
+        scannable = np.concatenate([scannable, np.asarray(extra.scannable, dtype=np.float64)])
+    return points, scene_triangles, owner, colours, scannable
+
+
+def _flying_pixels(
+    grid_keep: np.ndarray,
+    grid_facing: np.ndarray,
+    node_depth: np.ndarray,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Grid nodes that become flying pixels: ``(rows, cols, camera depth)``.
+
+    A node not kept whose 4-neighbour is kept and seen at a grazing angle
+    (``normal · view`` < :data:`_FLYAWAY_FACING`) becomes one with probability
+    :data:`_FLYAWAY_P`, at that neighbour's depth (the first of up, down, left, right)
+    plus an exponential depth of mean :data:`_FLYAWAY_DEPTH` mm.
+    """
+    rows, cols = grid_keep.shape
+    grazing = grid_keep & (np.nan_to_num(grid_facing, nan=1.0) < _FLYAWAY_FACING)
+    source = np.full(grid_keep.shape, -1.0)
+    for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        shifted = np.zeros(grid_keep.shape, dtype=bool)
+        depth = np.full(grid_keep.shape, -1.0)
+        r0, r1 = max(dr, 0), rows + min(dr, 0)
+        c0, c1 = max(dc, 0), cols + min(dc, 0)
+        shifted[r0 - dr : r1 - dr, c0 - dc : c1 - dc] = grazing[r0:r1, c0:c1]
+        depth[r0 - dr : r1 - dr, c0 - dc : c1 - dc] = node_depth[r0:r1, c0:c1]
+        take = shifted & (source < 0) & ~grid_keep
+        source[take] = depth[take]
+    r, c = np.nonzero(source > 0)
+    chosen = rng.random(len(r)) < _FLYAWAY_P
+    extra = rng.exponential(_FLYAWAY_DEPTH, len(r))
+    return r[chosen], c[chosen], source[r, c][chosen] + extra[chosen]
+
+
+def _annotator(
+    annotation_2d: np.ndarray,
+    mesh_pixels: np.ndarray,
+    faces: np.ndarray,
+    config: ScannerConfig,
+    noise: float,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Annotator clicks, whether each is on the textured surface, and how far off, px."""
+    from scipy.ndimage import distance_transform_edt
+
+    clicks = annotation_2d + np.clip(
+        rng.normal(0.0, noise, annotation_2d.shape), -_ANNOTATOR_CLIP * noise,
+        _ANNOTATOR_CLIP * noise,
+    )
+    screen = np.column_stack([mesh_pixels.astype(np.float64), np.ones(len(mesh_pixels))])
+    footprint = rasterise(screen, faces, config.width, config.height).triangle >= 0
+    offset = distance_transform_edt(~footprint)
+    ix = np.clip(np.round(clicks[:, 0]).astype(int), 0, config.width - 1)
+    iy = np.clip(np.round(clicks[:, 1]).astype(int), 0, config.height - 1)
+    return clicks, footprint[iy, ix], offset[iy, ix].astype(np.float64)
+
+
 def scan(
     points: np.ndarray,
     topology: FaceTopology,
@@ -467,6 +654,7 @@ def scan(
     *,
     config: ScannerConfig | None = None,
     pose: Pose | None = None,
+    imperfections: Imperfections | None = None,
 ) -> SyntheticScan:
     """Scan a face shape: a textured grid mesh in the scan frame and its ground truth.
 
@@ -486,6 +674,9 @@ def scan(
     config : ScannerConfig, optional
     pose : Pose, optional
         A fixed pose instead of a random one.
+    imperfections : Imperfections, optional
+        Lip gap, eye holes, extra geometry, rim and flying pixels, annotator clicks
+        (module docstring); their own draws come from ``imperfections.rng``.
 
     Returns
     -------
@@ -498,6 +689,7 @@ def scan(
         If ``points`` does not match the topology, or the scan sees too little surface.
     """
     config = config or ScannerConfig()
+    imp = imperfections
     points = np.asarray(points, dtype=np.float64)
     if points.shape != topology.points.shape:
         raise ValueError(f"points must have shape {topology.points.shape}, got {points.shape}")
@@ -506,42 +698,66 @@ def scan(
     triangles = topology.triangles
     posed = pose.apply(points)
     centre = np.asarray(config.camera_centre, dtype=np.float64)
+    scene_points, scene_triangles, owner = posed, triangles, None
+    if imp is not None:
+        scene_points, scene_triangles, owner, extra_colours, scannable = _scene(
+            posed, triangles, pose, imp
+        )
 
     # 1. visibility: perspective-correct z-buffer of the true surface
-    screen = config.project(posed)
-    buffers = rasterise(screen, triangles, config.width, config.height, perspective=True)
+    screen = config.project(scene_points)
+    buffers = rasterise(screen, scene_triangles, config.width, config.height, perspective=True)
     tri_img = buffers.triangle
     covered = tri_img >= 0
     ys, xs = np.nonzero(covered)
     tri = tri_img[ys, xs].astype(np.int64)
     bary = buffers.barycentric[ys, xs]
-    corners = triangles[tri]
-    surface = np.einsum("pk,pkd->pd", bary, posed[corners])
-    template = np.einsum("pk,pkd->pd", bary, topology.points[corners])
+    corners = scene_triangles[tri]
+    surface = np.einsum("pk,pkd->pd", bary, scene_points[corners])
+    if owner is None:
+        prior_tri, on_prior = tri, None
+        template = np.einsum("pk,pkd->pd", bary, topology.points[corners])
+        on_face_px = topology.face_mask[corners].all(axis=1)
+    else:
+        prior_tri = owner[tri]
+        on_prior = prior_tri >= 0
+        prior_corners = triangles[prior_tri[on_prior]]
+        template = np.zeros_like(surface)
+        template[on_prior] = np.einsum(
+            "pk,pkd->pd", bary[on_prior], topology.points[prior_corners]
+        )
+        on_face_px = np.zeros(len(tri), dtype=bool)
+        on_face_px[on_prior] = topology.face_mask[prior_corners].all(axis=1)
     view = centre - surface
     view /= np.linalg.norm(view, axis=1, keepdims=True)
-    facing = np.einsum("pd,pd->p", triangle_normals(posed, triangles)[tri], view)
+    facing = np.einsum("pd,pd->p", triangle_normals(scene_points, scene_triangles)[tri], view)
 
     # 2. the photograph
     photo_rng = rng.spawn(1)[0]
     direction, ambient, diffuse, tint = _light(rng)
     image = _background(config, rng, photo_rng)
-    shading_normals = vertex_normals(posed, triangles)
+    shading_normals = vertex_normals(scene_points, scene_triangles)
     normal = np.einsum("pk,pkd->pd", bary, shading_normals[corners])
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-    lambert = np.clip(normal @ direction, 0.0, None) * _lit(posed, triangles, surface, direction)
-    sky = _sky(posed, triangles, surface, normal)
+    lambert = np.clip(normal @ direction, 0.0, None) * _lit(
+        scene_points, scene_triangles, surface, direction
+    )
+    sky = _sky(scene_points, scene_triangles, surface, normal)
     half = view + direction
     half /= np.linalg.norm(half, axis=1, keepdims=True)
     specular = 0.06 * np.clip(np.einsum("pd,pd->p", normal, half), 0.0, None) ** 24
-    base = albedo.colour(template)
+    if on_prior is None:
+        base = albedo.colour(template)
+    else:
+        base = np.einsum("pk,pkd->pd", bary, extra_colours[corners])
+        base[on_prior] = albedo.colour(template[on_prior])
     rgb = base * (1.3 * ambient * sky + diffuse * lambert)[:, None] + specular[:, None]
     # the inside of the head, seen through an opening (a mouth without its interior): dark
     rgb[facing < 0.0] = _CAVITY
     image[ys, xs] = np.clip(rgb * tint, 0.0, 1.0)
     # the camera exposes for the face (face-priority auto-exposure, half-way to the
     # target): a dark face under a dim light is brightened, a light one a little darkened
-    metered = image[ys, xs][topology.face_mask[corners].all(axis=1)] @ _LUMA
+    metered = image[ys, xs][on_face_px] @ _LUMA
     if len(metered):
         gain = np.sqrt(_EXPOSURE_TARGET / max(float(np.median(metered)), 1e-3))
         image *= float(np.clip(gain, 0.7, 2.0))
@@ -550,15 +766,25 @@ def scan(
     texture = np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8)
 
     # 3. which grid pixels the scanner keeps
+    rim = imp is not None and imp.rim
     keep_img = np.zeros(covered.shape, dtype=bool)
-    keep_img[ys, xs] = facing > config.grazing_cos
-    if config.hair_holes:
-        keep_img[ys, xs] &= albedo.hair_density(template) < 0.5
+    keep_img[ys, xs] = facing > (_RIM_COS if rim else config.grazing_cos)
+    if on_prior is None:
+        if config.hair_holes:
+            keep_img[ys, xs] &= albedo.hair_density(template) < 0.5
+    else:
+        scanned = np.einsum("pk,pk->p", bary, scannable[corners]) >= 0.5
+        if config.hair_holes:
+            scanned[on_prior] &= albedo.hair_density(template[on_prior]) < 0.5
+        if imp.unscanned is not None:
+            unscanned = np.asarray(imp.unscanned, dtype=bool)
+            scanned[on_prior] &= ~unscanned[prior_tri[on_prior]]
+        keep_img[ys, xs] &= scanned
     if config.dark_threshold > 0:
         keep_img[ys, xs] &= base @ _LUMA > config.dark_threshold
     n_blobs = int(rng.integers(config.blob_holes[0], config.blob_holes[1] + 1))
     on_face = np.zeros(covered.shape, dtype=bool)
-    on_face[ys, xs] = topology.face_mask[corners].all(axis=1)
+    on_face[ys, xs] = on_face_px
     face_pixels = np.flatnonzero((keep_img & on_face).ravel())
     gy, gx = np.mgrid[0 : config.height, 0 : config.width]
     for _ in range(n_blobs):
@@ -591,9 +817,37 @@ def scan(
 
     # 4. vertices: surface points moved along their rays by depth noise
     noise = rng.normal(0.0, config.depth_noise, len(sel))
+    if rim:
+        # grazing rim pixels: depth noise grows as the surface turns away
+        noise *= np.clip(config.grazing_cos / np.maximum(facing[sel], 1e-6), 1.0, _RIM_NOISE_MAX)
     ray = -view[sel]
     vertices = surface[sel] + noise[:, None] * ray
     depth = centre[2] - vertices[:, 2]
+    n_surface = len(sel)
+    if rim:
+        facing_img = np.full(covered.shape, np.nan)
+        facing_img[ys, xs] = facing
+        node_depth = np.full(grid_keep.shape, -1.0)
+        node_depth[grid_keep] = depth
+        fr, fc, fly_depth = _flying_pixels(
+            grid_keep, facing_img[::step, ::step], node_depth, imp.rng
+        )
+        node[fr, fc] = n_surface + np.arange(len(fr))
+        fly_pixels = np.column_stack([fc * step, fr * step]).astype(np.float64)
+        cx, cy = (config.width - 1) / 2.0, (config.height - 1) / 2.0
+        fly = np.column_stack(
+            [
+                centre[0] + (fly_pixels[:, 0] - cx) * fly_depth / config.focal,
+                centre[1] - (fly_pixels[:, 1] - cy) * fly_depth / config.focal,
+                centre[2] - fly_depth,
+            ]
+        )
+        vertices = np.vstack([vertices, fly])
+        depth = np.concatenate([depth, fly_depth])
+        noise = np.concatenate([noise, np.zeros(len(fr))])
+        sel = np.concatenate([sel, np.full(len(fr), -1, dtype=np.int64)])
+        py = np.concatenate([py, fr * step])
+        px = np.concatenate([px, fc * step])
 
     a = node[:-1, :-1].ravel()
     b = node[:-1, 1:].ravel()
@@ -603,7 +857,12 @@ def scan(
     faces = faces[(faces >= 0).all(axis=1)]
     fd = depth[faces]
     spacing = step * fd.mean(axis=1) / config.focal
-    faces = faces[(fd.max(axis=1) - fd.min(axis=1)) <= config.discontinuity * spacing]
+    smooth = (fd.max(axis=1) - fd.min(axis=1)) <= config.discontinuity * spacing
+    if rim:
+        # a flying pixel's triangles with surface pixels stay, however deep they reach
+        flying = faces >= n_surface
+        smooth |= flying.any(axis=1) & ~flying.all(axis=1)
+    faces = faces[smooth]
     if len(faces) < 100:
         raise ValueError(f"the scan sees too little surface ({len(faces)} triangles)")
     used = np.zeros(len(vertices), dtype=bool)
@@ -611,7 +870,10 @@ def scan(
     remap = np.cumsum(used) - 1
     faces = remap[faces]
     vertices, noise, sel = vertices[used], noise[used], sel[used]
-    pixels = np.stack([xs[sel], ys[sel]], axis=1)
+    if imp is None:
+        pixels = np.stack([xs[sel], ys[sel]], axis=1)
+    else:
+        pixels = np.stack([px[used], py[used]], axis=1)
 
     mesh = TexturedMesh(
         points=vertices,
@@ -634,14 +896,15 @@ def scan(
         iy = np.clip(y0 + dy, 0, config.height - 1)
         unoccluded |= buffers.depth[iy, ix] > proj[:, 2] - _OCCLUSION_TOLERANCE
     visible = unoccluded & lm_facing
+    seen = slice(None) if on_prior is None else on_prior
     outline_2d, outline_3d, outline_seen = _outline_landmarks(
         topology,
         posed,
         pose.rotation,
-        template,
-        surface,
-        np.column_stack([xs, ys]).astype(np.float64),
-        facing,
+        template[seen],
+        surface[seen],
+        np.column_stack([xs, ys]).astype(np.float64)[seen],
+        facing[seen],
         config,
     )
     annotation_2d, annotation_3d = proj[:, :2].copy(), lm3d.copy()
@@ -649,10 +912,40 @@ def scan(
     annotation_2d[OUTLINE_LANDMARKS] = outline_2d
     annotation_3d[OUTLINE_LANDMARKS] = outline_3d
     annotation_visible[OUTLINE_LANDMARKS] = outline_seen
+    hard = {}
+    if imp is None:
+        true_triangle, true_bary = tri[sel], bary[sel]
+    else:
+        source = np.full(len(sel), SOURCE_FLYAWAY, dtype=np.int8)
+        on_surface = sel >= 0
+        source[on_surface] = np.where(
+            prior_tri[sel[on_surface]] >= 0, SOURCE_FACE, SOURCE_EXTRA
+        ).astype(np.int8)
+        face_vertex = source == SOURCE_FACE
+        true_triangle = np.full(len(sel), -1, dtype=np.int64)
+        true_triangle[face_vertex] = prior_tri[sel[face_vertex]]
+        true_bary = np.zeros((len(sel), 3))
+        true_bary[face_vertex] = bary[sel[face_vertex]]
+        noise = np.where(face_vertex, noise, 0.0)
+        m = len(triangles)
+        hard = {
+            "source": source,
+            "absent_triangles": np.zeros(m, bool) if imp.absent is None else imp.absent,
+            "unscanned_triangles": (
+                np.zeros(m, bool) if imp.unscanned is None else imp.unscanned
+            ),
+        }
+        if imp.annotator_noise > 0:
+            clicks, on_mesh, offset = _annotator(
+                annotation_2d, pixels, faces, config, imp.annotator_noise, imp.rng
+            )
+            hard.update(
+                annotator_2d=clicks, annotator_on_surface=on_mesh, annotator_offset_px=offset
+            )
     truth = ScanTruth(
         points=posed,
-        triangle=tri[sel],
-        barycentric=bary[sel],
+        triangle=true_triangle,
+        barycentric=true_bary,
         noise=noise,
         pixel=pixels,
         landmarks_3d=lm3d,
@@ -662,5 +955,6 @@ def scan(
         annotation_2d=annotation_2d,
         annotation_3d=annotation_3d,
         annotation_visible=annotation_visible,
+        **hard,
     )
     return SyntheticScan(mesh=mesh, truth=truth)
