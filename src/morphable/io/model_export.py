@@ -5,7 +5,12 @@
   (orthonormal columns; the importer transposes them), ``eigenvalues`` (1, K),
   ``n_training_samples``, ``trilist`` (M, 3) 0-based.
 * :func:`write_eos_model` — eos's cereal ``.bin`` through the ``eos-py`` bindings
-  (``eos.morphablemodel.PcaModel`` / ``MorphableModel`` / ``save_model``).
+  (``eos.morphablemodel.PcaModel`` / ``MorphableModel`` / ``save_model``), with the
+  expression PCA model where the model has one.
+* :func:`write_eos_blendshapes` — the named blendshapes as an eos blendshapes ``.bin``
+  (``eos.morphablemodel.Blendshape`` / ``save_blendshapes``).
+* :func:`write_blendshape_meshes` — one mesh per named blendshape (the mean identity face
+  showing it), PLY or OBJ.
 * :func:`write_mean_and_extremes` — the mean face and ``mean ± 3 sigma_i P_i`` faces of
   thesis eq. 7.1 as coloured PLY meshes.
 
@@ -16,6 +21,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -27,7 +33,13 @@ from morphable.io import write_mesh
 from morphable.io.atomic import atomic_write
 from morphable.model.model import MorphableModel, SubModel
 
-__all__ = ["write_lsfm_mat", "write_eos_model", "write_mean_and_extremes"]
+__all__ = [
+    "write_blendshape_meshes",
+    "write_eos_blendshapes",
+    "write_eos_model",
+    "write_lsfm_mat",
+    "write_mean_and_extremes",
+]
 
 #: the thesis's extreme faces (eq. 7.1)
 EXTREME_SIGMA = 3.0
@@ -94,7 +106,12 @@ def write_eos_model(path: str | os.PathLike, model: MorphableModel) -> None:
 
     Shape and colour become ``eos.morphablemodel.PcaModel(mean, orthonormal_pca_basis,
     eigenvalues, triangle_list)`` (float32), combined in ``MorphableModel`` and saved with
-    ``save_model``. A shape-only model gets an empty colour model.
+    ``save_model``. A shape-only model gets an empty colour model. A model with an
+    expression part gets it as eos's expression ``PcaModel`` (eos then draws
+    ``shape(c_s) + expression(c_e)``, the expression mean included, as our
+    :meth:`~morphable.model.model.MorphableModel.instance`); eos holds either an
+    expression PCA model or blendshapes, so the named blendshapes go to their own file
+    (:func:`write_eos_blendshapes`).
 
     Raises
     ------
@@ -114,15 +131,76 @@ def write_eos_model(path: str | os.PathLike, model: MorphableModel) -> None:
         )
 
     colour = pca(model.colour) if model.colour is not None else mm.PcaModel()
-    eos_model = mm.MorphableModel(shape_model=pca(model.shape), color_model=colour)
+    if model.expression is None:
+        eos_model = mm.MorphableModel(shape_model=pca(model.shape), color_model=colour)
+    else:
+        eos_model = mm.MorphableModel(
+            shape_model=pca(model.shape),
+            expression_model=pca(model.expression),
+            color_model=colour,
+        )
+    _save_through_eos(path, lambda target: mm.save_model(eos_model, target))
+
+
+def _save_through_eos(path, save) -> None:
     # eos writes by file name: save into a private temporary folder, then copy the bytes
     # through atomic_write so ``path`` never holds a half-written file
     with tempfile.TemporaryDirectory(prefix="morphable-eos-") as scratch:
         scratch_file = Path(scratch) / "model.bin"
-        mm.save_model(eos_model, str(scratch_file))
+        save(str(scratch_file))
         data = scratch_file.read_bytes()
     with atomic_write(path, "wb") as handle:
         handle.write(data)
+
+
+def write_eos_blendshapes(path: str | os.PathLike, model: MorphableModel) -> None:
+    """Write the model's named blendshapes as an eos blendshapes ``.bin`` file.
+
+    Each becomes ``eos.morphablemodel.Blendshape(name, deformation)`` with the
+    vertex-interleaved offset in mm (float32), saved with ``save_blendshapes``; eos reads
+    them with ``load_blendshapes`` and can build a ``MorphableModel`` of the identity
+    model and them.
+
+    Raises
+    ------
+    MorphableError
+        The model has no named blendshapes, or ``eos`` is not importable.
+    """
+    if model.blendshapes is None or not len(model.blendshapes):
+        raise MorphableError("the model has no named blendshapes to export")
+    mm = _eos().morphablemodel
+    shapes = [
+        mm.Blendshape(name, offset.reshape(-1).astype(np.float32))
+        for name, offset in zip(model.blendshape_names, model.blendshapes, strict=True)
+    ]
+    _save_through_eos(path, lambda target: mm.save_blendshapes(shapes, target))
+
+
+def write_blendshape_meshes(
+    out_dir: str | os.PathLike, model: MorphableModel, *, suffix: str = ".ply"
+) -> list[Path]:
+    """Write one mesh per named blendshape: the mean identity face plus the blendshape.
+
+    Files are ``<out_dir>/<name><suffix>`` (names made file-safe), with the mean colour;
+    ``suffix`` is any mesh format :func:`morphable.io.write_mesh` writes (``.ply``,
+    ``.obj``).
+
+    Returns
+    -------
+    list of Path
+        In the order of ``model.blendshape_names``.
+    """
+    if model.blendshapes is None:
+        raise MorphableError("the model has no named blendshapes to export")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name in model.blendshape_names:
+        safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "unnamed"
+        target = out / f"{safe}{suffix}"
+        write_mesh(target, model.instance(blendshape_weights={name: 1.0}))
+        written.append(target)
+    return written
 
 
 def write_mean_and_extremes(
@@ -133,7 +211,10 @@ def write_mean_and_extremes(
     Files (thesis eq. 7.1, figs. 7.1-7.4): ``mean.ply``; for ``i = 1 .. n_components``
     ``shape_pc{i:02d}_plus3sd.ply`` / ``_minus3sd.ply`` (shape varied, mean colour) and, for
     models with colour, ``colour_pc{i:02d}_plus3sd.ply`` / ``_minus3sd.ply`` (colour varied
-    on the mean shape). Meshes carry per-vertex colours.
+    on the mean shape), and for models with an expression part
+    ``expression_pc{i:02d}_plus3sd.ply`` / ``_minus3sd.ply`` (the mean identity with the
+    mean expression offset and ±3 sigma of component ``i``). Meshes carry per-vertex
+    colours.
 
     Returns
     -------
@@ -149,12 +230,19 @@ def write_mean_and_extremes(
     parts = [("shape", model.shape)]
     if model.colour is not None:
         parts.append(("colour", model.colour))
+    if model.expression is not None:
+        parts.append(("expression", model.expression))
     for name, sub in parts:
         for i in range(min(n_components, sub.n_components)):
             for sign, label in ((1.0, "plus3sd"), (-1.0, "minus3sd")):
                 c = np.zeros(i + 1)
                 c[i] = sign * EXTREME_SIGMA
-                face = model.instance(c, None) if name == "shape" else model.instance(None, c)
+                if name == "shape":
+                    face = model.instance(c, None)
+                elif name == "colour":
+                    face = model.instance(None, c)
+                else:  # on the mean identity, around the mean expression offset
+                    face = model.instance(expression=c)
                 target = out / f"{name}_pc{i + 1:02d}_{label}.ply"
                 write_mesh(target, face)
                 written.append(target)

@@ -28,6 +28,7 @@ BASIS_TOLERANCE = 1e-3
 _MAJOR, _MINOR = 0, 9
 _SHAPE_REPRESENTER = "gravis::MeshShapeRepresenter"
 _COLOUR_REPRESENTER = "gravis::MeshColorRepresenter"
+_EXPRESSION_REPRESENTER = "gravis::MeshExpressionRepresenter"
 _EXTRA = "metadata/morphable"  # our own additions; other tools ignore them
 
 
@@ -91,6 +92,10 @@ def write_model_h5(
         ]
         if model.colour is not None:
             entries.append(("MorphableModel.color", "POLYGON_MESH_DATA_MODEL", "/color"))
+        if model.expression is not None:  # as scalismo-faces writes a MoMoExpress
+            entries.append(
+                ("MorphableModel.expression", "POLYGON_MESH_DATA_MODEL", "/expression")
+            )
         for entry, kind, where in entries:
             g = catalog.create_group(entry)
             g["modelType"] = _string(kind)
@@ -98,6 +103,8 @@ def write_model_h5(
         parts = [("shape", model.shape, _SHAPE_REPRESENTER)]
         if model.colour is not None:
             parts.append(("color", model.colour, _COLOUR_REPRESENTER))
+        if model.expression is not None:
+            parts.append(("expression", model.expression, _EXPRESSION_REPRESENTER))
         for group_name, sub, rep_name in parts:
             group = f.create_group(group_name)
             _write_submodel(group, sub, rep_name, build_time)
@@ -121,6 +128,12 @@ def write_model_h5(
             if model.landmark_indices is None
             else model.landmark_indices.tolist(),
         }
+        if model.blendshapes is not None:
+            info["blendshape_names"] = list(model.blendshape_names)
+            # (B, 3N), vertex-interleaved like every model vector, mm
+            extra["expressionBlendshapes"] = model.blendshapes.reshape(
+                len(model.blendshapes), -1
+            ).astype(np.float32)
         extra["json"] = _string(json.dumps(info))
         for group_name, sub, _ in parts:
             if sub.tangent_normal is not None:
@@ -228,8 +241,10 @@ def _read_submodel(path: Path, f: h5py.File, group: str) -> tuple[SubModel, np.n
 def read_model_h5(path: str | os.PathLike) -> MorphableModel:
     """Read a statismo / BFM-layout morphable model file.
 
-    Reads ``/shape`` and, where present, ``/color`` (an ``/expression`` model, as in BFM
-    2017, is ignored). Landmarks come from our vertex indices where the file has them,
+    Reads ``/shape`` and, where present, ``/color`` and ``/expression`` (BFM 2017's
+    expression model: offsets from the neutral face, mm) with our named blendshapes
+    (``/metadata/morphable/expressionBlendshapes``). Landmarks come from our vertex indices
+    where the file has them,
     else from ``/metadata/landmarks/json`` snapped to the nearest mean-shape vertex.
 
     Raises
@@ -252,6 +267,13 @@ def read_model_h5(path: str | os.PathLike) -> MorphableModel:
             colour, colour_points, _ = _read_submodel(path, f, "color")
             if colour_points.shape != points.shape:
                 raise FormatError(path, "/color and /shape representers differ in point count")
+        expression = None
+        if "expression" in f:
+            expression, expression_points, _ = _read_submodel(path, f, "expression")
+            if expression_points.shape != points.shape:
+                raise FormatError(
+                    path, "/expression and /shape representers differ in point count"
+                )
         info = {}
         if f"{_EXTRA}/json" in f:
             try:
@@ -277,6 +299,18 @@ def read_model_h5(path: str | os.PathLike) -> MorphableModel:
                 mean_points = shape.mean.reshape(-1, 3)
                 d = ((coords[:, None, :] - mean_points[None]) ** 2).sum(axis=2)
                 indices = np.argmin(d, axis=1)
+        blendshapes, blendshape_names = None, ()
+        name = f"{_EXTRA}/expressionBlendshapes"
+        if name in f and expression is not None:
+            flat = _dataset(path, f, name, ndim=2).astype(np.float64)
+            blendshape_names = tuple(str(v) for v in info.get("blendshape_names", ()))
+            if flat.shape[1] != points.size or len(blendshape_names) != len(flat):
+                raise FormatError(
+                    path,
+                    f"/{name} must be ({len(blendshape_names)}, {points.size}) for the "
+                    f"blendshape names stored, found {flat.shape}",
+                )
+            blendshapes = flat.reshape(len(flat), -1, 3)
         try:
             return MorphableModel(
                 shape=shape,
@@ -288,6 +322,9 @@ def read_model_h5(path: str | os.PathLike) -> MorphableModel:
                 sample_subjects=tuple(info.get("sample_subjects", ())),
                 sample_emotions=tuple(info.get("sample_emotions", ())),
                 n_samples=int(info.get("n_samples", 0)),
+                expression=expression,
+                blendshape_names=blendshape_names,
+                blendshapes=blendshapes,
             )
         except ValueError as error:
             raise FormatError(path, str(error)) from None

@@ -10,11 +10,22 @@ Throughout this module coefficients are in **standard-deviation units**: coeffic
 so ``c ~ N(0, I)`` under the Gaussian of eq. 6.36, the Mahalanobis length of eq. 6.37 is
 ``sum_i c_i**2``, and the thesis's "±3 sigma" faces (eq. 7.1) are ``c_i = ±3``.
 Shape is in millimetres; colour is linear RGB in [0, 1] (meshes carry it as uint8).
+
+Identity and expression
+-----------------------
+A model may carry an **expression** part beside its shape (BFM 2017's layout): then
+``shape`` is the *identity* model (built from neutral faces) and ``expression`` a linear
+Gaussian model of offsets from a subject's own neutral face, in mm,
+
+    face = shape.mean + B_s diag(sigma_s) c_s + expression.mean + B_e diag(sigma_e) c_e,
+
+with ``c_s, c_e ~ N(0, I)`` independent (see :mod:`morphable.model.expression`). Named
+blendshapes (one mean offset per emotion) may come with it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -28,6 +39,8 @@ __all__ = [
     "SubModel",
     "MorphableModel",
     "Coefficients",
+    "FaceCoefficients",
+    "JointProjection",
     "BoxRegion",
     "MahalanobisBall",
     "build_model",
@@ -364,6 +377,40 @@ class Coefficients(NamedTuple):
     beta: np.ndarray | None
 
 
+class FaceCoefficients(NamedTuple):
+    """Sigma-unit coefficients of a face of a model with an expression part.
+
+    ``identity`` (K,), ``expression`` (M,) or None, ``colour`` (K'',) or None.
+    """
+
+    identity: np.ndarray
+    expression: np.ndarray | None
+    colour: np.ndarray | None
+
+
+@dataclass(frozen=True, eq=False)
+class JointProjection:
+    """Result of :meth:`MorphableModel.project_joint`.
+
+    Attributes
+    ----------
+    coefficients : FaceCoefficients
+        ``identity`` (K,) and ``expression`` (M,) sigma-unit coefficients (``(n, K)`` and
+        ``(n, M)`` for a batch of faces); ``colour`` as :meth:`MorphableModel.project`.
+    points : (N, 3) or (n, N, 3) float64
+        The model face of those coefficients, mm.
+    neutral : (N, 3) or (n, N, 3) float64
+        The same face without its expression (identity part only), mm.
+    residual_mm : float or (n,) float64
+        Mean per-vertex distance between the face and ``points``, mm.
+    """
+
+    coefficients: FaceCoefficients
+    points: np.ndarray
+    neutral: np.ndarray
+    residual_mm: float | np.ndarray
+
+
 def _strings(values, name: str, count: int | None) -> tuple[str, ...]:
     if values is None:
         return ()
@@ -393,6 +440,14 @@ class MorphableModel:
         Optional per-training-face metadata (each empty or of length ``n_samples``).
     n_samples : int
         Number of training faces (0 if unknown).
+    expression : SubModel, optional
+        Expression model (module docstring): offsets from a subject's neutral face, mm,
+        vertex-interleaved. With it, ``shape`` is the identity model.
+    blendshape_names : tuple of str
+        Name of each named blendshape (e.g. an emotion).
+    blendshapes : (B, N, 3) float64, optional
+        Named offsets from the neutral face, mm (e.g. each emotion's mean offset); only
+        with an expression model.
     """
 
     shape: SubModel
@@ -404,11 +459,15 @@ class MorphableModel:
     sample_subjects: tuple[str, ...] = ()
     sample_emotions: tuple[str, ...] = ()
     n_samples: int = 0
+    expression: SubModel | None = None
+    blendshape_names: tuple[str, ...] = ()
+    blendshapes: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.shape, SubModel):
             raise ValueError("shape must be a SubModel")
         n = self.shape.n_points
+        self._check_expression(n)
         if self.colour is not None:
             if not isinstance(self.colour, SubModel):
                 raise ValueError("colour must be a SubModel or None")
@@ -441,7 +500,41 @@ class MorphableModel:
         for name in ("sample_ids", "sample_subjects", "sample_emotions"):
             object.__setattr__(self, name, _strings(getattr(self, name), name, count))
 
+    def _check_expression(self, n: int) -> None:
+        if self.expression is not None:
+            if not isinstance(self.expression, SubModel):
+                raise ValueError("expression must be a SubModel or None")
+            if self.expression.n_points != n:
+                raise ValueError(
+                    f"expression model has {self.expression.n_points} vertices, shape model {n}"
+                )
+            if self.expression.tangent_normal is not None:
+                raise ValueError("the expression model is a plain (mm) model: no tangent_normal")
+        names = tuple(str(v) for v in self.blendshape_names)
+        if self.blendshapes is None:
+            if names:
+                raise ValueError("blendshape_names given without blendshapes")
+        else:
+            if self.expression is None:
+                raise ValueError("blendshapes need an expression model")
+            shapes = _frozen(self.blendshapes)
+            if shapes.ndim != 3 or shapes.shape[1:] != (n, 3):
+                raise ValueError(f"blendshapes must have shape (B, {n}, 3), got {shapes.shape}")
+            if not np.isfinite(shapes).all():
+                raise ValueError("blendshapes hold NaN or inf")
+            if len(names) != len(shapes) or len(set(names)) != len(names):
+                raise ValueError(
+                    f"blendshape_names must be {len(shapes)} distinct names, got {names}"
+                )
+            object.__setattr__(self, "blendshapes", shapes)
+        object.__setattr__(self, "blendshape_names", names)
+
     # -- properties ----------------------------------------------------------------------
+    @property
+    def has_expression(self) -> bool:
+        """Whether the model has an expression part (then ``shape`` is identity only)."""
+        return self.expression is not None
+
     @property
     def n_points(self) -> int:
         """Number of model vertices ``N``."""
@@ -454,16 +547,28 @@ class MorphableModel:
 
     # -- faces ----------------------------------------------------------------------------
     def instance(
-        self, alpha: np.ndarray | None = None, beta: np.ndarray | None = None
+        self,
+        alpha: np.ndarray | None = None,
+        beta: np.ndarray | None = None,
+        *,
+        expression: np.ndarray | None = None,
+        blendshape_weights: Mapping[str, float] | None = None,
     ) -> TexturedMesh:
         """The face ``F(alpha, beta)`` of eq. 6.35 as a mesh.
 
         Parameters
         ----------
         alpha : (K',) float, optional
-            Leading shape coefficients in sigma units (module docstring); None: the mean.
+            Leading shape (identity) coefficients in sigma units (module docstring); None:
+            the mean.
         beta : (K'',) float, optional
             Leading colour coefficients in sigma units; None: the mean colour.
+        expression : (M',) float, optional
+            Leading expression coefficients in sigma units: adds
+            ``expression.vector(expression)`` (its mean included, as BFM 2017 and eos do)
+            to the shape. None: no expression (the neutral identity face).
+        blendshape_weights : mapping of str to float, optional
+            Named blendshapes added with these weights (1: the full blendshape).
 
         Returns
         -------
@@ -475,6 +580,14 @@ class MorphableModel:
         if alpha is not None and np.ndim(alpha) != 1:
             raise ValueError("alpha must be one coefficient vector (K,)")
         points = self.shape.vector(alpha).reshape(-1, 3)
+        if expression is not None:
+            if self.expression is None:
+                raise ValueError("expression coefficients given but the model has no expression")
+            if np.ndim(expression) != 1:
+                raise ValueError("expression must be one coefficient vector (M,)")
+            points = points + self.expression.vector(expression).reshape(-1, 3)
+        if blendshape_weights:
+            points = points + self.blendshape_offset(blendshape_weights)
         colours = None
         if self.colour is not None:
             if beta is not None and np.ndim(beta) != 1:
@@ -493,6 +606,26 @@ class MorphableModel:
         return Landmarks(
             points[self.landmark_indices], space="mesh", vertex_indices=self.landmark_indices
         )
+
+    def blendshape_offset(self, weights: Mapping[str, float]) -> np.ndarray:
+        """``(N, 3)`` mm: the sum of named blendshapes times their weights.
+
+        Raises
+        ------
+        ValueError
+            An unknown name (the message lists the known ones) or a non-finite weight.
+        """
+        offset = np.zeros((self.n_points, 3))
+        index = {name: i for i, name in enumerate(self.blendshape_names)}
+        for name, weight in weights.items():
+            if name not in index:
+                known = ", ".join(self.blendshape_names) or "none"
+                raise ValueError(f"unknown blendshape {name!r}; known: {known}")
+            w = float(weight)
+            if not np.isfinite(w):
+                raise ValueError(f"blendshape weight of {name!r} is not finite")
+            offset += w * self.blendshapes[index[name]]
+        return offset
 
     def mean_mesh(self) -> TexturedMesh:
         """The mean face (eq. 6.1)."""
@@ -516,6 +649,142 @@ class MorphableModel:
         """A random face: :meth:`sample_coefficients` then :meth:`instance`."""
         alpha, beta = self.sample_coefficients(rng, clip=clip)
         return self.instance(alpha, beta)
+
+    def sample_face_coefficients(
+        self, rng: np.random.Generator, *, clip: ClipRegion | None = None
+    ) -> FaceCoefficients:
+        """Identity, expression and colour coefficients drawn from their Gaussians.
+
+        Identity, expression and colour are independent ``N(0, I)`` in sigma units
+        (``expression`` is None for a model without one); ``clip`` is applied to each
+        part separately. The draws come in the order identity, colour, expression, so
+        the first two equal :meth:`sample_coefficients` with the same ``rng`` state.
+        """
+        alpha, beta = self.sample_coefficients(rng, clip=clip)
+        gamma = (
+            None
+            if self.expression is None
+            else self.expression.sample_coefficients(rng, clip=clip)
+        )
+        return FaceCoefficients(alpha, gamma, beta)
+
+    def sample_face(
+        self, rng: np.random.Generator, *, clip: ClipRegion | None = None
+    ) -> TexturedMesh:
+        """A random face with a random expression: :meth:`sample_face_coefficients`, then
+        :meth:`instance` (without an expression model: the same as :meth:`sample`)."""
+        c = self.sample_face_coefficients(rng, clip=clip)
+        return self.instance(c.identity, c.colour, expression=c.expression)
+
+    def mahalanobis_parts(
+        self, coefficients: FaceCoefficients
+    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """:func:`mahalanobis` of each part: ``{"identity": (d, p), "expression": ...,
+        "colour": ...}``, for the parts that are not None.
+
+        Each part is its own Gaussian, so each distance has its own chi-squared tail
+        (degrees of freedom: that part's coefficient count).
+        """
+        parts = {"identity": coefficients.identity}
+        if coefficients.expression is not None:
+            parts["expression"] = coefficients.expression
+        if coefficients.colour is not None:
+            parts["colour"] = coefficients.colour
+        return {name: mahalanobis(c) for name, c in parts.items()}
+
+    def project_joint(
+        self,
+        face: TexturedMesh | np.ndarray,
+        colours: np.ndarray | None = None,
+        *,
+        regularisation: float = 0.0,
+        n_identity: int | None = None,
+        n_expression: int | None = None,
+    ) -> JointProjection:
+        """Identity and expression coefficients of a face, fitted together.
+
+        Minimises ``|x - m_s - m_e - A_s c_s - A_e c_e|**2 + lambda (|c_s|**2 + |c_e|**2)``
+        with ``A = B diag(sigma)`` (sigma-unit coefficients), i.e. the maximum a
+        posteriori coefficients of the model with isotropic noise of variance ``lambda``
+        (the two subspaces need not be orthogonal, so one projection per part would
+        not do). A tangent-space identity model removes each face's overall scale, so for
+        it the identity part gets a free scale ``f`` (unregularised):
+        ``face = f identity(c_s) + expression(c_e)``; the identity penalty is then
+        ``lambda |f c_s|**2 / <n|x>**2``.
+
+        Parameters
+        ----------
+        face : TexturedMesh, (N, 3) or (n, N, 3) float
+            Points in mm in the model's frame and vertex order (a batch: one solve each).
+        colours : (N, 3) float in [0, 1] or uint8, optional
+            For ``colour`` coefficients (single faces only; a mesh's own colours are used
+            when not given), projected on the colour model alone.
+        regularisation : float
+            ``lambda >= 0``, mm². 0: least squares (minimum-norm where the two subspaces
+            overlap).
+        n_identity, n_expression : int, optional
+            Use only the leading components of each part.
+
+        Returns
+        -------
+        JointProjection
+
+        Raises
+        ------
+        ValueError
+            The model has no expression part, or the face has the wrong shape.
+        """
+        if self.expression is None:
+            raise ValueError("project_joint needs a model with an expression part")
+        if regularisation < 0 or not np.isfinite(regularisation):
+            raise ValueError(f"regularisation must be finite and >= 0, got {regularisation}")
+        rgb = None
+        if isinstance(face, TexturedMesh) or np.ndim(face) == 2:
+            points, rgb = self._face_arrays(face, colours)
+            vectors = points[None]
+            single = True
+        else:
+            vectors = np.asarray(face, dtype=np.float64)
+            if vectors.ndim != 3 or vectors.shape[1:] != (self.n_points, 3):
+                raise ValueError(
+                    f"faces must have shape (n, {self.n_points}, 3), got {vectors.shape}"
+                )
+            if not np.isfinite(vectors).all():
+                raise ValueError("faces hold NaN or inf")
+            vectors = vectors.reshape(len(vectors), -1)
+            single = False
+        ks = self.shape._n(n_identity)
+        ke = self.expression._n(n_expression)
+        system = _JointSystem.of(self.shape, self.expression, ks, ke)
+        shared, per_scan = system.projections(system.residual_base(vectors))
+        f0 = system.expected_scale(vectors)
+        cs, ce = np.empty((len(vectors), ks)), np.empty((len(vectors), ke))
+        neutral, fitted = np.empty_like(vectors), np.empty_like(vectors)
+        for j in range(len(vectors)):
+            one = slice(j, j + 1)
+            f, cs[j], e = system.solve(shared[one], per_scan[one], regularisation, f0[j])
+            ce[j] = e[0]
+            neutral[j], face_j = system.face(f, cs[j], e)
+            fitted[j] = face_j[0]
+        residual = np.linalg.norm((vectors - fitted).reshape(len(vectors), -1, 3), axis=2)
+        residual = residual.mean(axis=1)
+        beta = None
+        if single and self.colour is not None and rgb is not None:
+            beta = self.colour.project(rgb)
+        n = self.n_points
+        if single:
+            return JointProjection(
+                FaceCoefficients(cs[0], ce[0], beta),
+                fitted[0].reshape(n, 3),
+                neutral[0].reshape(n, 3),
+                float(residual[0]),
+            )
+        return JointProjection(
+            FaceCoefficients(cs, ce, None),
+            fitted.reshape(-1, n, 3),
+            neutral.reshape(-1, n, 3),
+            residual,
+        )
 
     def _face_arrays(self, face, colours) -> tuple[np.ndarray, np.ndarray | None]:
         if isinstance(face, TexturedMesh):
@@ -605,6 +874,90 @@ class MorphableModel:
     def mahalanobis(self, coefficients: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:func:`mahalanobis` of sigma-unit coefficients (eq. 6.37)."""
         return mahalanobis(coefficients)
+
+
+@dataclass(frozen=True, eq=False)
+class _JointSystem:
+    """Normal equations of identity + expression fits (the parts that do not depend on
+    the faces): columns ``[m_s] + B_s diag(s_s)`` shared by a subject's scans (``m_s``
+    only with ``scale``: a tangent-space identity model gives each face its own scale
+    ``f``, ``face = f (m_s + A_s c_s) + m_e + A_e c_e``) and ``B_e diag(s_e)`` per scan."""
+
+    shape: SubModel
+    expression: SubModel
+    ks: int
+    ke: int
+    scale: bool
+    g_shared: np.ndarray  # (p, p)
+    g_cross: np.ndarray  # (p, q)
+    g_expression: np.ndarray  # (q, q)
+
+    @classmethod
+    def of(cls, shape: SubModel, expression: SubModel, ks: int, ke: int) -> _JointSystem:
+        scale = shape.tangent_normal is not None
+        bs, be = shape.basis[:, :ks], expression.basis[:, :ke]
+        ss, se = shape.stddevs[:ks], expression.stddevs[:ke]
+        cross = (bs.T @ be) * ss[:, None] * se[None, :]  # orthonormal bases: diagonal blocks
+        g_shared, g_cross = np.diag(ss * ss), cross
+        if scale:
+            m = shape.mean
+            ms = (m @ bs) * ss
+            g_shared = np.block([[np.array([[m @ m]]), ms[None]], [ms[:, None], g_shared]])
+            g_cross = np.vstack([((m @ be) * se)[None], cross])
+        return cls(shape, expression, ks, ke, scale, g_shared, g_cross, np.diag(se * se))
+
+    def residual_base(self, x: np.ndarray) -> np.ndarray:
+        """``x - m_e`` (with scale) or ``x - m_s - m_e``: what the columns must explain."""
+        r = x - self.expression.mean
+        return r if self.scale else r - self.shape.mean
+
+    def projections(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(n, p)`` and ``(n, q)`` inner products of residuals with the columns."""
+        bs, be = self.shape.basis[:, : self.ks], self.expression.basis[:, : self.ke]
+        shared = (r @ bs) * self.shape.stddevs[: self.ks]
+        if self.scale:
+            shared = np.hstack([(r @ self.shape.mean)[:, None], shared])
+        return shared, (r @ be) * self.expression.stddevs[: self.ke]
+
+    def solve(
+        self, shared: np.ndarray, per_scan: np.ndarray, regularisation: float, f0: float
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """Scale ``f``, identity ``(ks,)`` and expression ``(s, ke)`` sigma-unit
+        coefficients of one subject's ``s`` scans (one shared identity and scale).
+
+        ``shared (s, p)`` and ``per_scan (s, q)`` are :meth:`projections`; ``f0`` is the
+        expected scale (weights the identity penalty ``lambda |f c_s|**2 / f0**2``)."""
+        s = len(per_scan)
+        p, q = self.g_shared.shape[0], self.ke
+        size = p + s * q
+        gram = np.zeros((size, size))
+        rhs = np.zeros(size)
+        gram[:p, :p] = s * self.g_shared
+        rhs[:p] = shared.sum(axis=0)
+        off = 1 if self.scale else 0
+        gram[off:p, off:p] += (regularisation / (f0 * f0)) * np.eye(p - off)
+        for j in range(s):
+            block = slice(p + j * q, p + (j + 1) * q)
+            gram[:p, block] = self.g_cross
+            gram[block, :p] = self.g_cross.T
+            gram[block, block] = self.g_expression + regularisation * np.eye(q)
+            rhs[block] = per_scan[j]
+        solution = np.linalg.lstsq(gram, rhs, rcond=None)[0]
+        f = float(solution[0]) if self.scale else 1.0
+        if self.scale and not f > 0:
+            raise ValueError(f"the fitted face scale is not positive ({f:.3g})")
+        return f, solution[off:p] / f, solution[p:].reshape(s, q)
+
+    def face(self, f: float, identity: np.ndarray, expression: np.ndarray):
+        """``(neutral (D,), faces (s, D))`` mm of a solution of :meth:`solve`."""
+        neutral = f * self.shape.vector(identity)
+        return neutral, neutral + self.expression.vector(expression)
+
+    def expected_scale(self, x: np.ndarray) -> np.ndarray:
+        """``(n,)`` each face's tangent factor ``<n|x>`` (1 without scale)."""
+        if not self.scale:
+            return np.ones(len(x))
+        return x @ self.shape.tangent_normal
 
 
 def _as_faces(array, name: str) -> np.ndarray:

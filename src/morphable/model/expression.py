@@ -1,0 +1,451 @@
+"""Identity and expression apart: a BFM 2017-style expression model.
+
+The thesis builds one model per emotion and a mixed model of all faces, and concludes
+(chapters 7-8) that expression should be modelled on its own. This module does what the
+Basel Face Model 2017 does (Gerig et al. 2018, "Morphable Face Models - An Open
+Framework", section 4):
+
+* the **identity** model is a shape and colour PCA (thesis 6.3-6.4, tangent space or
+  plain) of each subject's *neutral* faces;
+* the **expression** model is a plain PCA, in mm, of the offsets ``x_e - n_s`` of every
+  expression face ``x_e`` from its own subject's neutral face ``n_s`` (the mean of the
+  subject's neutral scans), in the same frame as the identity model (the aligned frame
+  of the correspondence). Its mean is the mean offset (BFM 2017 keeps it too), so a face
+  is ``identity(c_s) + expression(c_e)`` as in :class:`~morphable.model.model.MorphableModel`;
+* one **blendshape** per emotion: the mean offset of that emotion's faces from their
+  neutrals (eos's and the Surrey model's named expression blendshapes).
+
+Colour: expression is modelled on shape only (as BFM 2017). The colour model is the
+identity model's (neutral faces); an expression face's colour changes are not modelled.
+
+Subjects without a neutral scan cannot give an offset directly. Their neutral is
+*estimated* from the identity model: all of the subject's scans are projected together,
+one shared identity and one expression per scan (:func:`project_subject`), with the
+expression model of the other subjects; the identity part of that fit is the estimated
+neutral, and the subject's offsets from it join the expression PCA in a second pass
+(``estimate_missing_neutrals=True``, the default). Their coefficients in
+:func:`training_coefficients` come from the same shared-identity fit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from morphable.model.model import MorphableModel, SubModel, _JointSystem, submodel_from_pca
+from morphable.model.pca import fit_pca
+
+__all__ = [
+    "NEUTRAL",
+    "ExpressionBuild",
+    "ExpressionSplit",
+    "ScanCoefficients",
+    "SubjectProjection",
+    "build_expression_model",
+    "can_build_expression",
+    "project_subject",
+    "split_by_neutral",
+    "training_coefficients",
+]
+
+#: The emotion label of a subject's neutral scans.
+NEUTRAL = "neutral"
+
+
+@dataclass(frozen=True, eq=False)
+class ExpressionSplit:
+    """Which faces train which part (indices into the training faces).
+
+    Attributes
+    ----------
+    neutral : (a,) int64
+        Neutral faces of subjects (the identity model's training set).
+    expression : (b,) int64
+        Non-neutral faces of subjects with a neutral face.
+    estimated : (c,) int64
+        Non-neutral faces of subjects without a neutral face (their neutral is estimated).
+    subjects_without_neutral : tuple of str
+    """
+
+    neutral: np.ndarray
+    expression: np.ndarray
+    estimated: np.ndarray
+    subjects_without_neutral: tuple[str, ...]
+
+
+def split_by_neutral(
+    subjects: Sequence[str], emotions: Sequence[str], *, neutral: str = NEUTRAL
+) -> ExpressionSplit:
+    """Split faces by whether they are neutral and whether their subject has a neutral.
+
+    Examples
+    --------
+    >>> s = split_by_neutral(["a", "a", "b", "c", "c"], ["neutral", "happy", "sad",
+    ...                      "neutral", "neutral"])
+    >>> s.neutral.tolist(), s.expression.tolist(), s.estimated.tolist()
+    ([0, 3, 4], [1], [2])
+    >>> s.subjects_without_neutral
+    ('b',)
+    """
+    subjects = [str(s) for s in subjects]
+    emotions = [str(e) for e in emotions]
+    if len(subjects) != len(emotions):
+        raise ValueError(f"{len(subjects)} subjects for {len(emotions)} emotions")
+    with_neutral = {s for s, e in zip(subjects, emotions, strict=True) if e == neutral}
+    idx = np.arange(len(subjects))
+    is_neutral = np.array([e == neutral for e in emotions], dtype=bool)
+    has = np.array([s in with_neutral for s in subjects], dtype=bool)
+    without = tuple(sorted({s for s in subjects if s not in with_neutral}))
+    return ExpressionSplit(
+        idx[is_neutral], idx[~is_neutral & has], idx[~is_neutral & ~has], without
+    )
+
+
+def can_build_expression(
+    subjects: Sequence[str], emotions: Sequence[str], *, neutral: str = NEUTRAL
+) -> bool:
+    """Whether there is enough to build identity and expression apart: at least two
+    neutral faces and two non-neutral faces of subjects that have a neutral one."""
+    split = split_by_neutral(subjects, emotions, neutral=neutral)
+    return len(split.neutral) >= 2 and len(split.expression) >= 2
+
+
+@dataclass(frozen=True, eq=False)
+class ExpressionBuild:
+    """Result of :func:`build_expression_model`.
+
+    Attributes
+    ----------
+    model : MorphableModel
+        Identity shape and colour, expression part and per-emotion blendshapes; its sample
+        metadata lists every face that went in (neutral and expression faces).
+    split : ExpressionSplit
+    estimated_neutrals : dict of str to (N, 3) float64
+        For each subject without a neutral scan, its estimated neutral face, mm.
+    """
+
+    model: MorphableModel
+    split: ExpressionSplit
+    estimated_neutrals: dict[str, np.ndarray]
+
+
+def _subject_neutrals(shapes, subjects, neutral_idx) -> dict[str, np.ndarray]:
+    out: dict[str, list] = {}
+    for i in neutral_idx:
+        out.setdefault(subjects[i], []).append(i)
+    return {s: np.mean(shapes[np.asarray(v)], axis=0, dtype=np.float64) for s, v in out.items()}
+
+
+def _expression_submodel(deltas: np.ndarray, n_components: int | None, dtype) -> SubModel:
+    k = len(deltas)
+    pca = fit_pca(deltas.reshape(k, -1), tangent=False, n_components=n_components, dtype=dtype)
+    return submodel_from_pca(pca)
+
+
+def build_expression_model(
+    shapes: np.ndarray,
+    colours: np.ndarray | None,
+    triangles: np.ndarray,
+    subjects: Sequence[str],
+    emotions: Sequence[str],
+    *,
+    neutral: str = NEUTRAL,
+    tangent: bool = True,
+    n_identity: int | None = None,
+    n_expression: int | None = None,
+    estimate_missing_neutrals: bool = True,
+    landmark_indices: np.ndarray | None = None,
+    landmark_names: Sequence[str] | None = None,
+    sample_ids: Sequence[str] | None = None,
+    dtype: str | np.dtype = "float64",
+) -> ExpressionBuild:
+    """Build an identity model and an expression model apart (module docstring).
+
+    Parameters
+    ----------
+    shapes : (k, N, 3) float
+        Faces in dense correspondence, mm, one common (aligned) frame.
+    colours : (k, N, 3) float in [0, 1], optional
+        Per-vertex RGB; the colour model is built from the neutral faces.
+    triangles : (M, 3) int
+    subjects, emotions : sequences of str
+        Per face; ``emotion == neutral`` marks a neutral scan.
+    neutral : str
+        The neutral label.
+    tangent : bool
+        Tangent-space (thesis 6.4.1) or plain PCA for the identity shape and colour. The
+        expression model is always plain PCA in mm (offsets have no scale to remove).
+    n_identity, n_expression : int, optional
+        Truncation of the identity (shape and colour) and expression models.
+    estimate_missing_neutrals : bool
+        Add the offsets of subjects without a neutral scan, from their estimated neutral
+        (module docstring), to the expression PCA.
+    landmark_indices, landmark_names, sample_ids
+        As :func:`~morphable.model.model.build_model`.
+    dtype : {"float64", "float32"}
+        Precision of the PCA's matrix products (:func:`~morphable.model.pca.fit_pca`).
+
+    Returns
+    -------
+    ExpressionBuild
+
+    Raises
+    ------
+    ValueError
+        Fewer than two neutral faces or two expression faces of subjects with a neutral
+        (:func:`can_build_expression`), or arrays of the wrong shape.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> base = rng.normal(size=(40, 3)) * 50
+    >>> smile = rng.normal(size=(40, 3))
+    >>> ids = [base + rng.normal(size=(40, 3)) for _ in range(4)]
+    >>> shapes = np.array([f + e * smile for f in ids for e in (0.0, 2.0)])
+    >>> built = build_expression_model(
+    ...     shapes, None, [[0, 1, 2]], [s for s in "abcd" for _ in "nh"],
+    ...     ["neutral", "happy"] * 4, tangent=False)
+    >>> built.model.shape.n_components, built.model.blendshape_names
+    (3, ('happy',))
+    >>> bool(np.allclose(built.model.blendshapes[0], 2 * smile))
+    True
+    """
+    s = np.asarray(shapes)
+    if s.ndim != 3 or s.shape[2] != 3:
+        raise ValueError(f"shapes must have shape (k, N, 3), got {s.shape}")
+    k, n, _ = s.shape
+    subjects = tuple(str(v) for v in subjects)
+    emotions = tuple(str(v) for v in emotions)
+    if len(subjects) != k or len(emotions) != k:
+        raise ValueError(f"need {k} subjects and emotions, got {len(subjects)}, {len(emotions)}")
+    if colours is not None and np.shape(colours) != s.shape:
+        raise ValueError(f"colours must have shape {s.shape}, got {np.shape(colours)}")
+    split = split_by_neutral(subjects, emotions, neutral=neutral)
+    if not can_build_expression(subjects, emotions, neutral=neutral):
+        raise ValueError(
+            f"an expression model needs >= 2 {neutral!r} faces and >= 2 other faces of "
+            f"subjects with a {neutral!r} face; have {len(split.neutral)} and "
+            f"{len(split.expression)}"
+        )
+    dtype = np.dtype(dtype)
+    neutral_faces = s[split.neutral]
+    identity_shape = submodel_from_pca(
+        fit_pca(
+            neutral_faces.reshape(len(split.neutral), -1),
+            tangent=tangent,
+            n_components=n_identity,
+            dtype=dtype,
+        )
+    )
+    identity_colour = None
+    if colours is not None:
+        c = np.asarray(colours)[split.neutral]
+        identity_colour = submodel_from_pca(
+            fit_pca(c.reshape(len(c), -1), tangent=tangent, n_components=n_identity, dtype=dtype)
+        )
+    neutrals = _subject_neutrals(s, subjects, split.neutral)
+    deltas = np.stack([s[i] - neutrals[subjects[i]] for i in split.expression])
+    delta_emotions = [emotions[i] for i in split.expression]
+    expression = _expression_submodel(deltas, n_expression, dtype)
+
+    common = {
+        "triangles": np.asarray(triangles),
+        "landmark_indices": None if landmark_indices is None else np.asarray(landmark_indices),
+        "landmark_names": tuple(landmark_names or ()),
+    }
+    estimated: dict[str, np.ndarray] = {}
+    if estimate_missing_neutrals and len(split.estimated):
+        first = MorphableModel(shape=identity_shape, colour=None, expression=expression, **common)
+        extra, extra_emotions = [], []
+        for subject in split.subjects_without_neutral:
+            members = [i for i in split.estimated if subjects[i] == subject]
+            fit = project_subject(first, s[np.asarray(members)])
+            estimated[subject] = fit.neutral
+            extra.extend(s[i] - fit.neutral for i in members)
+            extra_emotions.extend(emotions[i] for i in members)
+        deltas = np.concatenate([deltas, np.stack(extra)])
+        delta_emotions += extra_emotions
+        expression = _expression_submodel(deltas, n_expression, dtype)
+
+    names = tuple(sorted(set(delta_emotions)))
+    labels = np.asarray(delta_emotions)
+    blendshapes = np.stack([deltas[labels == name].mean(axis=0) for name in names])
+    used = np.concatenate(
+        [split.neutral, split.expression, split.estimated if estimated else split.estimated[:0]]
+    )
+    used = np.sort(used)
+    ids = tuple(sample_ids) if sample_ids is not None else ()
+    if ids and len(ids) != k:
+        raise ValueError(f"sample_ids must hold {k} entries, got {len(ids)}")
+    model = MorphableModel(
+        shape=identity_shape,
+        colour=identity_colour,
+        sample_ids=tuple(ids[i] for i in used) if ids else (),
+        sample_subjects=tuple(subjects[i] for i in used),
+        sample_emotions=tuple(emotions[i] for i in used),
+        n_samples=len(used),
+        expression=expression,
+        blendshape_names=names,
+        blendshapes=blendshapes,
+        **common,
+    )
+    return ExpressionBuild(model, split, estimated)
+
+
+@dataclass(frozen=True, eq=False)
+class SubjectProjection:
+    """Result of :func:`project_subject`.
+
+    Attributes
+    ----------
+    identity : (K,) float64
+        The subject's one set of identity coefficients, sigma units.
+    expression : (s, M) float64
+        Expression coefficients of each scan, sigma units.
+    neutral : (N, 3) float64
+        The identity part: the subject's estimated neutral face, mm.
+    points : (s, N, 3) float64
+        The model face of each scan, mm.
+    residual_mm : (s,) float64
+        Mean per-vertex distance between each scan and its model face, mm.
+    """
+
+    identity: np.ndarray
+    expression: np.ndarray
+    neutral: np.ndarray
+    points: np.ndarray
+    residual_mm: np.ndarray
+
+
+def project_subject(
+    model: MorphableModel, faces: np.ndarray, *, regularisation: float = 0.0
+) -> SubjectProjection:
+    """Fit one identity and one expression per scan to all scans of one subject.
+
+    Minimises ``sum_j |x_j - m_s - m_e - A_s c_s - A_e c_j|**2 + lambda (|c_s|**2 +
+    sum_j |c_j|**2)`` (sigma-unit coefficients, ``A = B diag(sigma)``), the joint
+    projection of :meth:`~morphable.model.model.MorphableModel.project_joint` with the
+    identity (and, for a tangent-space identity model, its scale ``f``) shared.
+
+    Parameters
+    ----------
+    model : MorphableModel
+        With an expression part.
+    faces : (s, N, 3) float
+        The subject's scans, mm, in the model's frame and vertex order.
+    regularisation : float
+        ``lambda >= 0``, mm².
+
+    Returns
+    -------
+    SubjectProjection
+    """
+    if model.expression is None:
+        raise ValueError("project_subject needs a model with an expression part")
+    x = np.asarray(faces, dtype=np.float64)
+    if x.ndim != 3 or x.shape[1:] != (model.n_points, 3) or len(x) == 0:
+        raise ValueError(f"faces must have shape (s >= 1, {model.n_points}, 3), got {x.shape}")
+    if regularisation < 0:
+        raise ValueError(f"regularisation must be >= 0, got {regularisation}")
+    n_scans = len(x)
+    flat = x.reshape(n_scans, -1)
+    system = _JointSystem.of(
+        model.shape, model.expression, model.shape.n_components, model.expression.n_components
+    )
+    shared, per_scan = system.projections(system.residual_base(flat))
+    f0 = float(system.expected_scale(flat).mean())
+    f, identity, expression = system.solve(shared, per_scan, regularisation, f0)
+    neutral, points = system.face(f, identity, expression)
+    residual = np.linalg.norm((flat - points).reshape(n_scans, -1, 3), axis=2)
+    return SubjectProjection(
+        identity,
+        expression,
+        neutral.reshape(-1, 3),
+        points.reshape(n_scans, -1, 3),
+        residual.mean(axis=1),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class ScanCoefficients:
+    """Identity and expression coefficients of training scans (``coefficients.csv``).
+
+    Attributes
+    ----------
+    ids, subjects, emotions : tuple of str
+        Per scan.
+    identity : (n, K) float64
+        Sigma units.
+    expression : (n, M) float64
+        Sigma units.
+    residual_mm : (n,) float64
+        Mean per-vertex distance between the scan and its model face, mm.
+    """
+
+    ids: tuple[str, ...]
+    subjects: tuple[str, ...]
+    emotions: tuple[str, ...]
+    identity: np.ndarray
+    expression: np.ndarray
+    residual_mm: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+#: Faces projected at a time by :func:`training_coefficients` (bounds the temporaries).
+PROJECTION_BLOCK_FACES = 64
+
+
+def training_coefficients(
+    model: MorphableModel,
+    shapes: np.ndarray,
+    ids: Sequence[str],
+    subjects: Sequence[str],
+    emotions: Sequence[str],
+    *,
+    regularisation: float = 0.0,
+) -> ScanCoefficients:
+    """Coefficients of every scan: one joint projection each (subjects with a neutral
+    scan), or the shared-identity fit of :func:`project_subject` (subjects without one).
+
+    Each scan of a subject with a neutral is projected on its own, so the spread of a
+    subject's identity coefficients across its scans measures how well identity and
+    expression are kept apart.
+
+    Parameters
+    ----------
+    model : MorphableModel
+        With an expression part.
+    shapes : (n, N, 3) float
+        mm, the model's frame.
+    ids, subjects, emotions : sequences of str
+        Per scan.
+    regularisation : float
+        ``lambda``, mm² (:meth:`~morphable.model.model.MorphableModel.project_joint`).
+    """
+    ids, subjects, emotions = (tuple(str(v) for v in a) for a in (ids, subjects, emotions))
+    n = len(shapes)
+    if not len(ids) == len(subjects) == len(emotions) == n:
+        raise ValueError("ids, subjects and emotions must each hold one entry per scan")
+    split = split_by_neutral(subjects, emotions)
+    kk, mm = model.shape.n_components, model.expression.n_components
+    identity, expression, residual = np.empty((n, kk)), np.empty((n, mm)), np.empty(n)
+    direct = np.sort(np.concatenate([split.neutral, split.expression]))
+    for start in range(0, len(direct), PROJECTION_BLOCK_FACES):
+        block = direct[start : start + PROJECTION_BLOCK_FACES]
+        fit = model.project_joint(
+            np.asarray(shapes[block], dtype=np.float64), regularisation=regularisation
+        )
+        identity[block] = fit.coefficients.identity
+        expression[block] = fit.coefficients.expression
+        residual[block] = fit.residual_mm
+    for subject in split.subjects_without_neutral:
+        members = np.flatnonzero(np.asarray(subjects) == subject)
+        fit = project_subject(model, shapes[members], regularisation=regularisation)
+        identity[members] = fit.identity
+        expression[members] = fit.expression
+        residual[members] = fit.residual_mm
+    return ScanCoefficients(ids, subjects, emotions, identity, expression, residual)
