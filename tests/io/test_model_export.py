@@ -75,3 +75,68 @@ def test_mean_and_extremes_are_coloured_ply(tmp_path, model):
     tinted = read_mesh(tmp_path / "out" / "colour_pc01_minus3sd.ply")
     np.testing.assert_allclose(tinted.points, mean.points)
     assert np.any(tinted.colours != mean.colours)
+
+
+@pytest.fixture
+def expression_model(rng):
+    from tests.io.test_model_h5 import _expression_model
+
+    return _expression_model(rng)
+
+
+@pytest.mark.skipif(not HAVE_EOS, reason="eos-py not installed")
+def test_eos_model_carries_the_expression_model(tmp_path, expression_model):
+    import eos
+
+    model = expression_model
+    write_eos_model(tmp_path / "m.bin", model)
+    back = eos.morphablemodel.load_model(str(tmp_path / "m.bin"))
+    assert back.has_separate_expression_model()
+    expression = back.get_expression_model()
+    assert expression.get_num_principal_components() == model.expression.n_components
+    identity = [0.5] + [0.0] * (model.shape.n_components - 1)
+    gamma = [1.5, -1.0]
+    colour = [0.0] * model.colour.n_components
+    mesh = back.draw_sample(identity, gamma, colour)
+    expected = model.instance(np.array(identity), expression=np.array(gamma)).points
+    np.testing.assert_allclose(np.asarray(mesh.vertices), expected, atol=1e-3)
+    neutral = model.instance(np.array(identity)).points
+    assert np.abs(np.asarray(mesh.vertices) - neutral).max() > 0.5  # the expression shows
+
+
+@pytest.mark.skipif(not HAVE_EOS, reason="eos-py not installed")
+def test_eos_blendshapes_round_trip(tmp_path, expression_model):
+    import eos
+
+    from morphable.io.model_export import write_eos_blendshapes
+
+    write_eos_blendshapes(tmp_path / "b.bin", expression_model)
+    shapes = eos.morphablemodel.load_blendshapes(str(tmp_path / "b.bin"))
+    assert [b.name for b in shapes] == ["happy", "sad"]
+    np.testing.assert_allclose(
+        np.asarray(shapes[1].deformation).ravel(),
+        expression_model.blendshapes[1].ravel(),
+        atol=1e-5,
+    )
+
+
+def test_blendshape_meshes_and_expression_extremes(tmp_path, expression_model):
+    from morphable.io.model_export import write_blendshape_meshes
+
+    model = expression_model
+    for suffix in (".ply", ".obj"):
+        files = write_blendshape_meshes(tmp_path / "b", model, suffix=suffix)
+        assert [f.name for f in files] == [f"happy{suffix}", f"sad{suffix}"]
+        happy = read_mesh(files[0])
+        np.testing.assert_allclose(
+            happy.points, model.shape.mean.reshape(-1, 3) + model.blendshapes[0], atol=1e-4
+        )
+    files = write_mean_and_extremes(tmp_path / "x", model, n_components=1)
+    assert "expression_pc01_plus3sd.ply" in [f.name for f in files]
+    plus = read_mesh(tmp_path / "x" / "expression_pc01_plus3sd.ply")
+    e = model.expression
+    expected = model.shape.mean + e.mean + 3 * e.stddevs[0] * e.basis[:, 0]
+    np.testing.assert_allclose(plus.points.reshape(-1), expected, atol=1e-4)
+    with pytest.raises(MorphableError, match="no named blendshapes"):
+        plain = build_model(np.ones((3, 4, 3)) + np.arange(3)[:, None, None], None, [[0, 1, 2]])
+        write_blendshape_meshes(tmp_path / "y", plain)

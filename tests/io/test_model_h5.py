@@ -161,3 +161,70 @@ def test_shape_only_model_round_trips(tmp_path, rng):
     back = read_model_h5(tmp_path / "s.h5")
     assert back.colour is None and back.shape.n_components == 4
     assert back.shape.noise_variance == pytest.approx(model.shape.noise_variance, rel=1e-6)
+
+
+def _expression_model(rng, n_subjects=6, n=30):
+    from morphable.model.expression import build_expression_model
+
+    base = rng.normal(size=(n, 3)) * 40 + [0, 0, 90]
+    modes = {"happy": rng.normal(size=(n, 3)), "sad": rng.normal(size=(n, 3))}
+    shapes, subjects, emotions = [], [], []
+    for s in range(n_subjects):
+        face = base + rng.normal(size=(n, 3)) * 2
+        for emotion in ("neutral", "happy", "sad"):
+            level = 0.0 if emotion == "neutral" else rng.uniform(1, 3)
+            shapes.append(face + level * modes.get(emotion, 0.0))
+            subjects.append(f"S{s}")
+            emotions.append(emotion)
+    shapes = np.array(shapes)
+    colours = np.clip(0.5 + rng.normal(size=shapes.shape) * 0.02, 0, 1)
+    tri = np.array([[0, 1, 2], [2, 3, 4], [5, 6, 7]])
+    return build_expression_model(
+        shapes, colours, tri, subjects, emotions, landmark_indices=[1, 7],
+        landmark_names=["nose", "chin"], sample_ids=[str(i) for i in range(len(shapes))],
+    ).model
+
+
+def test_expression_group_is_laid_out_as_bfm_2017(tmp_path, rng):
+    model = _expression_model(rng)
+    path = tmp_path / "model.h5"
+    write_model_h5(path, model)
+    n, m = model.n_points, model.expression.n_components
+    with h5py.File(path, "r") as f:
+        # what scalismo-faces' MoMoIO and eos's convert-bfm2017-to-eos.py read
+        assert f["catalog/MorphableModel.expression/modelPath"][()] == b"/expression"
+        assert f["catalog/MorphableModel.expression/modelType"][()] == b"POLYGON_MESH_DATA_MODEL"
+        assert f["expression/version/minorVersion"][()] == 9
+        assert f["expression/model/mean"].shape == (3 * n,)
+        assert f["expression/model/pcaBasis"].shape == (3 * n, m)
+        assert f["expression/model/pcaVariance"].shape == (m,)
+        assert f["expression/model/noiseVariance"].shape == (1,)
+        rep = f["expression/representer"]
+        assert rep.attrs["name"] == b"gravis::MeshExpressionRepresenter"
+        assert rep.attrs["datasetType"] == b"POLYGON_MESH"
+        # the same point set and cells as the shape representer (scalismo checks this)
+        np.testing.assert_array_equal(rep["points"][()], f["shape/representer/points"][()])
+        np.testing.assert_array_equal(rep["cells"][()], f["shape/representer/cells"][()])
+        np.testing.assert_allclose(
+            f["expression/model/mean"][()], model.expression.mean, atol=1e-5
+        )
+    back = read_model_h5(path)
+    np.testing.assert_allclose(back.expression.basis, model.expression.basis, atol=1e-6)
+    np.testing.assert_allclose(back.expression.variances, model.expression.variances, rtol=1e-6)
+    assert back.blendshape_names == ("happy", "sad")
+    np.testing.assert_allclose(back.blendshapes, model.blendshapes, atol=1e-5)
+    c = np.array([1.0, -0.5])
+    np.testing.assert_allclose(
+        back.instance([0.5], expression=c).points,
+        model.instance([0.5], expression=c).points,
+        atol=1e-4,
+    )
+
+
+def test_expression_mismatch_is_an_error(tmp_path, rng):
+    path = tmp_path / "model.h5"
+    write_model_h5(path, _expression_model(rng))
+    with h5py.File(path, "a") as f:
+        del f["expression/model/pcaVariance"]
+    with pytest.raises(FormatError, match="missing dataset /expression/model/pcaVariance"):
+        read_model_h5(path)

@@ -23,7 +23,7 @@ def synthetic(rng, n_subjects=10, *, noise=0.0):
     """Linear faces: mean + identity (4 modes) + one true mode per emotion (+ noise)."""
     mean = rng.normal(size=(N_POINTS, 3)) * 40 + [0, 0, 100]
     identity_modes = rng.normal(size=(4, N_POINTS, 3)) * [[[3.0]], [[2.0]], [[1.5]], [[1.0]]]
-    expression_modes = {"happy": rng.normal(size=(N_POINTS, 3)), "sad": rng.normal(size=(N_POINTS, 3))}
+    expression_modes = {e: rng.normal(size=(N_POINTS, 3)) for e in ("happy", "sad")}
     shapes, subjects, emotions, levels = [], [], [], []
     for s in range(n_subjects):
         face = mean + np.tensordot(rng.normal(size=4), identity_modes, axes=1)
@@ -122,7 +122,8 @@ def test_training_coefficients_keep_identity_across_expressions(data):
 
 def test_subject_without_neutral_is_estimated(rng):
     shapes, subjects, emotions, modes, _ = synthetic(rng, n_subjects=12)
-    keep = [i for i in range(len(shapes)) if not (subjects[i] == "S11" and emotions[i] == "neutral")]
+    dropped = (subjects.index("S11"),)  # S11's neutral scan
+    keep = [i for i in range(len(shapes)) if i not in dropped]
     shapes = shapes[keep]
     subjects = [subjects[i] for i in keep]
     emotions = [emotions[i] for i in keep]
