@@ -522,6 +522,13 @@ def build(
             min=1, help="Keep at most this many components per model (default: all, n - 1)."
         ),
     ] = None,
+    expression: Annotated[
+        bool,
+        typer.Option(
+            help="Identity and expression apart (BFM 2017 style) in OUT/model.h5 where "
+            "subjects have a neutral scan; the mixed model then goes to OUT/models/mixed.h5."
+        ),
+    ] = True,
 ) -> None:
     """Landmark (where missing) -> correspond -> PCA: OUT/model.h5 and OUT/models/<group>.h5."""
     from morphable.model.build import DTYPES, build_dataset
@@ -553,6 +560,7 @@ def build(
             cache=out / "cache" if cache else None,
             dtype=dtype,
             n_components=components,
+            expression=expression,
         )
     groups = ", ".join(f"{name} {count}" for name, count in sorted(result.groups.items()))
     _out.print(
@@ -560,6 +568,8 @@ def build(
         + (f"; group models: {groups}" if groups else ""),
         markup=False,
     )
+    if result.expression_model is not None:
+        _out.print(f"identity + expression model: {result.expression_model}", markup=False)
     for scan_id, reason in sorted(result.skipped.items()):
         _err.print(f"skipped {scan_id}: {reason}", markup=False, highlight=False)
 

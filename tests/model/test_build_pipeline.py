@@ -53,7 +53,7 @@ def test_models_are_written_in_the_aligned_frame(built, correspond_dir):
     result, out = built
     assert set(result.models) == {"mixed", "happy", "neutral", "sad"}
     assert result.n_faces == 9 and dict(result.groups) == {"happy": 3, "neutral": 3, "sad": 3}
-    mixed = read_model_h5(out / "model.h5")
+    mixed = read_model_h5(result.models["mixed"])
     assert mixed.n_samples == 9 and mixed.shape.n_components == 8
     assert mixed.colour is not None and mixed.colour.n_components == 8
     assert sorted(set(mixed.sample_emotions)) == ["happy", "neutral", "sad"]
@@ -157,7 +157,7 @@ def test_build_dataset_corresponds_then_builds(correspond_dir, tmp_path):
         progress=lambda stage, done, total: stages.append(stage),
     )
     assert (tmp_path / "correspond" / "correspond.json").is_file()
-    assert result.models["mixed"] == tmp_path / "model.h5"
+    assert (result.expression_model or result.models["mixed"]) == tmp_path / "model.h5"
     # a scan whose 2D landmarks fall off its surface is recorded, not built
     assert result.n_faces >= 7 and result.n_faces + len(result.skipped) == 9
     assert {"registration", "read", "models"} <= set(stages)
@@ -171,9 +171,9 @@ def test_training_set_reads_sorted_ids(correspond_dir):
 
 
 def test_float32_build_matches_float64(built, correspond_dir, tmp_path):
-    _, out = built
+    reference, out = built
     result = build_models(correspond_dir, tmp_path, dtype="float32", evaluate=False)
-    ref = read_model_h5(out / "model.h5")
+    ref = read_model_h5(reference.models["mixed"])
     low = read_model_h5(result.models["mixed"])
     assert low.shape.n_components == ref.shape.n_components
     np.testing.assert_allclose(low.shape.mean, ref.shape.mean, atol=1e-3)  # mm, float32 file
@@ -184,3 +184,34 @@ def test_float32_build_matches_float64(built, correspond_dir, tmp_path):
     assert json.loads((tmp_path / "build.json").read_text())["options"]["dtype"] == "float32"
     with pytest.raises(ValueError, match="dtype"):
         build_models(correspond_dir, tmp_path / "bad", dtype="float16")
+
+
+def test_expression_model_is_built_beside_the_mixed_one(built):
+    import csv
+
+    result, out = built
+    assert result.expression_model == out / "model.h5"
+    assert result.models["mixed"] == out / "models" / "mixed.h5"
+    model = read_model_h5(out / "model.h5")
+    assert model.has_expression and model.blendshape_names == ("happy", "sad")
+    assert model.shape.n_components == 2  # 3 neutral faces
+    assert model.expression.n_components == 6  # 6 offsets from the neutrals, and three 0s
+    rows = list(csv.DictReader((out / "coefficients.csv").open()))
+    assert len(rows) == 9 and {r["emotion"] for r in rows} == {"neutral", "happy", "sad"}
+    assert list(rows[0])[-1] == "residual_mm" and "identity_2" in rows[0]
+    assert "expression_5" in rows[0]
+    assert max(float(r["residual_mm"]) for r in rows) < 1e-2  # training faces, all modes
+    assert (out / "blendshapes" / "happy.ply").is_file()
+    assert (out / "blendshapes" / "sad.obj").is_file()
+    summary = json.loads((out / "build.json").read_text())["expression"]
+    assert summary["identity_faces"] == 3 and summary["expression_faces"] == 6
+    assert summary["mixed_file"] == "models/mixed.h5"
+
+
+def test_no_expression_keeps_the_mixed_model_in_model_h5(correspond_dir, tmp_path):
+    result = build_models(
+        correspond_dir, tmp_path, group_by=None, evaluate=False, expression=False
+    )
+    assert result.expression_model is None and result.models["mixed"] == tmp_path / "model.h5"
+    assert not read_model_h5(tmp_path / "model.h5").has_expression
+    assert not (tmp_path / "coefficients.csv").exists()

@@ -30,6 +30,15 @@ Artefacts under ``OUT``
     The projection test of thesis 7.2 and the emotion separation of the mixed model's
     components (:mod:`morphable.model.experiments`); the npz holds each model's held-out
     faces and their reconstructions for figures 7.8-7.11 (float32).
+``model.h5`` with an expression part, ``models/mixed.h5``, ``coefficients.csv``, ...
+    Whenever subjects have a neutral scan and another one (and ``expression=True``),
+    ``model.h5`` is the BFM 2017-style model of :mod:`morphable.model.expression`:
+    identity shape and colour (neutral faces) with ``/expression``; the mixed model then
+    goes to ``models/mixed.h5``. With it come ``coefficients.csv`` (each scan's identity
+    and expression coefficients and residual, :mod:`morphable.io.coefficients`),
+    ``blendshapes/<emotion>.{ply,obj}``, ``faces/expression/`` and, where ``eos-py`` is
+    installed, ``model.bin`` and ``blendshapes.bin`` for eos
+    (:func:`_write_expression`).
 ``build.json``
     What went in (scans, subjects, emotions), how many scans of how many went into the
     model (``n_faces`` of ``n_scans``), what was skipped and why, dropped outliers, and
@@ -59,10 +68,22 @@ import numpy as np
 from morphable.errors import MorphableError
 from morphable.io import read_mesh
 from morphable.io.atomic import atomic_write
+from morphable.io.coefficients import write_coefficients_csv
 from morphable.io.images import read_image, write_image
-from morphable.io.model_export import write_mean_and_extremes
+from morphable.io.model_export import (
+    write_blendshape_meshes,
+    write_eos_blendshapes,
+    write_eos_model,
+    write_mean_and_extremes,
+)
 from morphable.io.model_h5 import write_model_h5
 from morphable.model.experiments import emotion_separation, projection_experiment
+from morphable.model.expression import (
+    build_expression_model,
+    can_build_expression,
+    identity_consistency,
+    training_coefficients,
+)
 from morphable.model.metrics import compactness, generalisation, specificity
 from morphable.model.model import MorphableModel, build_model, submodel_from_pca
 from morphable.model.outliers import OutlierRanking, _default_components, screen_outliers
@@ -171,6 +192,9 @@ class BuildResult:
     failures : tuple of (str, str, str)
         ``(scan, stage, reason)`` per scan that is not in the model, sorted by scan
         (:func:`build_dataset` fills in landmarking failures; ``failures.csv``).
+    expression_model : Path or None
+        The identity + expression model (``model.h5``) where one was built; the mixed
+        model is then ``models/mixed.h5``.
     """
 
     out: Path
@@ -181,6 +205,7 @@ class BuildResult:
     groups: Mapping[str, int] = field(default_factory=lambda: MappingProxyType({}))
     n_scans: int = 0
     failures: tuple[tuple[str, str, str], ...] = ()
+    expression_model: Path | None = None
 
 
 #: Prefix of the skip reasons :func:`load_training_set` gives scans correspondence failed on.
@@ -458,6 +483,7 @@ def build_models(
     seed: int = 0,
     progress: Callable[[str, int, int], None] | None = None,
     dtype: str = "float64",
+    expression: bool = True,
 ) -> BuildResult:
     """Build the mixed and per-group morphable models of a correspondence folder.
 
@@ -489,6 +515,9 @@ def build_models(
         The eigendecomposition, the components and the model files are the same
         precision either way (float64 in memory, float32 on disk), and float32 changes
         the leading components by about 1e-5 relative.
+    expression : bool
+        Also build identity and expression apart (module docstring) when the faces allow
+        it (:func:`~morphable.model.expression.can_build_expression`).
 
     Memory: the faces are held once (``2 k N 3`` values of ``dtype``); the PCA works
     through them in blocks (no copy), the mixed model is built once (it doubles as the
@@ -555,6 +584,7 @@ def build_models(
                 continue
             groups[name] = members
 
+    with_expression = expression and can_build_expression(data.subjects, data.emotions)
     written: dict[str, Path] = {}
     summaries: dict[str, dict] = {}
     quality: dict[str, dict] = {}
@@ -567,6 +597,8 @@ def build_models(
         if name == MIXED:
             mixed = model
         target = out / "model.h5" if name == MIXED else out / "models" / f"{name}.h5"
+        if name == MIXED and with_expression:  # model.h5 holds identity + expression
+            target = out / "models" / f"{MIXED}.h5"
         write_model_h5(target, model, build_time=REPRODUCIBLE_BUILD_TIME)
         write_mean_and_extremes(out / "faces" / name, model, PREVIEW_COMPONENTS)
         texture, n_textures = _mean_texture(part.texture_paths)
@@ -602,6 +634,12 @@ def build_models(
                 progress("quality", done, len(groups))
         del model, part
 
+    expression_summary = None
+    if with_expression:
+        expression_summary = _write_expression(
+            out, data, tangent=tangent, n_components=n_components, dtype=dtype
+        )
+
     if evaluate:
         _evaluate(out, data, groups, mixed, quality, rng, tangent)
 
@@ -617,6 +655,7 @@ def build_models(
                 "outlier_fraction": outlier_fraction,
                 "seed": seed,
                 **({} if dtype == "float64" else {"dtype": dtype}),
+                **({} if expression else {"expression": False}),
                 "frame": "aligned (correspondence GPA frame), mm",
             },
             "n_faces": len(data),
@@ -632,6 +671,7 @@ def build_models(
             "dropped_outliers": list(dropped),
             "groups_skipped": group_skipped,
             "models": summaries,
+            "expression": expression_summary,
             "evaluated": evaluate,
         },
     )
@@ -646,7 +686,72 @@ def build_models(
         groups=MappingProxyType({k: len(v) for k, v in groups.items() if k != MIXED}),
         n_scans=n_scans,
         failures=failures,
+        expression_model=out / "model.h5" if with_expression else None,
     )
+
+
+def _write_expression(
+    out: Path, data: TrainingSet, *, tangent: bool, n_components: int | None, dtype: str
+) -> dict:
+    """Build identity and expression apart and write ``model.h5``, ``coefficients.csv``,
+    the blendshape meshes, the expression previews and (with ``eos-py``) the eos files.
+
+    Returns the ``build.json`` summary of what was written.
+    """
+    built = build_expression_model(
+        data.shapes,
+        data.colours,
+        data.triangles,
+        data.subjects,
+        data.emotions,
+        tangent=tangent,
+        n_identity=n_components,
+        n_expression=n_components,
+        landmark_indices=data.landmark_indices,
+        sample_ids=data.ids,
+        dtype=dtype,
+    )
+    model = built.model
+    write_model_h5(out / "model.h5", model, build_time=REPRODUCIBLE_BUILD_TIME)
+    write_mean_and_extremes(out / "faces" / "expression", model, PREVIEW_COMPONENTS)
+    for suffix in (".ply", ".obj"):
+        write_blendshape_meshes(out / "blendshapes", model, suffix=suffix)
+    table = training_coefficients(model, data.shapes, data.ids, data.subjects, data.emotions)
+    write_coefficients_csv(out / "coefficients.csv", table)
+    eos_files: list[str] | str
+    try:
+        write_eos_model(out / "model.bin", model)
+        write_eos_blendshapes(out / "blendshapes.bin", model)
+        eos_files = ["model.bin", "blendshapes.bin"]
+    except MorphableError as error:  # eos-py is optional
+        eos_files = str(error)
+    split = built.split
+    return {
+        "file": "model.h5",
+        "mixed_file": f"models/{MIXED}.h5",
+        "identity_faces": int(len(split.neutral)),
+        "expression_faces": int(
+            len(split.expression) + (len(split.estimated) if built.estimated_neutrals else 0)
+        ),
+        "expression_offsets": int(
+            len(split.neutral)
+            + len(split.expression)
+            + (len(split.estimated) if built.estimated_neutrals else 0)
+        ),
+        "subjects_with_estimated_neutral": list(split.subjects_without_neutral),
+        "identity_shape_components": model.shape.n_components,
+        "identity_colour_components": model.colour.n_components,
+        "expression_components": model.expression.n_components,
+        "expression_total_variance_mm2": model.expression.total_variance,
+        "colour_expression": "not modelled: the colour model is the neutral faces'",
+        "blendshapes": list(model.blendshape_names),
+        "coefficients": "coefficients.csv",
+        "identity_consistency_in_sample": identity_consistency(table.identity, table.subjects)
+        if len(set(table.subjects)) >= 2
+        else None,
+        "residual_mm_mean": float(table.residual_mm.mean()),
+        "eos": eos_files,
+    }
 
 
 def _failures(
@@ -752,6 +857,7 @@ def build_dataset(
     scheduler: str | None = None,
     cache: Path | None = None,
     dtype: str = "float64",
+    expression: bool = True,
 ) -> BuildResult:
     """Landmark (where files are missing), correspond into ``out/correspond``, build.
 
@@ -766,7 +872,7 @@ def build_dataset(
         landmark files are looked for. Scans without one are landmarked with
         :func:`~morphable.landmarks.run.landmark_dataset` (only when the suffix is
         ``.pts``, the landmark stage's output).
-    group_by, tangent, n_components, outlier_fraction, evaluate, progress, dtype
+    group_by, tangent, n_components, outlier_fraction, evaluate, progress, dtype, expression
         As :func:`build_models`.
     workers, scheduler
         Where the per-scan correspondence stages run (None/1: this process; N: a local
@@ -831,6 +937,7 @@ def build_dataset(
         evaluate=evaluate,
         progress=progress,
         dtype=dtype,
+        expression=expression,
     )
     failures = _failures(result.skipped, result.dropped, landmark_failed)
     if failures != result.failures:

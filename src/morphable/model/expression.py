@@ -7,11 +7,15 @@ Framework", section 4):
 
 * the **identity** model is a shape and colour PCA (thesis 6.3-6.4, tangent space or
   plain) of each subject's *neutral* faces;
-* the **expression** model is a plain PCA, in mm, of the offsets ``x_e - n_s`` of every
-  expression face ``x_e`` from its own subject's neutral face ``n_s`` (the mean of the
-  subject's neutral scans), in the same frame as the identity model (the aligned frame
-  of the correspondence). Its mean is the mean offset (BFM 2017 keeps it too), so a face
-  is ``identity(c_s) + expression(c_e)`` as in :class:`~morphable.model.model.MorphableModel`;
+* the **expression** model is a plain PCA, in mm, of the offsets ``x - n_s`` of every
+  face ``x`` from its own subject's neutral face ``n_s`` (the mean of the subject's
+  neutral scans), in the same frame as the identity model (the aligned frame of the
+  correspondence). The neutral scans take part with their offsets (0 for a subject's
+  only neutral scan), so that a neutral face lies in the model: without them the
+  model's mean offset lies outside the span of its centred components, and no
+  coefficients give "no expression" (0.8 mm of error on a neutral face of a 3-subject
+  build). Its mean is the mean offset (BFM 2017 keeps one too), so a face is
+  ``identity(c_s) + expression(c_e)`` as in :class:`~morphable.model.model.MorphableModel`;
 * one **blendshape** per emotion: the mean offset of that emotion's faces from their
   neutrals (eos's and the Surrey model's named expression blendshapes).
 
@@ -44,6 +48,8 @@ __all__ = [
     "ScanCoefficients",
     "SubjectProjection",
     "build_expression_model",
+    "identity_consistency",
+    "nearest_mean_labels",
     "can_build_expression",
     "project_subject",
     "split_by_neutral",
@@ -246,8 +252,12 @@ def build_expression_model(
             fit_pca(c.reshape(len(c), -1), tangent=tangent, n_components=n_identity, dtype=dtype)
         )
     neutrals = _subject_neutrals(s, subjects, split.neutral)
-    deltas = np.stack([s[i] - neutrals[subjects[i]] for i in split.expression])
-    delta_emotions = [emotions[i] for i in split.expression]
+    # every scan of a subject with a neutral gives an offset, the neutral scans too (0, or
+    # their spread about the subject's mean neutral): so "no expression" is a face of the
+    # expression model, and its mean is the population's average offset
+    offset_faces = np.sort(np.concatenate([split.neutral, split.expression]))
+    deltas = np.stack([s[i] - neutrals[subjects[i]] for i in offset_faces])
+    delta_emotions = [emotions[i] for i in offset_faces]
     expression = _expression_submodel(deltas, n_expression, dtype)
 
     common = {
@@ -269,7 +279,7 @@ def build_expression_model(
         delta_emotions += extra_emotions
         expression = _expression_submodel(deltas, n_expression, dtype)
 
-    names = tuple(sorted(set(delta_emotions)))
+    names = tuple(sorted(set(delta_emotions) - {neutral}))
     labels = np.asarray(delta_emotions)
     blendshapes = np.stack([deltas[labels == name].mean(axis=0) for name in names])
     used = np.concatenate(
@@ -449,3 +459,53 @@ def training_coefficients(
         expression[members] = fit.expression
         residual[members] = fit.residual_mm
     return ScanCoefficients(ids, subjects, emotions, identity, expression, residual)
+
+
+def identity_consistency(identity: np.ndarray, subjects: Sequence[str]) -> float:
+    """How much a subject's identity coefficients move with its expression.
+
+    ``sum_k mean_s var_j c[s, j, k] / sum_k var_s mean_j c[s, j, k]``: the variance of a
+    subject's identity coefficients across its scans (averaged over subjects with two or
+    more scans) over the variance of the subjects' mean coefficients across subjects,
+    summed over components (sigma units, so each component weighs by its prior). 0: each
+    subject has one identity whatever its expression; about 1: identity coefficients
+    carry as much expression as identity.
+
+    Parameters
+    ----------
+    identity : (n, K) float
+        Identity coefficients of ``n`` scans.
+    subjects : sequence of str
+        Subject of each scan (at least two subjects, one with two scans).
+
+    Examples
+    --------
+    >>> c = np.array([[1.0, 0], [1.2, 0], [-1.0, 0], [-0.8, 0]])
+    >>> round(identity_consistency(c, ["a", "a", "b", "b"]), 4)
+    0.01
+    """
+    c = np.asarray(identity, dtype=np.float64)
+    labels = np.asarray([str(s) for s in subjects])
+    if c.ndim != 2 or len(labels) != len(c):
+        raise ValueError(f"identity must be (n, K) with one subject per row, got {c.shape}")
+    names = sorted(set(labels))
+    if len(names) < 2:
+        raise ValueError("identity consistency needs at least two subjects")
+    groups = [c[labels == s] for s in names]
+    within = [g.var(axis=0).sum() for g in groups if len(g) >= 2]
+    if not within:
+        raise ValueError("identity consistency needs a subject with two or more scans")
+    between = np.stack([g.mean(axis=0) for g in groups]).var(axis=0).sum()
+    return float(np.mean(within) / between) if between > 0 else float("inf")
+
+
+def nearest_mean_labels(
+    train: np.ndarray, train_labels: Sequence[str], test: np.ndarray
+) -> tuple[str, ...]:
+    """Label of the nearest class mean (Euclidean: in sigma units, the model's
+    Mahalanobis distance) for each row of ``test (n, M)``, given ``train (m, M)``."""
+    labels = np.asarray([str(v) for v in train_labels])
+    classes = sorted(set(labels))
+    means = np.stack([np.asarray(train)[labels == c].mean(axis=0) for c in classes])
+    d = ((np.asarray(test)[:, None, :] - means[None]) ** 2).sum(axis=2)
+    return tuple(classes[i] for i in np.argmin(d, axis=1))

@@ -1,0 +1,286 @@
+"""Identity and expression apart (issue 19) against the mixed model, on synthetic faces.
+
+Data: ``--subjects`` subjects x (neutral, happy, sad) drawn from a linear prior (the
+ICT-FaceKit model in ../shared, or the procedural prior), face-region vertices only, in
+the **true correspondence** (the prior's topology: the landmarks and correspondence are
+the truth, so the figures measure the models, not the registration), plus isotropic
+Gaussian noise of ``--noise`` mm per coordinate on every scan (a registration error; the
+errors below are against the noise-free truth). Both models are tangent-space, as
+``morphable build`` builds them.
+
+Figures
+-------
+* **Held-out expressions**: leave each subject out; build the identity + expression model
+  (:func:`morphable.model.expression.build_expression_model`) and the mixed model
+  (:func:`morphable.model.model.build_model`, thesis 7) from the others; reconstruct the
+  subject's happy and sad scans with ``T`` components in all: ours ``K = T - M`` identity
+  + ``M`` expression (``M`` = the expression components holding 95 % of its variance,
+  at most ``T / 2``) by joint projection
+  (:meth:`~morphable.model.model.MorphableModel.project_joint`), the mixed model's ``T``
+  leading ones by projection (eq. 7.15). Per-vertex error against the truth, mm: mean,
+  p95, p99, max. Target: ours <= 0.85 x mixed (mean) at every ``T``.
+* **Identity consistency** (:func:`~morphable.model.expression.identity_consistency`):
+  variance of a subject's identity coefficients across its 3 scans over the variance
+  across subjects. In-sample: the full model's coefficients of every scan
+  (``coefficients.csv``'s). Held out: each left-out scan's neutral, estimated by its
+  joint projection on the model without its subject, projected on the full model's
+  identity part (one common basis). Reference: the same ratio for the mixed model's
+  coefficients. Target: <= 0.1.
+* **Subspace**: principal angles between the leading ``d`` expression components (full
+  model) and the true expression subspace (the span of the prior's expression modes that
+  the happy and sad recipes use; ``d`` = their number); the same for the mixed model's
+  leading ``d`` components as reference.
+* **Emotion from expression**: nearest class mean (sigma units) of the expression
+  coefficients, leaving each subject out (model and class means from the others),
+  3 classes; the mixed model's ``T`` coefficients likewise as reference; and the
+  thesis-style best-component Fisher ratio and AUC (:func:`~morphable.model.experiments.
+  emotion_separation`) of the in-sample expression and mixed coefficients. Target: >= 95 %.
+
+Usage: ``python benchmarks/bench_expression.py [--prior ict|procedural] [--subjects 30]
+[--noise 0.3] [--seed 0]``; exits 1 when a target is missed, 0 (skipping) where the ICT
+file is absent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg
+
+from morphable.model.experiments import emotion_separation
+from morphable.model.expression import (
+    build_expression_model,
+    identity_consistency,
+    nearest_mean_labels,
+    training_coefficients,
+)
+from morphable.model.model import build_model
+
+ICT = Path(__file__).resolve().parents[2] / "shared/data/ict-facekit/ict_face_model.npz"
+EMOTIONS = ("neutral", "happy", "sad")
+#: total component budgets compared
+BUDGETS = (10, 20, 40)
+#: share of the expression variance that fixes M (at most T / 2)
+EXPRESSION_VARIANCE_SHARE = 0.95
+TARGET_RECONSTRUCTION = 0.85
+TARGET_CONSISTENCY = 0.1
+TARGET_ACCURACY = 0.95
+
+
+def synthesise(prior, n_subjects: int, noise: float, seed: int):
+    """Face-region faces ``(3 S, Nf, 3)`` (noisy and true), subjects, emotions, triangles,
+    and the true expression subspace ``(3 Nf, d)`` (orthonormal)."""
+    rng = np.random.default_rng(seed)
+    face = prior.topology.face_mask
+    keep = np.flatnonzero(face)
+    remap = -np.ones(len(face), dtype=np.int64)
+    remap[keep] = np.arange(len(keep))
+    tri = remap[prior.topology.triangles]
+    tri = tri[(tri >= 0).all(axis=1)]
+    truth, subjects, emotions = [], [], []
+    for s in range(n_subjects):
+        identity = prior.sample_identity(rng)
+        for emotion in EMOTIONS:
+            truth.append(prior.shape(identity, prior.expression(emotion, rng))[keep])
+            subjects.append(f"S{s:03d}")
+            emotions.append(emotion)
+    truth = np.array(truth)
+    noisy = truth + rng.normal(scale=noise, size=truth.shape)
+    used = sorted({n for e in EMOTIONS[1:] for term in prior.recipes[e] for n in term.names})
+    index = {n: i for i, n in enumerate(prior.expression_names)}
+    modes = np.stack(
+        [prior.expression_basis[index[n]][keep].astype(np.float64).ravel() for n in used], axis=1
+    )
+    q, _ = np.linalg.qr(modes)
+    return noisy, truth, subjects, emotions, tri, q
+
+
+def errors_mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(np.asarray(a) - np.asarray(b), axis=-1).ravel()
+
+
+def stats(e: np.ndarray) -> str:
+    return (
+        f"mean {e.mean():.3f}  p95 {np.percentile(e, 95):.3f}  "
+        f"p99 {np.percentile(e, 99):.3f}  max {e.max():.3f}"
+    )
+
+
+def n_expression(model, budget: int) -> int:
+    v = model.expression.variances
+    share = np.cumsum(v) / v.sum()
+    m = int(np.searchsorted(share, EXPRESSION_VARIANCE_SHARE) + 1)
+    return max(1, min(m, budget // 2, model.expression.n_components))
+
+
+def truncated(model, k: int, m: int):
+    return dataclasses.replace(
+        model, shape=model.shape.truncated(k), expression=model.expression.truncated(m)
+    )
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--prior", choices=("ict", "procedural"), default="ict")
+    parser.add_argument("--subjects", type=int, default=30)
+    parser.add_argument("--noise", type=float, default=0.3, help="mm per coordinate")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    from morphable.synth.priors import load_prior
+
+    if args.prior == "ict":
+        if not ICT.is_file():
+            print(f"skipped: {ICT} not found")
+            return 0
+        prior = load_prior(ICT)
+    else:
+        prior = load_prior("procedural")
+    start = time.perf_counter()
+    noisy, truth, subjects, emotions, tri, true_space = synthesise(
+        prior, args.subjects, args.noise, args.seed
+    )
+    n_faces, n_points = noisy.shape[:2]
+    print(
+        f"prior {args.prior}: {args.subjects} subjects x {len(EMOTIONS)} emotions, "
+        f"{n_points} face vertices, noise {args.noise} mm/coordinate, seed {args.seed}; "
+        f"true expression subspace: {true_space.shape[1]} modes"
+    )
+    subjects_arr, emotions_arr = np.asarray(subjects), np.asarray(emotions)
+    ids = [f"{s}_{e}" for s, e in zip(subjects, emotions, strict=True)]
+    full = build_expression_model(noisy, None, tri, subjects, emotions, tangent=True).model
+    mixed_full = build_model(noisy, None, tri, tangent=True)
+
+    errors = {t: {"ours": [], "mixed": []} for t in BUDGETS}
+    splits = {t: [] for t in BUDGETS}
+    held_neutrals = {t: np.empty_like(noisy) for t in BUDGETS}
+    predicted = {t: {"ours": [None] * n_faces, "mixed": [None] * n_faces} for t in BUDGETS}
+    for subject in sorted(set(subjects)):
+        test = np.flatnonzero(subjects_arr == subject)
+        train = np.flatnonzero(subjects_arr != subject)
+        tr_subjects = [subjects[i] for i in train]
+        tr_emotions = [emotions[i] for i in train]
+        model = build_expression_model(
+            noisy[train], None, tri, tr_subjects, tr_emotions, tangent=True
+        ).model
+        mixed = build_model(noisy[train], None, tri, tangent=True)
+        expressive = test[emotions_arr[test] != "neutral"]
+        for t in BUDGETS:
+            m = n_expression(model, t)
+            k = min(t - m, model.shape.n_components)
+            splits[t].append((k, m))
+            ours = truncated(model, k, m)
+            fit = ours.project_joint(noisy[test])
+            for j, i in enumerate(test):
+                held_neutrals[t][i] = fit.neutral[j]
+            local = {i: j for j, i in enumerate(test)}
+            errors[t]["ours"].append(
+                errors_mm(fit.points[[local[i] for i in expressive]], truth[expressive])
+            )
+            sub = mixed.shape.truncated(min(t, mixed.shape.n_components))
+            rec = sub.reconstruct(noisy[expressive].reshape(len(expressive), -1))
+            errors[t]["mixed"].append(errors_mm(rec.reshape(-1, n_points, 3), truth[expressive]))
+            # emotion from coefficients, class means from the other subjects
+            table = training_coefficients(
+                ours, noisy[train], [ids[i] for i in train], tr_subjects, tr_emotions
+            )
+            labels = nearest_mean_labels(table.expression, tr_emotions, fit.coefficients.expression)
+            train_mixed = sub.project(noisy[train].reshape(len(train), -1))
+            test_mixed = sub.project(noisy[test].reshape(len(test), -1))
+            mixed_labels = nearest_mean_labels(train_mixed, tr_emotions, test_mixed)
+            for j, i in enumerate(test):
+                predicted[t]["ours"][i] = labels[j]
+                predicted[t]["mixed"][i] = mixed_labels[j]
+
+    failed = []
+    print("\nheld-out happy + sad reconstruction, per-vertex error vs truth, mm")
+    for t in BUDGETS:
+        ours, mix = np.concatenate(errors[t]["ours"]), np.concatenate(errors[t]["mixed"])
+        ratio = ours.mean() / mix.mean()
+        k, m = np.round(np.mean(splits[t], axis=0)).astype(int)
+        print(f"  T = {t:3d}  ours (K~{k} + M~{m}): {stats(ours)}")
+        print(f"          mixed ({t}):        {stats(mix)}")
+        print(f"          ratio ours / mixed (mean): {ratio:.3f}  (<= {TARGET_RECONSTRUCTION})")
+        if ratio > TARGET_RECONSTRUCTION:
+            failed.append(f"reconstruction at T={t}: {ratio:.3f}")
+
+    print("\nidentity consistency (identity coefficients' within- / between-subject variance)")
+    table = training_coefficients(full, noisy, ids, subjects, emotions)
+    in_sample = identity_consistency(table.identity, subjects)
+    print(f"  ours, in-sample (full model, coefficients.csv):   {in_sample:.4f}")
+    for t in BUDGETS:
+        common = full.shape.project(held_neutrals[t].reshape(n_faces, -1))
+        held = identity_consistency(common, subjects)
+        print(f"  ours, held out (T = {t:3d} split, full identity basis): {held:.4f}")
+        if t == max(BUDGETS) and held > TARGET_CONSISTENCY:
+            failed.append(f"held-out identity consistency {held:.4f}")
+    mixed_coefficients = mixed_full.shape.project(noisy.reshape(n_faces, -1))
+    print(
+        "  mixed model coefficients, in-sample (reference):   "
+        f"{identity_consistency(mixed_coefficients, subjects):.4f}"
+    )
+    if in_sample > TARGET_CONSISTENCY:
+        failed.append(f"in-sample identity consistency {in_sample:.4f}")
+
+    # the recipes move paired modes (left/right) together up to a small asymmetry, so the
+    # data excite fewer directions than the modes span: also compare with the leading
+    # directions of the true offsets themselves (noise-free truth minus true neutral)
+    offsets = np.concatenate(
+        [truth[3 * s + 1 : 3 * s + 3] - truth[3 * s] for s in range(args.subjects)]
+    ).reshape(2 * args.subjects, -1)
+    u, sv, vt = np.linalg.svd(offsets, full_matrices=False)
+    energy = np.cumsum(sv**2) / np.sum(sv**2)
+    d_eff = int(np.searchsorted(energy, 0.99) + 1)
+    effective = vt[:d_eff].T
+    for label, space in (
+        (f"the span of the {true_space.shape[1]} true expression modes", true_space),
+        (f"the {d_eff} leading directions of the true offsets (99 % of their energy)", effective),
+    ):
+        d = space.shape[1]
+        print(f"\nprincipal angles to {label}, degrees")
+        for name, basis in (
+            (f"ours, expression components 1..{d}", full.expression.basis[:, :d]),
+            (f"mixed, components 1..{d} (reference)", mixed_full.shape.basis[:, :d]),
+        ):
+            angles = np.sort(np.degrees(scipy.linalg.subspace_angles(basis, space)))
+            print(f"  {name}: " + " ".join(f"{a:.1f}" for a in angles))
+
+    print("\nemotion classification, leave one subject out (3 classes, nearest class mean)")
+    for t in BUDGETS:
+        acc = {
+            who: float(np.mean([p == e for p, e in zip(predicted[t][who], emotions, strict=True)]))
+            for who in ("ours", "mixed")
+        }
+        print(
+            f"  T = {t:3d}: ours (expression coefficients) {100 * acc['ours']:.1f} %, "
+            f"mixed ({t} coefficients) {100 * acc['mixed']:.1f} %"
+        )
+        if t == max(BUDGETS) and acc["ours"] < TARGET_ACCURACY:
+            failed.append(f"emotion accuracy {acc['ours']:.3f}")
+    for name, c in (
+        ("ours, expression", table.expression),
+        ("mixed", mixed_coefficients),
+    ):
+        sep = emotion_separation(c, emotions)
+        best = int(np.argmax(sep.fisher))
+        aucs = ", ".join(
+            f"{e} {max(sep.separation[:, j]):.3f}" for j, e in enumerate(sep.emotions)
+        )
+        print(
+            f"  thesis-style, in-sample {name}: best Fisher ratio {sep.fisher[best]:.2f} "
+            f"(component {best + 1}); best one-vs-rest AUC per emotion: {aucs}"
+        )
+    print(f"\ntime {time.perf_counter() - start:.1f} s")
+    if failed:
+        print("targets missed: " + "; ".join(failed))
+        return 1
+    print("all targets met")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
