@@ -184,3 +184,23 @@ def test_models_without_expression_refuse_expression_calls(data):
     with pytest.raises(ValueError, match="blendshapes need"):
         MorphableModel(plain.shape, None, plain.triangles, blendshapes=np.zeros((1, N_POINTS, 3)),
                        blendshape_names=("x",))
+
+
+def test_joint_shape_is_the_same_gaussian(data):
+    shapes, _, _, _, _ = data
+    model = _build(data, tangent=False).model
+    joint = model.joint_shape()
+    assert joint.n_components == model.shape.n_components + model.expression.n_components
+    a_s = model.shape.basis * model.shape.stddevs
+    a_e = model.expression.basis * model.expression.stddevs
+    covariance = a_s @ a_s.T + a_e @ a_e.T
+    np.testing.assert_allclose(
+        (joint.basis * joint.variances) @ joint.basis.T, covariance, atol=1e-8
+    )
+    np.testing.assert_allclose(joint.mean, model.shape.mean + model.expression.mean)
+    # a face of the joint model splits back into identity and expression exactly
+    face = joint.vector(np.linspace(-1, 1, joint.n_components)).reshape(-1, 3)
+    fit = model.project_joint(face)
+    assert fit.residual_mm < 1e-8
+    recombined = model.instance(fit.coefficients.identity, expression=fit.coefficients.expression)
+    np.testing.assert_allclose(recombined.points, face, atol=1e-8)

@@ -33,7 +33,7 @@ import numpy as np
 from scipy import stats
 
 from morphable.geometry import Landmarks, TexturedMesh
-from morphable.model.pca import PCAResult, fit_pca, to_tangent
+from morphable.model.pca import PCAResult, fit_pca, normalise_signs, to_tangent
 
 __all__ = [
     "SubModel",
@@ -675,6 +675,46 @@ class MorphableModel:
         :meth:`instance` (without an expression model: the same as :meth:`sample`)."""
         c = self.sample_face_coefficients(rng, clip=clip)
         return self.instance(c.identity, c.colour, expression=c.expression)
+
+    def joint_shape(self) -> SubModel:
+        """Identity and expression as one shape model: the same Gaussian of faces.
+
+        The sum of the two independent parts is ``N(m_s + m_e, A_s A_s^T + A_e A_e^T)``
+        (``A = B diag(sigma)``); its eigendecomposition (thin QR of ``[A_s, A_e]``, then
+        the small ``R R^T``) gives an orthonormal basis of at most ``K + M`` components
+        with their variances. A fitter that knows one shape model (``mean + B sigma c``)
+        fits identity and expression together with it; :meth:`project_joint` of the
+        fitted face then splits it into identity and expression coefficients (for a face
+        in the joint span, with ``regularisation = 0``, the posterior mean of the two
+        parts given the face).
+
+        Returns
+        -------
+        SubModel
+            Plain (no tangent normal), mm; noise variance: the identity model's.
+
+        Raises
+        ------
+        ValueError
+            The model has no expression part.
+        """
+        if self.expression is None:
+            raise ValueError("joint_shape needs a model with an expression part")
+        a = np.hstack(
+            [self.shape.basis * self.shape.stddevs, self.expression.basis * self.expression.stddevs]
+        )
+        q, r = np.linalg.qr(a)
+        variances, u = np.linalg.eigh(r @ r.T)
+        order = np.argsort(variances)[::-1]
+        variances, u = np.clip(variances[order], 0.0, None), u[:, order]
+        keep = variances > variances[0] * 1e-12 if variances.size else variances > 0
+        basis = normalise_signs((q @ u[:, keep]).T).T
+        return SubModel(
+            self.shape.mean + self.expression.mean,
+            basis,
+            variances[keep],
+            self.shape.noise_variance,
+        )
 
     def mahalanobis_parts(
         self, coefficients: FaceCoefficients
