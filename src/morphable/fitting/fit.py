@@ -233,6 +233,12 @@ class FitResult:
         The same in the camera's view frame (mm; :mod:`morphable.fitting.camera`).
     seconds : float
         Wall time of the whole fit.
+    extra : dict
+        For a model with an expression part (fitted as identity + expression in one,
+        :meth:`~morphable.model.model.MorphableModel.joint_shape`; ``model`` and
+        ``alpha`` are then that joint model's): ``identity`` (K,) and ``expression``
+        (M,) sigma-unit coefficients of the fitted face and its ``neutral`` (N, 3) mm,
+        model frame (the identity part alone).
     """
 
     model: MorphableModel
@@ -281,8 +287,15 @@ class FitResult:
         raise KeyError(f"stage {number} did not run; ran {[s.stage for s in self.stages]}")
 
     def to_dict(self) -> dict:
-        """JSON-ready parameters and diagnostics."""
+        """JSON-ready parameters and diagnostics (with ``identity`` and ``expression``
+        coefficients for a model with an expression part)."""
+        split = {
+            key: np.asarray(self.extra[key]).tolist()
+            for key in ("identity", "expression")
+            if key in self.extra
+        }
         return {
+            **split,
             "alpha": self.alpha.tolist(),
             "beta": self.beta.tolist(),
             "camera": self.camera.to_dict(),
@@ -530,6 +543,10 @@ def fit_image(
         raise ValueError(f"image must be (h, w, 3) uint8, got {img.shape} {img.dtype}")
     if model.colour is None:
         raise ValueError("the model has no colour model: photometric fitting needs one")
+    parts = None
+    if model.expression is not None:
+        # identity + expression: fit their sum as one shape model, split the fitted face
+        parts, model = model, _joint_model(model)
     stages = tuple(int(s) for s in stages)
     if not stages or stages != tuple(sorted(set(stages))) or stages[0] != 1 or stages[-1] > 5:
         raise ValueError(f"stages must be a sorted subset of 1..5 containing 1, got {stages}")
@@ -682,7 +699,28 @@ def fit_image(
         mesh_model=mesh_model,
         mesh_camera=mesh_camera,
         seconds=time.perf_counter() - t_start,
+        extra={} if parts is None else _split_expression(parts, points),
     )
+
+
+def _joint_model(model: MorphableModel) -> MorphableModel:
+    """The model with its identity and expression parts as one shape model
+    (:meth:`~morphable.model.model.MorphableModel.joint_shape`): ``alpha`` of the fit
+    is then in that model's sigma units."""
+    return replace(
+        model, shape=model.joint_shape(), expression=None, blendshapes=None, blendshape_names=()
+    )
+
+
+def _split_expression(model: MorphableModel, points: np.ndarray) -> dict:
+    """``identity``, ``expression`` (sigma units) and the ``neutral`` face (mm, model
+    frame) of a face fitted with the joint shape model."""
+    split = model.project_joint(points)
+    return {
+        "identity": split.coefficients.identity,
+        "expression": split.coefficients.expression,
+        "neutral": split.neutral,
+    }
 
 
 # -- outputs -----------------------------------------------------------------------------
