@@ -14,8 +14,9 @@ Figures
   (:func:`morphable.model.expression.build_expression_model`) and the mixed model
   (:func:`morphable.model.model.build_model`, thesis 7) from the others; reconstruct the
   subject's happy and sad scans with ``T`` components in all: ours ``K = T - M`` identity
-  + ``M`` expression (``M`` = the expression components holding 95 % of its variance,
-  at most ``T / 2``) by joint projection
+  + ``M`` expression (``M``: the expression components whose variance is over 3 x the
+  median, i.e. above the noise floor, or more where the identity model has fewer than
+  ``T - M`` components) by joint projection
   (:meth:`~morphable.model.model.MorphableModel.project_joint`), the mixed model's ``T``
   leading ones by projection (eq. 7.15). Per-vertex error against the truth, mm: mean,
   p95, p99, max. Target: ours <= 0.85 x mixed (mean) at every ``T``.
@@ -65,8 +66,9 @@ ICT = Path(__file__).resolve().parents[2] / "shared/data/ict-facekit/ict_face_mo
 EMOTIONS = ("neutral", "happy", "sad")
 #: total component budgets compared
 BUDGETS = (10, 20, 40)
-#: share of the expression variance that fixes M (at most T / 2)
-EXPRESSION_VARIANCE_SHARE = 0.95
+#: an expression component is signal when its variance exceeds this many times the
+#: median expression variance (the noise floor: most components of the offsets are noise)
+SIGNAL_OVER_NOISE = 3.0
 TARGET_RECONSTRUCTION = 0.85
 TARGET_CONSISTENCY = 0.1
 TARGET_ACCURACY = 0.95
@@ -111,11 +113,14 @@ def stats(e: np.ndarray) -> str:
     )
 
 
-def n_expression(model, budget: int) -> int:
+def split_budget(model, budget: int) -> tuple[int, int]:
+    """``(K, M)`` with ``K + M = budget``: ``M`` the expression components above the noise
+    floor (at least 1), more where the identity model has fewer than ``budget - M``."""
     v = model.expression.variances
-    share = np.cumsum(v) / v.sum()
-    m = int(np.searchsorted(share, EXPRESSION_VARIANCE_SHARE) + 1)
-    return max(1, min(m, budget // 2, model.expression.n_components))
+    signal = max(1, int(np.sum(v > SIGNAL_OVER_NOISE * np.median(v))))
+    k_max, m_max = model.shape.n_components, model.expression.n_components
+    m = min(max(signal, budget - k_max), m_max, budget - 1)
+    return min(budget - m, k_max), m
 
 
 def truncated(model, k: int, m: int):
@@ -170,8 +175,7 @@ def main(argv=None) -> int:
         mixed = build_model(noisy[train], None, tri, tangent=True)
         expressive = test[emotions_arr[test] != "neutral"]
         for t in BUDGETS:
-            m = n_expression(model, t)
-            k = min(t - m, model.shape.n_components)
+            k, m = split_budget(model, t)
             splits[t].append((k, m))
             ours = truncated(model, k, m)
             fit = ours.project_joint(noisy[test])
