@@ -67,6 +67,7 @@ import numpy as np
 
 from morphable.errors import MorphableError
 from morphable.geometry import Landmarks, TexturedMesh
+from morphable.serve.binary import CONTENT_TYPE, pack_arrays
 from morphable.serve.paths import (
     LANDMARKS_LABEL,
     PathRefused,
@@ -74,7 +75,14 @@ from morphable.serve.paths import (
     relative_name,
     resolve_under,
 )
-from morphable.serve.scene import GROUP_COLOURS, Camera, encode_png, point_groups, render_view
+from morphable.serve.scene import (
+    GROUP_COLOURS,
+    Camera,
+    encode_png,
+    group_colour,
+    point_groups,
+    render_view,
+)
 
 __all__ = ["Api", "ApiError", "Response"]
 
@@ -90,6 +98,10 @@ SIGMA_RANGE = 3.0
 MAX_COEFFICIENT = 10.0
 EMOTION_RANGE = (-1.0, 2.0)
 QA_CSV = "landmarks_qa.csv"
+#: Most bytes of one sub-model's basis sent to the model explorer (float32): the leading
+#: components that fit are sent (all of them for models of ordinary size: at 25k vertices
+#: 32 MiB holds 111 components).
+MAX_BASIS_BYTES = 32 * 1024 * 1024
 
 
 class ApiError(Exception):
@@ -213,6 +225,59 @@ def _data_url(image: np.ndarray) -> str:
     return "data:image/png;base64," + base64.b64encode(encode_png(image)).decode("ascii")
 
 
+def mesh_arrays(mesh: TexturedMesh, landmarks: np.ndarray | None = None) -> tuple[dict, dict]:
+    """The typed arrays and meta of a mesh answer (``/api/mesh/data``, ``/api/scan/mesh``).
+
+    Parameters
+    ----------
+    mesh : TexturedMesh
+    landmarks : (l, 3) float, optional
+        Mesh-frame landmarks, mm; NaN rows (not on the surface) are kept as NaN.
+
+    Returns
+    -------
+    arrays : dict
+        ``positions`` (n, 3) float32 mm; ``triangles`` (m, 3) uint32; ``uv`` (n, 2)
+        float32 when each vertex has one texture coordinate, else ``corner_uv`` (m, 3, 2)
+        float32 per triangle corner (UV seams); ``colours`` (n, 3) uint8 when the mesh has
+        vertex colours; ``landmarks`` (l, 3) float32 when given, with ``landmark_colours``
+        (l, 3) uint8 (each point's group colour, :func:`~morphable.serve.scene.point_groups`).
+    meta : dict
+        ``n_points, n_triangles, textured`` (a texture image exists), ``texture_size``
+        ``[width, height]`` or None, ``centre`` and ``radius`` (mm) of the framing the
+        server's renderer uses (:func:`morphable.viz.render.framing_for`).
+    """
+    from morphable.viz.render import framing_for
+
+    arrays = {
+        "positions": mesh.points.astype(np.float32),
+        "triangles": mesh.triangles.astype(np.uint32),
+    }
+    if mesh.uv is not None:
+        per_vertex = mesh.per_vertex_uv() if mesh.has_per_vertex_uv else None
+        if per_vertex is not None:
+            arrays["uv"] = per_vertex.astype(np.float32)
+        else:
+            arrays["corner_uv"] = mesh.corner_uv.astype(np.float32)
+    if mesh.colours is not None:
+        arrays["colours"] = np.asarray(mesh.colours, dtype=np.uint8)
+    if landmarks is not None:
+        arrays["landmarks"] = np.asarray(landmarks, dtype=np.float32).reshape(-1, 3)
+        groups = point_groups(len(arrays["landmarks"]))
+        arrays["landmark_colours"] = np.array([group_colour(g) for g in groups], np.uint8)
+    framing = framing_for(mesh)
+    texture = mesh.texture
+    meta = {
+        "n_points": mesh.n_points,
+        "n_triangles": mesh.n_triangles,
+        "textured": texture is not None and mesh.uv is not None,
+        "texture_size": None if texture is None else [texture.shape[1], texture.shape[0]],
+        "centre": list(framing.centre),
+        "radius": framing.radius,
+    }
+    return arrays, meta
+
+
 def _sibling_image(path: Path) -> Path | None:
     for suffix in _IMAGE_SUFFIXES:
         for name in (path.stem + suffix, path.stem + suffix.upper()):
@@ -260,6 +325,7 @@ class Api:
         self._meshes = _Cache(4)
         self._models = _Cache(4)
         self._textures = _Cache(4)
+        self._bodies = _Cache(4)  # packed typed-array answers
         self._dataset = None
         self._dataset_lock = threading.Lock()
         self.routes: dict[tuple[str, str], Callable[[dict], Response]] = {
@@ -267,12 +333,16 @@ class Api:
             ("GET", "/api/scans"): self.scans,
             ("GET", "/api/scan"): self.scan,
             ("GET", "/api/scan/texture"): self.scan_texture,
+            ("GET", "/api/scan/mesh"): self.scan_mesh,
             ("POST", "/api/scan/render"): self.scan_render,
             ("POST", "/api/scan/save"): self.save_landmarks,
             ("GET", "/api/meshes"): self.meshes,
+            ("GET", "/api/mesh/data"): self.mesh_data,
+            ("GET", "/api/mesh/texture"): self.mesh_texture,
             ("POST", "/api/mesh/render"): self.mesh_render,
             ("GET", "/api/models"): self.models,
             ("GET", "/api/model"): self.model_info,
+            ("GET", "/api/model/data"): self.model_data,
             ("POST", "/api/model/face"): self.model_face,
             ("POST", "/api/model/sample"): self.model_sample,
             ("POST", "/api/model/export"): self.model_export,
@@ -558,6 +628,23 @@ class Api:
         body = self._textures.get(scan.path.resolve(), lambda: encode_png(mesh.texture))
         return Response(200, "image/png", body, {"Cache-Control": "no-cache"})
 
+    def scan_mesh(self, data: dict) -> Response:
+        """The scan's mesh as typed arrays (:func:`mesh_arrays`), for the review's 3D view.
+
+        No landmarks: the page maps its current texture points through the texture
+        coordinates itself, and picks on the surface back into texture pixels.
+        """
+        scan = self._scan(data)
+        mesh = self._load_scan_mesh(scan)
+
+        def pack():
+            arrays, meta = mesh_arrays(mesh)
+            meta["path"] = self._name(scan.path)
+            return pack_arrays(arrays, _clean(meta))
+
+        body = self._bodies.get(scan.path.resolve(), pack, ("scan",))
+        return Response(200, CONTENT_TYPE, body, {"Cache-Control": "no-cache"})
+
     def _texture_to_mesh(self, mesh: TexturedMesh, points: np.ndarray) -> np.ndarray | None:
         from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE, texture_to_mesh
 
@@ -751,12 +838,43 @@ class Api:
             return None, ""
         return mesh.points[indices], self._name(reference)
 
-    def mesh_render(self, data: dict) -> Response:
-        """Any mesh under the folder from an orbit camera."""
+    def _mesh_path(self, data: dict) -> Path:
         path = self._path(data)
         if path.suffix.lower() not in _MESH_SUFFIXES:
             kinds = ", ".join(_MESH_SUFFIXES)
             raise ApiError(400, f"{self._name(path)}: not a mesh file ({kinds})")
+        return path
+
+    def mesh_data(self, data: dict) -> Response:
+        """Any mesh under the folder as typed arrays, with its landmarks (:func:`mesh_arrays`).
+
+        Raw scans, registered faces, the reference, model previews and truth alike; the
+        landmarks are found as for :meth:`mesh_render` (``meta.landmarks_source``).
+        """
+        path = self._mesh_path(data)
+
+        def pack():
+            mesh, landmarks, source = self._load_mesh(path)
+            arrays, meta = mesh_arrays(mesh, landmarks)
+            meta.update(path=self._name(path), landmarks_source=source,
+                        colours=mesh.colours is not None)  # fmt: skip
+            return pack_arrays(arrays, _clean(meta))
+
+        body = self._bodies.get(path, pack, ("mesh",))
+        return Response(200, CONTENT_TYPE, body, {"Cache-Control": "no-cache"})
+
+    def mesh_texture(self, data: dict) -> Response:
+        """The texture image of any mesh under the folder, as PNG."""
+        path = self._mesh_path(data)
+        mesh, _, _ = self._load_mesh(path)
+        if mesh.texture is None:
+            raise ApiError(404, f"{self._name(path)}: the mesh has no texture image")
+        body = self._textures.get(path, lambda: encode_png(mesh.texture), ("mesh",))
+        return Response(200, "image/png", body, {"Cache-Control": "no-cache"})
+
+    def mesh_render(self, data: dict) -> Response:
+        """Any mesh under the folder from an orbit camera, as a PNG (the server's renderer)."""
+        path = self._mesh_path(data)
         camera = _camera(data)
         mesh, landmarks, source = self._load_mesh(path)
         show = _field(data, "landmarks", bool, True) and landmarks is not None
@@ -884,11 +1002,65 @@ class Api:
                 "sliders": N_SLIDERS,
                 "sigma_range": SIGMA_RANGE,
                 "emotions": list(loaded.emotions),
+                # sigma-unit coefficients of each direction (the page adds w times them)
+                "emotion_directions": {
+                    name: {"shape": d_s, "colour": d_c}
+                    for name, (d_s, d_c) in loaded.emotions.items()
+                },
                 "emotion_range": EMOTION_RANGE,
                 "emotion_note": loaded.emotion_note,
                 "landmarks": 0 if model.landmark_indices is None else len(model.landmark_indices),
             }
         )
+
+    def model_data(self, data: dict) -> Response:
+        """The model as typed arrays, sent once: the explorer morphs it in the browser.
+
+        Arrays: ``triangles`` (M, 3) uint32; ``shape_mean`` (N, 3) float32 mm;
+        ``shape_basis`` (K, N, 3) float32, component ``i`` times its sigma (mm), so the
+        face of sigma-unit coefficients ``c`` is ``shape_mean + sum_i c_i shape_basis[i]``
+        (:meth:`~morphable.model.model.SubModel.vector`); ``colour_mean`` and
+        ``colour_basis`` likewise in RGB [0, 1] (clip to [0, 1] to draw), when the model
+        has colour; ``landmark_indices`` (L,) uint32 when it has landmarks. ``K`` is every
+        component, or the leading ones whose basis fits :data:`MAX_BASIS_BYTES`
+        (``meta.shape_components`` / ``colour_components`` against the model's
+        ``shape_total`` / ``colour_total``).
+        """
+        from morphable.viz.render import framing_for
+
+        path, loaded = self._model(data)
+        model = loaded.model
+
+        def sub_arrays(sub):
+            n = model.n_points
+            k = min(sub.n_components, MAX_BASIS_BYTES // max(1, n * 3 * 4))
+            basis = (sub.basis[:, :k] * sub.stddevs[:k]).T.reshape(k, n, 3)
+            return sub.mean.reshape(n, 3).astype(np.float32), basis.astype(np.float32), k
+
+        def pack():
+            mean, basis, k_shape = sub_arrays(model.shape)
+            arrays = {"triangles": model.triangles.astype(np.uint32), "shape_mean": mean,
+                      "shape_basis": basis}  # fmt: skip
+            k_colour = 0
+            if model.colour is not None:
+                arrays["colour_mean"], arrays["colour_basis"], k_colour = sub_arrays(model.colour)
+            if model.landmark_indices is not None and len(model.landmark_indices):
+                arrays["landmark_indices"] = model.landmark_indices.astype(np.uint32)
+            framing = framing_for(model.mean_mesh())
+            meta = {
+                "path": self._name(path),
+                "n_points": model.n_points,
+                "shape_components": k_shape,
+                "shape_total": model.shape.n_components,
+                "colour_components": k_colour,
+                "colour_total": 0 if model.colour is None else model.colour.n_components,
+                "centre": list(framing.centre),
+                "radius": framing.radius,
+            }
+            return pack_arrays(arrays, _clean(meta))
+
+        body = self._bodies.get(path, pack, ("model",))
+        return Response(200, CONTENT_TYPE, body, {"Cache-Control": "no-cache"})
 
     def _face(self, data: dict) -> tuple[Path, object, np.ndarray, np.ndarray | None]:
         path, loaded = self._model(data)

@@ -126,3 +126,45 @@ export function download(blob, name) {
   link.remove();
   setTimeout(() => URL.revokeObjectURL(url), 10000);
 }
+
+const TYPED = { float32: Float32Array, uint32: Uint32Array, int32: Int32Array, uint8: Uint8Array };
+
+/**
+ * Fetch a typed-array container (morphable.serve.binary): resolves to
+ * {arrays: {name: TypedArray (flat, C order)}, shapes: {name: [...]}, meta, bytes}.
+ */
+export async function readArrays(path) {
+  let response;
+  try {
+    response = await fetch(path);
+  } catch (error) {
+    throw new Error(`the server does not answer (${error.message})`);
+  }
+  if ((response.headers.get("Content-Type") || "").startsWith("application/json")) {
+    const data = await response.json();
+    throw new Error(data.error || `HTTP ${response.status}`);
+  }
+  if (!response.ok) throw new Error(`${path}: HTTP ${response.status}`);
+  const buffer = await response.arrayBuffer();
+  const magic = new TextDecoder().decode(new Uint8Array(buffer, 0, 4));
+  if (magic !== "MMA1") throw new Error(`${path}: not a typed-array answer`);
+  const length = new DataView(buffer).getUint32(4, true);
+  const header = JSON.parse(new TextDecoder().decode(new Uint8Array(buffer, 8, length)));
+  const arrays = {}, shapes = {};
+  for (const [name, entry] of Object.entries(header.arrays)) {
+    const Type = TYPED[entry.dtype];
+    arrays[name] = new Type(buffer, entry.offset, entry.nbytes / Type.BYTES_PER_ELEMENT);
+    shapes[name] = entry.shape;
+  }
+  return { arrays, shapes, meta: header.meta, bytes: buffer.byteLength };
+}
+
+/** Load an image URL into an <img> (resolves when decoded). */
+export function loadImage(url) {
+  return new Promise((resolve, reject) => {
+    const image = new Image();
+    image.onload = () => resolve(image);
+    image.onerror = () => reject(new Error(`${url}: the image did not load`));
+    image.src = url;
+  });
+}

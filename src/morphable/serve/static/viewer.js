@@ -1,46 +1,62 @@
-// Mesh viewer: any mesh under the served folder, rendered by the server's rasteriser.
-import { api, say, fail, Latest, Orbit, checked, element } from "/static/common.js";
+// Mesh viewer: any mesh under the served folder, sent once as typed arrays and drawn
+// with WebGL2 (gl.js): turning, panning and zooming cost no traffic.
+import { say, fail, checked, element, readArrays, loadImage } from "/static/common.js";
+import { MeshView } from "/static/gl.js";
 
 const list = document.getElementById("mesh-list");
-const view = document.getElementById("mesh-view");
-let renders = 0;
+const canvas = document.getElementById("mesh-view");
+const view = new MeshView(canvas);
+let opening = 0;
 
-const render = new Latest(async () => {
-  if (!list.value) return;
-  let answer;
-  try {
-    answer = await api("/api/mesh/render", {
-      path: list.value, ...orbit.camera, size: 640,
-      textured: checked("textured"), wireframe: checked("wireframe"), landmarks: checked("landmarks"),
-    });
-  } catch (error) {
-    view.removeAttribute("src"); // not the previous mesh's picture under this one's name
-    document.getElementById("mesh-info").textContent = "";
-    throw error;
-  }
-  view.src = answer.image;
-  view.dataset.renders = String(++renders);
-  const surface = answer.textured ? "textured" : answer.colours ? "vertex colours" : "no colour";
-  const marks = answer.landmarks ? `${answer.landmarks} landmarks (${answer.landmarks_source})` : "no landmarks";
-  document.getElementById("mesh-info").textContent =
-    `${answer.n_points} vertices, ${answer.n_triangles} triangles, ${surface}, ${marks}`;
-  say("", "info");
-});
-const orbit = new Orbit(view, () => render.request());
-
-for (const id of ["textured", "wireframe", "landmarks"]) {
-  document.getElementById(id).onchange = () => render.request();
+function options() {
+  view.options = { textured: checked("textured"), wireframe: checked("wireframe"), landmarks: checked("landmarks") };
+  view.requestDraw();
 }
-document.getElementById("home-view").onclick = () => orbit.reset();
+
+async function openMesh() {
+  const path = list.value;
+  if (!path) return;
+  const ticket = ++opening;
+  say(`loading ${path} …`, "info");
+  canvas.dataset.loaded = "";
+  try {
+    const query = `path=${encodeURIComponent(path)}`;
+    const { arrays, meta } = await readArrays(`/api/mesh/data?${query}`);
+    const texture = meta.textured ? await loadImage(`/api/mesh/texture?${query}`) : null;
+    if (ticket !== opening) return;
+    view.setMesh({
+      positions: arrays.positions, triangles: arrays.triangles, uv: arrays.uv || null,
+      cornerUv: arrays.corner_uv || null, colours: arrays.colours || null, texture,
+      centre: meta.centre, radius: meta.radius,
+    });
+    view.setLandmarks(arrays.landmarks || null, arrays.landmark_colours || null);
+    options();
+    const surface = meta.textured ? "textured" : meta.colours ? "vertex colours" : "no colour";
+    const n = arrays.landmarks ? arrays.landmarks.length / 3 : 0;
+    const marks = n ? `${n} landmarks (${meta.landmarks_source})` : "no landmarks";
+    document.getElementById("mesh-info").textContent =
+      `${meta.n_points} vertices, ${meta.n_triangles} triangles, ${surface}, ${marks}`;
+    canvas.dataset.loaded = path;
+    say("", "info");
+  } catch (error) {
+    if (ticket !== opening) return;
+    view.mesh = null; // not the previous mesh under this one's name
+    view.requestDraw();
+    document.getElementById("mesh-info").textContent = "";
+    fail(error);
+  }
+}
+
+for (const id of ["textured", "wireframe", "landmarks"]) document.getElementById(id).onchange = options;
+document.getElementById("home-view").onclick = () => view.reset();
 list.onchange = () => {
   history.replaceState(null, "", `?path=${encodeURIComponent(list.value)}`);
-  say(`loading ${list.value} …`, "info");
-  render.request();
+  openMesh();
 };
 
 async function start() {
   try {
-    const answer = await api("/api/meshes");
+    const answer = await (await fetch("/api/meshes")).json();
     const groups = {};
     for (const mesh of answer.meshes) (groups[mesh.kind] ||= []).push(mesh.path);
     list.replaceChildren(...Object.entries(groups).map(([kind, paths]) =>
@@ -53,9 +69,10 @@ async function start() {
       list.append(element("option", { value: wanted, text: wanted }));
       list.value = wanted;
     }
-    render.request();
+    await openMesh();
   } catch (error) {
     fail(error);
   }
 }
+window.viewer = { view };
 start();
