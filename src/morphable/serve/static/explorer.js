@@ -1,12 +1,17 @@
 // Model explorer: sliders in sigma units over the first components, emotion directions,
-// the face's Mahalanobis distance, random faces and PLY/OBJ export.
-import { api, say, fail, Latest, Orbit, checked, element, download } from "/static/common.js";
+// the face's Mahalanobis distance, random faces and PLY/OBJ export. The model (mean and
+// basis, float32) is fetched once; every slider step morphs the face here and draws it
+// with WebGL2 (gl.js), without asking the server.
+import { api, say, fail, checked, element, download, readArrays } from "/static/common.js";
+import { MeshView } from "/static/gl.js";
+import { mahalanobis } from "/static/stats.js";
 
 const list = document.getElementById("model-list");
 const face = document.getElementById("face");
-const state = { info: null, shape: [], colour: [], emotions: {}, renders: 0 };
+const view = new MeshView(face);
+const state = { info: null, model: null, shape: [], colour: [], emotions: {}, renders: 0, dirty: {} };
 
-function request() {
+function body() {
   return {
     path: list.value, shape: state.shape, colour: state.colour, emotions: state.emotions,
   };
@@ -22,17 +27,65 @@ function format(stats) {
   return parts.join(" · ");
 }
 
-const render = new Latest(async () => {
-  if (!state.info) return;
-  const answer = await api("/api/model/face", {
-    ...request(), ...orbit.camera, size: 520,
-    textured: checked("textured"), wireframe: checked("wireframe"), landmarks: checked("landmarks"),
-  });
-  face.src = answer.image;
+/** Sigma-unit coefficients of a sub-model with the emotion directions added. */
+function effective(kind) {
+  const c = state[kind].slice();
+  for (const [name, w] of Object.entries(state.emotions)) {
+    const d = state.info.emotion_directions[name];
+    const direction = d && d[kind];
+    if (!w || !direction) continue;
+    for (let i = 0; i < c.length; i++) c[i] += w * direction[i];
+  }
+  return c;
+}
+
+/** mean + sum_i c_i basis_i over the components sent (Float32Array N * 3). */
+function morph(mean, basis, k, c, out) {
+  out.set(mean);
+  const size = mean.length;
+  for (let i = 0; i < Math.min(k, c.length); i++) {
+    const w = c[i];
+    if (!w) continue;
+    const offset = i * size;
+    for (let j = 0; j < size; j++) out[j] += w * basis[offset + j];
+  }
+  return out;
+}
+
+function update() {
+  const m = state.model;
+  if (!m) return;
+  if (state.dirty.shape) {
+    view.setPositions(morph(m.arrays.shape_mean, m.arrays.shape_basis, m.meta.shape_components,
+      effective("shape"), m.positions));
+  }
+  if (state.dirty.colour && m.arrays.colour_mean) {
+    view.setColours(morph(m.arrays.colour_mean, m.arrays.colour_basis, m.meta.colour_components,
+      effective("colour"), m.colours));
+  }
+  state.dirty = {};
+  const alpha = effective("shape");
+  const stats = { shape: mahalanobis(alpha) };
+  if (m.arrays.colour_mean) {
+    const beta = effective("colour");
+    stats.colour = mahalanobis(beta);
+    stats.joint = mahalanobis(alpha.concat(beta));
+  }
+  document.getElementById("stats").textContent = format(stats);
   face.dataset.renders = String(++state.renders);
-  document.getElementById("stats").textContent = format(answer.mahalanobis);
-});
-const orbit = new Orbit(face, () => render.request());
+}
+view.beforeDraw = update;
+
+/** Morph and draw on the next frame (shape, colour or both changed). */
+function request(...kinds) {
+  for (const kind of kinds.length ? kinds : ["shape", "colour"]) state.dirty[kind] = true;
+  view.requestDraw();
+}
+
+function options() {
+  view.options = { textured: checked("textured"), wireframe: checked("wireframe"), landmarks: checked("landmarks") };
+  view.requestDraw();
+}
 
 function slider(id, label, min, max, step, value, onInput) {
   const output = element("output", { text: Number(value).toFixed(2) });
@@ -71,7 +124,7 @@ function buildSliders() {
       const label = `PC ${i + 1}` + (sigma !== undefined ? ` · σ ${sigma.toPrecision(2)}${unit}` : "");
       rows.push(slider(`${kind}-${i}`, label, -range, range, 0.05, 0, (v) => {
         state[kind][i] = v;
-        render.request();
+        request(kind);
       }));
     }
     box.replaceChildren(...rows);
@@ -83,7 +136,7 @@ function buildSliders() {
   document.getElementById("emotion-sliders").replaceChildren(...info.emotions.map((name) =>
     slider(`emotion-${name}`, name, lo, hi, 0.05, 0, (v) => {
       state.emotions[name] = v;
-      render.request();
+      request();
     })));
   document.getElementById("emotion-box").hidden = info.emotions.length === 0;
   document.getElementById("emotion-note").textContent = info.emotion_note;
@@ -95,24 +148,39 @@ function reset() {
   state.colour = new Array(state.info.colour_components).fill(0);
   state.emotions = Object.fromEntries(state.info.emotions.map((e) => [e, 0]));
   syncSliders();
-  render.request();
+  request();
 }
 
 async function openModel() {
   history.replaceState(null, "", `?path=${encodeURIComponent(list.value)}`);
   say(`loading ${list.value} …`, "info");
   try {
-    state.info = await api(`/api/model?path=${encodeURIComponent(list.value)}`);
+    const query = `path=${encodeURIComponent(list.value)}`;
+    state.info = await api(`/api/model?${query}`);
+    const model = await readArrays(`/api/model/data?${query}`);
     const info = state.info;
+    const { arrays, meta } = model;
+    model.positions = new Float32Array(arrays.shape_mean.length);
+    model.colours = arrays.colour_mean ? new Float32Array(arrays.colour_mean.length) : null;
+    state.model = model;
+    view.setMesh({ positions: arrays.shape_mean.slice(), triangles: arrays.triangles,
+      colours: arrays.colour_mean ? arrays.colour_mean.slice() : null, centre: meta.centre, radius: meta.radius });
+    if (arrays.landmark_indices) view.setLandmarkVertices(arrays.landmark_indices);
+    else view.setLandmarks(null);
+    const partial = meta.shape_components < meta.shape_total || meta.colour_components < meta.colour_total
+      ? ` (drawn with the first ${meta.shape_components} + ${meta.colour_components})` : "";
     document.getElementById("model-info").textContent =
       `${info.n_points} vertices, ${info.shape_components} shape and ${info.colour_components} ` +
-      `texture components, ${info.n_samples} training faces`;
+      `texture components${partial}, ${info.n_samples} training faces; ` +
+      `${(model.bytes / 1048576).toFixed(1)} MB loaded once`;
     buildSliders();
     reset();
     say("", "info");
   } catch (error) {
     state.info = null;
-    face.removeAttribute("src");
+    state.model = null;
+    view.mesh = null;
+    view.requestDraw();
     document.getElementById("shape-sliders").replaceChildren();
     document.getElementById("colour-sliders").replaceChildren();
     document.getElementById("emotion-box").hidden = true;
@@ -127,7 +195,7 @@ async function randomFace() {
     state.shape = answer.shape;
     state.colour = answer.colour || [];
     syncSliders();
-    render.request();
+    request();
   } catch (error) {
     fail(error);
   }
@@ -149,9 +217,7 @@ document.getElementById("random").onclick = randomFace;
 document.getElementById("reset").onclick = reset;
 document.getElementById("export-ply").onclick = () => exportFace("ply");
 document.getElementById("export-obj").onclick = () => exportFace("obj");
-for (const id of ["textured", "wireframe", "landmarks"]) {
-  document.getElementById(id).onchange = () => render.request();
-}
+for (const id of ["textured", "wireframe", "landmarks"]) document.getElementById(id).onchange = options;
 list.onchange = openModel;
 
 async function start() {
@@ -169,5 +235,6 @@ async function start() {
     fail(error);
   }
 }
-window.explorer = { state };
+options();
+window.explorer = { state, view };
 start();

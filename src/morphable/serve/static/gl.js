@@ -167,6 +167,7 @@ export class MeshView {
     this.frames = 0;
     this.drawMs = 0;
     this.onCamera = onCamera || null;
+    this.beforeDraw = null;
     this.landmarkData = null;
     this.pending = false;
     this.interaction = null;
@@ -517,6 +518,7 @@ export class MeshView {
     this.pending = true;
     requestAnimationFrame(() => {
       this.pending = false;
+      if (this.beforeDraw) this.beforeDraw(); // e.g. the explorer's morph, once a frame
       this.draw();
     });
   }
