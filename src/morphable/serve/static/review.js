@@ -1,15 +1,22 @@
-// Landmark review: the texture with its landmarks, drag to correct, save as .pts (+ .manual).
-import { api, say, fail, Latest, Orbit, checked, element } from "/static/common.js";
+// Landmark review: the texture with its landmarks and the mesh in 3D (WebGL2), drag to
+// correct on either, save as .pts (+ .manual, .mesh.csv). The two views show the same
+// points: a texture point is drawn on the surface through the texture coordinates, and a
+// point moved on the surface goes back to the texture pixel under it (uvmap.js).
+import { api, say, fail, checked, element, readArrays, loadImage } from "/static/common.js";
+import { MeshView } from "/static/gl.js";
+import { UvMap } from "/static/uvmap.js";
 
 const canvas = document.getElementById("texture");
 const box = document.getElementById("texture-box");
 const ctx = canvas.getContext("2d");
-const view = document.getElementById("scan-view");
+const surface = document.getElementById("scan-view");
+const view = new MeshView(surface);
 const PICK_RADIUS = 10; // display pixels
 
 const state = {
   scans: [], index: -1, scan: null, image: null, points: null, saved: null,
   undo: [], selected: -1, scale: 1, drag: null, renders: 0, opening: 0, loaded: -1,
+  uvmap: null, mapped: null, drag3d: null,
 };
 
 function dirty() {
@@ -46,8 +53,26 @@ function toDisplay([x, y]) {
   return [(x + 0.5) * state.scale, (y + 0.5) * state.scale];
 }
 
+/** The current points on the surface (l*3 Float32, NaN off it) and the 3D view's landmarks. */
+function update3d() {
+  if (!state.uvmap || !state.points) { view.setLandmarks(null); return; }
+  const n = state.points.length;
+  const mapped = new Float32Array(3 * n).fill(NaN);
+  const colours = new Float32Array(3 * n);
+  let off = 0;
+  state.points.forEach(([x, y], i) => {
+    const p = state.uvmap.toMesh(x, y);
+    if (p) mapped.set(p, 3 * i); else off += 1;
+    colours.set(state.scan.colours[state.scan.groups[i]] || [250, 250, 250], 3 * i);
+  });
+  state.mapped = mapped;
+  view.setLandmarks(mapped, colours, state.selected);
+  document.getElementById("scan-view-info").textContent = off ? `${off} point(s) off the surface` : "";
+}
+
 function draw() {
   if (!state.scan || !state.image) return;
+  update3d();
   state.scale = fitScale();
   const w = Math.round(state.scan.width * state.scale);
   const h = Math.round(state.scan.height * state.scale);
@@ -115,32 +140,60 @@ function showPoint() {
     `x ${x.toFixed(2)}, y ${y.toFixed(2)} texture px`;
 }
 
-const render3d = new Latest(async () => {
-  if (!state.scan) return;
-  const answer = await api("/api/scan/render", {
-    id: state.scan.id, points: state.points, ...orbit.camera, size: 420,
-    wireframe: checked("scan-wire"), landmarks: checked("scan-landmarks"),
-  });
-  view.src = answer.image;
-  view.dataset.renders = String(++state.renders);
-  document.getElementById("scan-view-info").textContent =
-    answer.n_off_surface ? `${answer.n_off_surface} point(s) off the surface` : "";
-});
-const orbit = new Orbit(view, () => render3d.request());
-let renderTimer = null;
-function render3dSoon() {
-  clearTimeout(renderTimer);
-  renderTimer = setTimeout(() => render3d.request(), 250);
+function options3d() {
+  view.options = { textured: true, wireframe: checked("scan-wire"), landmarks: checked("scan-landmarks") };
+  view.requestDraw();
 }
 
-function loadImage(url) {
-  return new Promise((resolve, reject) => {
-    const image = new Image();
-    image.onload = () => resolve(image);
-    image.onerror = () => reject(new Error(`${url}: the texture image did not load`));
-    image.src = url;
-  });
+// -- the 3D view: grab a drawn point (or Shift+click to place the selected one) and move
+// it along the surface; anything else turns, pans or zooms the view
+function nearestOnSurface(event) {
+  if (!state.mapped) return -1;
+  const near = [];
+  for (let i = 0; i < state.points.length; i++) {
+    const p = state.mapped.subarray(3 * i, 3 * i + 3);
+    if (!Number.isFinite(p[0])) continue;
+    const [x, y] = view.project(p);
+    const d = Math.hypot(x - event.clientX, y - event.clientY);
+    if (d < PICK_RADIUS) near.push([d, i]);
+  }
+  near.sort((a, b) => a[0] - b[0]);
+  const found = near.find(([, i]) => view.visible(state.mapped.subarray(3 * i, 3 * i + 3)));
+  return found ? found[1] : -1; // the nearest that the surface does not hide
 }
+
+function moveOnSurface(event) {
+  const hit = view.pick(event.clientX, event.clientY);
+  if (!hit) return false;
+  const i = state.drag3d.index;
+  state.points[i] = state.uvmap.toPixel(hit.triangle, hit.weights);
+  state.drag3d.moved = true;
+  draw();
+  return true;
+}
+
+view.onPointerDown = (event) => {
+  if (!state.points || !state.uvmap) return false;
+  let index = -1;
+  if (event.shiftKey && state.selected >= 0) index = state.selected;
+  else index = nearestOnSurface(event);
+  if (index < 0) return false;
+  state.selected = index;
+  state.drag3d = { index, from: state.points[index].slice(), moved: false };
+  if (event.shiftKey) moveOnSurface(event); // place it where the pointer is
+  draw();
+  return true;
+};
+view.onDrag = (event) => { if (state.drag3d) moveOnSurface(event); };
+view.onDragEnd = () => {
+  const drag = state.drag3d;
+  state.drag3d = null;
+  if (!drag || !drag.moved) return;
+  state.undo.push({ index: drag.index, from: drag.from });
+  state.renders += 1;
+  surface.dataset.moves = String(state.renders);
+  updateButtons();
+};
 
 async function openScan(index) {
   if (index < 0 || index >= state.scans.length) return;
@@ -151,14 +204,23 @@ async function openScan(index) {
   const ticket = ++state.opening; // a later openScan wins over a slower earlier one
   markCurrent();
   try {
-    const scan = await api(`/api/scan?id=${encodeURIComponent(id)}`);
-    const image = await loadImage(`/api/scan/texture?id=${encodeURIComponent(id)}`);
+    const query = `id=${encodeURIComponent(id)}`;
+    const scan = await api(`/api/scan?${query}`);
+    const [image, mesh] = await Promise.all([
+      loadImage(`/api/scan/texture?${query}`), readArrays(`/api/scan/mesh?${query}`)]);
     if (ticket !== state.opening) return;
+    const { arrays, meta } = mesh;
+    const uv = arrays.uv || null, cornerUv = arrays.corner_uv || null;
+    view.setMesh({ positions: arrays.positions, triangles: arrays.triangles, uv, cornerUv,
+      colours: arrays.colours || null, texture: image, centre: meta.centre, radius: meta.radius });
+    const uvmap = uv || cornerUv ? new UvMap({ positions: arrays.positions, triangles: arrays.triangles,
+      uv, cornerUv, width: scan.width, height: scan.height }) : null;
     Object.assign(state, {
       scan, image, points: scan.points ? scan.points.map((p) => p.slice()) : null,
       saved: scan.points ? scan.points.map((p) => p.slice()) : null,
-      undo: [], selected: -1,
+      undo: [], selected: -1, uvmap, mapped: null,
     });
+    surface.dataset.scan = id;
     canvas.dataset.scan = id;
     const reasons = state.scans[index].reasons;
     if (scan.problem) say(scan.problem, "error");
@@ -166,13 +228,14 @@ async function openScan(index) {
     else say("", "info");
     draw();
     updateButtons();
-    render3d.request();
   } catch (error) {
     if (ticket !== state.opening) return;
-    Object.assign(state, { scan: null, image: null, points: null, saved: null, undo: [] });
+    Object.assign(state, { scan: null, image: null, points: null, saved: null, undo: [], uvmap: null, mapped: null });
     canvas.width = 0;
     canvas.height = 0;
-    view.removeAttribute("src");
+    view.mesh = null;
+    view.setLandmarks(null);
+    surface.dataset.scan = "";
     updateButtons();
     fail(error);
   } finally {
@@ -204,7 +267,6 @@ function move(i, to, record = true) {
   state.points[i] = to;
   draw();
   updateButtons();
-  render3dSoon();
 }
 
 function undo() {
@@ -214,7 +276,6 @@ function undo() {
   state.selected = step.index;
   draw();
   updateButtons();
-  render3dSoon();
 }
 
 async function save() {
@@ -271,7 +332,6 @@ function endDrag() {
   if (!drag || !drag.moved) return;
   state.undo.push({ index: drag.index, from: drag.from });
   updateButtons();
-  render3dSoon();
 }
 canvas.addEventListener("pointerup", endDrag);
 canvas.addEventListener("pointercancel", endDrag);
@@ -311,8 +371,9 @@ document.getElementById("next-scan").onclick = () => openScan(state.index + 1);
 document.getElementById("undo").onclick = undo;
 document.getElementById("save").onclick = save;
 document.getElementById("zoom").onchange = draw;
-document.getElementById("scan-wire").onchange = () => render3d.request();
-document.getElementById("scan-landmarks").onchange = () => render3d.request();
+document.getElementById("scan-wire").onchange = options3d;
+document.getElementById("scan-landmarks").onchange = options3d;
+options3d();
 window.addEventListener("resize", draw);
 window.addEventListener("beforeunload", (event) => { if (dirty()) event.preventDefault(); });
 
@@ -334,6 +395,12 @@ async function start() {
 // for tests and debugging: where point i is drawn, in page coordinates
 window.review = {
   state,
+  view,
+  /** Where point i is drawn in the 3D view, page coordinates (null off the surface). */
+  surfacePosition(i) {
+    const p = state.mapped && state.mapped.subarray(3 * i, 3 * i + 3);
+    return p && Number.isFinite(p[0]) ? view.project(p).slice(0, 2) : null;
+  },
   pagePosition(i) {
     const rect = canvas.getBoundingClientRect();
     const [x, y] = toDisplay(state.points[i]);
