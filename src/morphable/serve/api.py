@@ -144,12 +144,17 @@ def _clean(value):
 
 
 class _Cache:
-    """A small thread-safe LRU cache keyed by (path, mtime, size) of the source file."""
+    """A small thread-safe LRU cache keyed by (path, mtime, size) of the source file.
+
+    Requests for the same key at the same time (a page asking for a mesh and its texture
+    at once) load it once: the later ones wait for the first.
+    """
 
     def __init__(self, capacity: int):
         self._items: OrderedDict = OrderedDict()
         self._capacity = capacity
         self._lock = threading.Lock()
+        self._loading: dict = {}
 
     def get(self, path: Path, load: Callable[[], object], extra=()):
         stat = path.stat()
@@ -158,11 +163,20 @@ class _Cache:
             if key in self._items:
                 self._items.move_to_end(key)
                 return self._items[key]
-        value = load()
-        with self._lock:
-            self._items[key] = value
-            while len(self._items) > self._capacity:
-                self._items.popitem(last=False)
+            key_lock = self._loading.setdefault(key, threading.Lock())
+        with key_lock:
+            with self._lock:
+                if key in self._items:
+                    return self._items[key]
+            try:
+                value = load()
+                with self._lock:
+                    self._items[key] = value
+                    while len(self._items) > self._capacity:
+                        self._items.popitem(last=False)
+            finally:
+                with self._lock:
+                    self._loading.pop(key, None)
         return value
 
 

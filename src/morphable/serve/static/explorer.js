@@ -156,8 +156,9 @@ async function openModel() {
   say(`loading ${list.value} …`, "info");
   try {
     const query = `path=${encodeURIComponent(list.value)}`;
-    state.info = await api(`/api/model?${query}`);
-    const model = await readArrays(`/api/model/data?${query}`);
+    const [info_, model] = await Promise.all([api(`/api/model?${query}`),
+      readArrays(`/api/model/data?${query}`)]);
+    state.info = info_;
     const info = state.info;
     const { arrays, meta } = model;
     model.positions = new Float32Array(arrays.shape_mean.length);

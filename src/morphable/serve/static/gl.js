@@ -103,6 +103,20 @@ export function viewRotation(yaw, pitch) {
   return [r, cross(f, r), f];
 }
 
+let software = null;
+/** Whether WebGL is drawn in software here (SwiftShader, llvmpipe): probed once. */
+export function softwareRenderer() {
+  if (software === null) {
+    const gl = document.createElement("canvas").getContext("webgl2");
+    const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
+    const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
+    software = /swiftshader|llvmpipe|software/i.test(name);
+    const lose = gl && gl.getExtension("WEBGL_lose_context");
+    if (lose) lose.loseContext();
+  }
+  return software;
+}
+
 function cross(a, b) {
   return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
 }
@@ -153,7 +167,8 @@ function uniqueEdges(triangles, nPoints, corners) {
 export class MeshView {
   constructor(canvas, { onCamera } = {}) {
     this.canvas = canvas;
-    const gl = canvas.getContext("webgl2", { antialias: true, preserveDrawingBuffer: false });
+    // multisampling is cheap on a GPU and costs a software renderer (SwiftShader) ~4x
+    const gl = canvas.getContext("webgl2", { antialias: !softwareRenderer(), preserveDrawingBuffer: false });
     if (!gl) throw new Error("this browser has no WebGL2: the 3D view cannot be drawn");
     this.gl = gl;
     this.surface = compile(gl, SURFACE_VS, SURFACE_FS);
@@ -581,6 +596,7 @@ export class MeshView {
     gl.bindVertexArray(null);
     this.frames += 1;
     this.canvas.dataset.frames = String(this.frames);
+    if (this.firstMeshFrame === undefined) this.firstMeshFrame = performance.now(); // first paint
     this.drawMs = performance.now() - start;
   }
 

@@ -21,14 +21,22 @@ async function openMesh() {
   canvas.dataset.loaded = "";
   try {
     const query = `path=${encodeURIComponent(path)}`;
+    // geometry and texture at once; the mesh is drawn as soon as its geometry is here
+    const texture = loadImage(`/api/mesh/texture?${query}`).catch(() => null);
     const { arrays, meta } = await readArrays(`/api/mesh/data?${query}`);
-    const texture = meta.textured ? await loadImage(`/api/mesh/texture?${query}`) : null;
     if (ticket !== opening) return;
     view.setMesh({
       positions: arrays.positions, triangles: arrays.triangles, uv: arrays.uv || null,
-      cornerUv: arrays.corner_uv || null, colours: arrays.colours || null, texture,
+      cornerUv: arrays.corner_uv || null, colours: arrays.colours || null,
       centre: meta.centre, radius: meta.radius,
     });
+    if (meta.textured) {
+      texture.then((image) => {
+        if (ticket !== opening || !image) return;
+        view.setTexture(image);
+        canvas.dataset.textured = path;
+      });
+    }
     view.setLandmarks(arrays.landmarks || null, arrays.landmark_colours || null);
     options();
     const surface = meta.textured ? "textured" : meta.colours ? "vertex colours" : "no colour";
@@ -56,19 +64,28 @@ list.onchange = () => {
 
 async function start() {
   try {
+    const wanted = new URLSearchParams(location.search).get("path");
+    if (wanted) { // draw it while the list is being made
+      list.replaceChildren(element("option", { value: wanted, text: wanted }));
+      list.value = wanted;
+      openMesh();
+    }
     const answer = await (await fetch("/api/meshes")).json();
     const groups = {};
     for (const mesh of answer.meshes) (groups[mesh.kind] ||= []).push(mesh.path);
     list.replaceChildren(...Object.entries(groups).map(([kind, paths]) =>
       element("optgroup", { label: kind }, ...paths.map((p) => element("option", { value: p, text: p })))));
-    if (!answer.meshes.length) { say("no mesh files in this folder", "error"); return; }
-    const wanted = new URLSearchParams(location.search).get("path");
-    list.value = wanted || answer.meshes[0].path;
-    if (wanted && list.value !== wanted) {
-      // not in the list (perhaps no such file): ask anyway, the server says what is wrong
-      list.append(element("option", { value: wanted, text: wanted }));
+    if (!answer.meshes.length && !wanted) { say("no mesh files in this folder", "error"); return; }
+    if (wanted) {
       list.value = wanted;
+      if (list.value !== wanted) {
+        // not in the list (perhaps no such file): keep it, the server says what is wrong
+        list.append(element("option", { value: wanted, text: wanted }));
+        list.value = wanted;
+      }
+      return;
     }
+    list.value = answer.meshes[0].path;
     await openMesh();
   } catch (error) {
     fail(error);
