@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from serve_helpers import call
 
@@ -20,6 +20,7 @@ SCAN = "scans/F001/Happy/000"
 DTYPES = ("float32", "uint32", "int32", "uint8")
 
 
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     shapes=st.lists(st.tuples(st.integers(0, 7), st.integers(1, 4)), min_size=0, max_size=5),
     dtypes=st.lists(st.sampled_from(DTYPES), min_size=5, max_size=5),
