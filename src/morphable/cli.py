@@ -227,18 +227,34 @@ def landmark(
     mapping: Annotated[str, typer.Option(help="barycentric or nearest (thesis 3.4).")] = (
         "barycentric"
     ),
+    unit: Annotated[
+        str | None,
+        typer.Option(help="The scans' unit: mm, cm, m or in (default: estimated per scan)."),
+    ] = None,
+    up: Annotated[
+        str | None,
+        typer.Option(help="The scans' up axis: +x, -x, +y, -y, +z or -z (default: estimated)."),
+    ] = None,
 ) -> None:
     """Detect landmarks on each scan's texture, map them to the mesh, and rank for review.
 
-    Writes <scan id>.pts (iBUG, texture pixels) and <scan id>.mesh.csv (mm) per scan and
-    landmarks_qa.csv / .json, worst first. A .pts with a .pts.manual marker beside it
-    was corrected by hand and is never overwritten.
+    Writes <scan id>.pts (iBUG, texture pixels; not for scans without a texture),
+    <scan id>.mesh.csv (mm, scan frame), <scan id>.frame.json (unit and orientation) per
+    scan and landmarks_qa.csv / .json, worst first. A .pts with a .pts.manual marker
+    beside it was corrected by hand and is never overwritten. Exits with code 1 when no
+    scan could be landmarked.
+
+    Example: morphable landmark scans/ --unit m --up +z
     """
     from morphable.dataset import find_scans
+    from morphable.landmarks.orientation import UNITS, parse_up
     from morphable.landmarks.run import landmark_dataset
 
     _check_choice("--scheme", scheme, (68, 112))
     _check_choice("--mapping", mapping, ("barycentric", "nearest"))
+    if unit is not None:
+        _check_choice("--unit", unit, tuple(UNITS))
+    up_vector = None if up is None else _user_input(parse_up)(up)
     data = find_scans(dataset)
     with _progress("landmarking") as update:
         result = landmark_dataset(
@@ -247,10 +263,15 @@ def landmark(
             scheme=scheme,
             mapping=mapping,
             progress=lambda done, total, _id: update(done, total),
+            unit=unit,
+            up=up_vector,
         )
+    mesh_only = result.n_mesh_only
     _out.print(
-        f"landmarked {result.n_landmarked} of {len(data)} scans; "
-        f"{len(result.flagged)} flagged for review"
+        f"landmarked {result.n_landmarked} of {len(data)} scans"
+        + (f" ({mesh_only} without a texture: .mesh.csv only)" if mesh_only else "")
+        + f"; {len(result.flagged)} flagged for review",
+        markup=False,
     )
     for entry in result.flagged[:10]:
         _out.print(f"  review {entry.scan_id}: {'; '.join(entry.reasons)}", markup=False)
@@ -258,6 +279,8 @@ def landmark(
         _err.print(f"failed {scan.scan_id}: {scan.error}", markup=False, highlight=False)
     for path in result.report_paths:
         _out.print(f"QA report: {path}", markup=False)
+    if not result.n_landmarked:
+        raise MorphableError(f"{dataset}: no scan could be landmarked ({len(data)} tried)")
 
 
 @app.command()

@@ -56,6 +56,9 @@ class FakeLandmarker:
         self.find_in = find_in
         self.calls = []
 
+    def face_score(self, image, *, upsample=1):
+        return 1.5 if self.find_in(image) else -np.inf
+
     def detect(self, image):
         self.calls.append(image.shape)
         if not self.find_in(image):
@@ -142,8 +145,13 @@ def test_scheme_112_and_render_fallback():
     mesh = face_mesh()
     # No face in the (small) texture; a face in the larger render.
     landmarker = FakeLandmarker(find_in=lambda image: image.shape[0] > TEX_H)
-    result = landmark_mesh(mesh, scheme=112, landmarker=landmarker, render_size=300)
-    assert result.source == "render" and len(landmarker.calls) == 2
+    # The fake's grid of points has no eyes above a mouth: give the up direction.
+    result = landmark_mesh(
+        mesh, scheme=112, landmarker=landmarker, render_size=300, up=np.array([0.0, 1.0, 0.0])
+    )
+    assert result.frame.up_source == "given" and result.frame.unit == "mm"
+    # texture, the orientation search's best render, the upright render
+    assert result.source == "render" and len(landmarker.calls) == 3
     assert result.mesh_landmarks.n_points == 112 and result.texture_landmarks.n_points == 112
     view = render_frontal(mesh, size=300)
     h, w = view.image.shape[:2]
@@ -161,7 +169,7 @@ def test_scheme_112_and_render_fallback():
 def test_no_face_anywhere_is_reported():
     result = landmark_mesh(face_mesh(), landmarker=FakeLandmarker(find_in=lambda im: False))
     assert result.mesh_landmarks is None and result.source == ""
-    assert "texture: no face found" in result.error and "frontal render" in result.error
+    assert "texture: no face found" in result.error and "render (" in result.error
 
 
 def test_bad_options():

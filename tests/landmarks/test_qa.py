@@ -19,13 +19,32 @@ def random_rotation(rng, dim):
     return q
 
 
-def batch(rng, n=20, dim=3, noise=0.01):
+def small_rotation(rng, dim, degrees=10.0):
+    axis = rng.normal(size=3)
+    angle = np.radians(rng.uniform(-degrees, degrees))
+    if dim == 2:
+        c, s = np.cos(angle), np.sin(angle)
+        return np.array([[c, -s], [s, c]])
+    k = np.cross(np.eye(3), axis / np.linalg.norm(axis))
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def batch(rng, n=20, dim=3, noise=0.01, rotate=random_rotation, scale=(0.5, 2.0)):
+    """Noisy copies of a random 68-point shape whose outer eye corners are 90 apart."""
     mean = rng.normal(size=(68, dim)) * 50
+    mean[36], mean[45] = 0.0, 0.0
+    mean[36, 0], mean[45, 0] = -45.0, 45.0
+    mean[36:48, 1] -= 60.0  # the eyes above the mouth in an image (y down)
     shapes = []
     for _ in range(n):
         s = mean + rng.normal(scale=noise * 50, size=mean.shape)
-        shapes.append(rng.uniform(0.5, 2) * s @ random_rotation(rng, dim).T + rng.normal(size=dim))
+        shapes.append(rng.uniform(*scale) * s @ rotate(rng, dim).T + rng.normal(size=dim))
     return shapes
+
+
+def scan_batch(rng, n=20, dim=3, noise=0.01):
+    """A batch as scans in one frame and unit give it: small turns, sizes within 20 %."""
+    return batch(rng, n, dim, noise, rotate=small_rotation, scale=(0.8, 1.2))
 
 
 def test_residuals_ignore_similarity_transforms(rng):
@@ -36,7 +55,7 @@ def test_residuals_ignore_similarity_transforms(rng):
 
 
 def test_a_corrupted_landmark_set_ranks_first(rng):
-    shapes = batch(rng)
+    shapes = scan_batch(rng)
     results = [
         ScanLandmarks(f"s{i:02d}", mesh_landmarks=Landmarks(s, "mesh"), source="texture")
         for i, s in enumerate(shapes)
@@ -47,13 +66,13 @@ def test_a_corrupted_landmark_set_ranks_first(rng):
     results[7] = ScanLandmarks("s07", mesh_landmarks=Landmarks(broken, "mesh"), source="texture")
     report = qa_report(results)
     assert report[0].scan_id == "s07" and report[0].flagged
-    assert "outlier" in report[0].reasons[0]
+    assert any("outlier" in r for r in report[0].reasons)
     assert report[0].robust_z > 3.5
     assert not any(e.flagged for e in report[1:])
 
 
 def test_failures_and_off_surface_points_are_reported(rng):
-    shapes = batch(rng, dim=2)
+    shapes = scan_batch(rng, dim=2)
     results = [
         ScanLandmarks(f"s{i:02d}", texture_landmarks=Landmarks(s), source="texture")
         for i, s in enumerate(shapes)
@@ -64,7 +83,7 @@ def test_failures_and_off_surface_points_are_reported(rng):
     report = qa_report(results)
     assert report[0].scan_id == "nofound" and report[0].reasons == ("texture: no face found",)
     assert (
-        report[1].scan_id == "s03" and "8 eye/brow/nose/lip point(s) off" in report[1].reasons[-1]
+        report[1].scan_id == "s03" and "8 eye/brow/nose/lip point(s) more than" in report[1].reasons[-1]
     )
     assert report[1].n_off_surface == 8
     # Jaw-outline points off the surface are counted but not flagged.
@@ -75,8 +94,8 @@ def test_failures_and_off_surface_points_are_reported(rng):
 
 
 def test_small_batches_are_not_outlier_tested(rng):
-    shapes = batch(rng, n=3)
-    shapes[0] = rng.normal(size=(68, 3))
+    shapes = scan_batch(rng, n=3)
+    shapes[0][:17] += rng.normal(scale=10, size=(17, 3))
     results = [
         ScanLandmarks(f"s{i}", mesh_landmarks=Landmarks(s, "mesh"), source="render")
         for i, s in enumerate(shapes)
@@ -87,7 +106,7 @@ def test_small_batches_are_not_outlier_tested(rng):
 
 
 def test_report_writers(rng, tmp_path):
-    shapes = batch(rng, n=6)
+    shapes = scan_batch(rng, n=6)
     results = [
         ScanLandmarks(f"s{i}", mesh_landmarks=Landmarks(s, "mesh"), source="texture")
         for i, s in enumerate(shapes)

@@ -208,6 +208,33 @@ class DlibLandmarker:
         )
         return DetectionResult(Landmarks(parts), float(scores[best]), box, "", level, len(boxes))
 
+    def face_score(self, image: np.ndarray, *, upsample: int = 1) -> float:
+        """The SVM margin of the most face-like window in ``image`` (no landmarks).
+
+        A quick test of whether an image shows an upright face, for choosing among
+        rotated renders (:mod:`morphable.landmarks.orientation`): one detector pass at
+        ``upsample`` and :data:`_FALLBACK_THRESHOLD`.
+
+        Parameters
+        ----------
+        image : (h, w, 3) or (h, w) uint8
+        upsample : int, keyword-only
+            Upsampling level of the pass.
+
+        Returns
+        -------
+        float
+            The best window's margin (> 0: a detection at dlib's default threshold);
+            ``-inf`` when no window clears :data:`_FALLBACK_THRESHOLD`.
+        """
+        image = np.ascontiguousarray(image)
+        if image.dtype != np.uint8 or image.ndim not in (2, 3):
+            raise ValueError(f"image must be (h, w, 3) or (h, w) uint8, got {image.shape}")
+        with self._lock:
+            detector, _ = self._load()
+            _, scores, _ = detector.run(image, upsample, _FALLBACK_THRESHOLD)
+        return float(max(scores)) if len(scores) else -np.inf
+
 
 @cache
 def default_landmarker() -> DlibLandmarker:

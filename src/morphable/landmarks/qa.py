@@ -2,24 +2,57 @@
 
 The thesis (3.3) assesses every automatic result and corrects it by hand; with
 thousands of BU-4DFE frames a ranked list of likely failures decides where that time
-goes. A scan is flagged when
+goes. Each scan gets a *severity* and reasons; the report lists failures first, then
+gross errors, then the other flags, then the rest (:meth:`QAEntry.sort_key`).
 
-* no face was found (or the scan could not be read): ``reasons`` holds the error;
-* its landmark shape is an outlier: after similarity (Procrustes) alignment to the
-  batch's robust mean shape, its RMS residual is far above the batch's — more than
-  ``z_threshold`` robust standard deviations (``1.4826 x MAD``) above the median. A
-  detector that locks onto the wrong structure, or a configuration swapped left/right,
-  gives a residual many times the spread of honest expression and identity variation;
-* points of the eyes, brows, nose or outer lips fell off the textured surface
-  (``texture_to_mesh`` status ``off_surface``). Off-surface jaw points (0-16: the face
-  outline, often beyond a scan's grazing edge) and inner-lip points (60-67 and 104-111:
-  over an open mouth's hole) are counted in ``n_off_surface`` but are not a reason on
-  their own — on synthetic BU-4DFE-like scans 7-16 of them per scan are normal.
+Severity 0, failed
+    No face was found, the scan could not be read, or a hand-marked file is unusable.
+Severity 1, gross (listed before every other flag)
+    * a landmark count that is no scheme's (68 or 112 are; a 5-point ``.pts`` is not);
+    * a degenerate configuration (all points collinear or coincident);
+    * upside down: in the texture image the eyes lie below the mouth, in 3D they lie
+      below the mouth along the scan's *up* direction (when known, see
+      :mod:`morphable.landmarks.orientation`), or the similarity alignment to the
+      batch's mean shape needs a rotation of more than :data:`MAX_ROTATION_DEG` away
+      from the batch's typical one;
+    * wrong unit: the outer eye corners (36, 45) of mesh landmarks lie outside
+      :data:`EYE_SPAN_MM` apart (a scan in cm, m or inches read as mm), or the shape's
+      size differs from the batch median by more than :data:`SIZE_RATIO`;
+    * a gross point: a point more than :data:`GROSS_ERROR_MM` from the position the
+      batch's landmark model predicts for it (below; :data:`JAW_GROSS_ERROR_MM` for
+      the jaw contour, whose marked position moves with the head's yaw);
+    * mesh landmarks off the scan's surface (when the surface distances are known):
+      median distance above :data:`SURFACE_TOLERANCE_MM`.
+Severity 2, flagged
+    * the landmark shape is an outlier: after similarity (Procrustes) alignment to the
+      batch's robust mean shape its RMS residual is more than ``z_threshold`` robust
+      standard deviations above the median; the robust SD is ``1.4826 x MAD`` floored
+      at :data:`_MAD_FLOOR` of the median and at :data:`Z_SPREAD_FLOOR` (so a batch
+      of near-identical shapes cannot give a z-score of millions);
+    * :data:`MIN_INNER_OFF` or more eye, brow, nose or outer-lip points farther than
+      :data:`SURFACE_TOLERANCE_PX` from the textured surface (a point within the
+      snapping tolerance of the surface is not a flag: it is snapped onto it; one or
+      two beyond it are missing points, which the correspondence tolerates).
+      Off-surface jaw points (0-16: the face outline, often beyond a scan's grazing
+      edge) and inner-lip points (60-67 and 104-111: over an open mouth's hole) are
+      counted in ``n_off_surface`` only;
+    * the nose-tip landmark (30) farther than :data:`NOSE_TIP_MM` from the scan's
+      geometric nose tip (when measured, see :func:`nose_tip_offset`).
+
+The landmark model
+    Per scan, a point-distribution model of the *other* scans of the batch (those whose
+    shape is not an outlier): their shapes similarity-aligned to the robust mean in mm,
+    its first modes (at most :data:`MODEL_MODES`), fitted to the scan by iteratively
+    reweighted ridge regression (Huber weights, scale :data:`_HUBER_MM`) so a few wrong
+    points do not pull the fit. Points off the surface beyond tolerance are missing:
+    they take no part (imputed by the mean in the models) and are not judged. A
+    point's *predicted position* is the fit's; its distance is reported per point.
+    Needs mesh landmarks and at least ``min_batch`` shapes.
 
 Shapes are the mesh landmarks (mm) when every judged scan has them, else the texture
 landmarks (pixels); a 112-point set is judged on its first 68 points when the batch
-mixes schemes. With fewer than ``min_batch`` shapes no residual is flagged (there is no
-"rest" to compare with), though residuals are still reported.
+mixes schemes. With fewer than ``min_batch`` shapes no residual or model test is made
+(there is no "rest" to compare with), though residuals are still reported.
 """
 
 from __future__ import annotations
@@ -40,9 +73,13 @@ from morphable.io.atomic import atomic_write
 from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE
 
 __all__ = [
+    "GROSS_ERROR_MM",
+    "VALID_COUNTS",
     "QAEntry",
     "ScanLandmarks",
+    "nose_tip_offset",
     "qa_report",
+    "read_qa_report",
     "shape_residuals",
     "write_qa_report",
 ]
@@ -52,16 +89,60 @@ __all__ = [
 Z_THRESHOLD = 3.5
 #: Fewest shapes for which an outlier test is meaningful.
 MIN_BATCH = 5
+#: Landmark counts of the schemes (iBUG 68, and 68 + 44 eye/lip points).
+VALID_COUNTS = (68, 112)
+#: A point farther than this from its model-predicted position is a gross error, mm
+#: (issue 18's threshold).
+GROSS_ERROR_MM = 15.0
+#: The same for the jaw contour (0-16), mm: where an annotator marks the visible face
+#: outline moves over the cheek with the head's yaw (true annotations of synthetic scans
+#: at |yaw| <= 25 deg lie up to ~35 mm from a leave-one-out model's prediction).
+JAW_GROSS_ERROR_MM = 40.0
+#: Texture-space distance from the textured surface within which a point is snapped
+#: onto it rather than flagged, pixels.
+SURFACE_TOLERANCE_PX = 3.0
+#: Fewest eye/brow/nose/outer-lip points beyond tolerance that flag a scan: one or two
+#: in a scanner's hole over an eye are missing points the correspondence handles.
+MIN_INNER_OFF = 3
+#: Median distance of mesh landmarks from the scan surface above which they are off it, mm.
+SURFACE_TOLERANCE_MM = 2.0
+#: Largest distance of the nose-tip landmark from the geometric nose tip, mm.
+NOSE_TIP_MM = 8.0
+#: Largest rotation of a shape's alignment to the mean away from the batch's, degrees.
+MAX_ROTATION_DEG = 60.0
+#: Plausible distance of the outer eye corners (iBUG 36 and 45) in mm: adults measure
+#: ~85-105 mm (biocular width), children and detector spread widen the range.
+EYE_SPAN_MM = (55.0, 140.0)
+#: Largest ratio of a shape's size to the batch median (either way).
+SIZE_RATIO = 1.6
+#: Modes of the leave-one-out landmark model.
+MODEL_MODES = 7
 #: Normal-consistency constant: 1.4826 x MAD estimates the standard deviation.
 _MAD_TO_SD = 1.4826
 #: MAD floor as a fraction of the median residual, so that a batch of near-identical
 #: shapes (synthetic data) does not flag tiny differences.
 _MAD_FLOOR = 0.05
+#: Absolute floor of the robust SD of the (dimensionless) residual: 1 % of the shape's
+#: RMS radius, ~0.5 mm on a face. Keeps z finite and readable when the batch is identical.
+Z_SPREAD_FLOOR = 0.01
 #: Robust mean-shape iterations (align to the median shape, re-take the median).
 _MEAN_ITERATIONS = 5
+#: Huber scale of the model fit's point weights, mm, and its iterations.
+_HUBER_MM = 4.0
+_IRLS_ITERATIONS = 10
+#: Ratio of the second to the first singular value of centred points below which the
+#: points are collinear (or coincident).
+_COLLINEAR = 1e-3
 #: Points that may legitimately fall off a scan's surface: the jaw outline and the inner
 #: lips (iBUG indices, and the 112-scheme's inner-lip extras).
 _EDGE_POINTS = frozenset(range(0, 17)) | frozenset(range(60, 68)) | frozenset(range(104, 112))
+#: iBUG indices of the eyes, the mouth, the outer eye corners and the nose tip.
+_EYES = np.arange(36, 48)
+_MOUTH = np.arange(48, 68)
+_EYE_CORNERS = (36, 45)
+_NOSE_TIP = 30
+#: Severities (the report's first sort key).
+FAILED, GROSS, FLAGGED, CLEAN = 0, 1, 2, 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,8 +158,8 @@ class ScanLandmarks:
         ``space="mesh"``: mm, scan frame.
     source : str
         Where the 2D points came from: ``"texture"`` (detected in the texture image),
-        ``"render"`` (detected in a frontal render), ``"manual"`` (a hand-corrected
-        ``.pts``), or ``""`` when landmarking failed.
+        ``"render"`` (detected in a render), ``"manual"`` (a hand-corrected ``.pts``),
+        or ``""`` when landmarking failed.
     status : tuple of str
         Per-point mapping status (``"ok"``, ``"ambiguous"``, ``"off_surface"``).
     score : float
@@ -87,6 +168,20 @@ class ScanLandmarks:
         Empty on success, else what went wrong (no face, unreadable file ...).
     files : tuple of Path
         Files written for this scan.
+    distance_px : tuple of float
+        Per point, texture-space distance to the textured surface (0 on it); empty when
+        unknown (then every ``off_surface`` point counts as beyond tolerance).
+    surface_mm : tuple of float
+        Per mesh landmark, distance to the scan surface, mm; empty when unknown
+        (landmarks mapped by this package lie on it by construction).
+    nose_tip_mm : float
+        Distance of the nose-tip landmark from the geometric nose tip, mm (NaN unknown).
+    up : (3,) tuple of float or None
+        The scan's up direction, scan frame (:mod:`morphable.landmarks.orientation`).
+    unit : str
+        The scan file's unit (``"mm"``, ``"cm"``, ``"m"``, ``"in"``; empty unknown).
+    manual : bool
+        The landmarks were corrected by hand (never replaced automatically).
     """
 
     scan_id: str
@@ -97,6 +192,12 @@ class ScanLandmarks:
     score: float = float("nan")
     error: str = ""
     files: tuple[Path, ...] = field(default_factory=tuple)
+    distance_px: tuple[float, ...] = ()
+    surface_mm: tuple[float, ...] = ()
+    nose_tip_mm: float = float("nan")
+    up: tuple[float, float, float] | None = None
+    unit: str = ""
+    manual: bool = False
 
     @property
     def ok(self) -> bool:
@@ -106,15 +207,41 @@ class ScanLandmarks:
         )
 
     @property
+    def n_points(self) -> int:
+        """Landmarks held (0 when none)."""
+        lm = self.mesh_landmarks if self.mesh_landmarks is not None else self.texture_landmarks
+        return 0 if lm is None else lm.n_points
+
+    @property
     def n_off_surface(self) -> int:
         """Points that fell on no UV triangle."""
         return sum(s == STATUS_OFF_SURFACE for s in self.status)
 
+    def _beyond_tolerance(self, i: int) -> bool:
+        if i < len(self.distance_px):
+            return self.distance_px[i] > SURFACE_TOLERANCE_PX
+        return True
+
+    @property
+    def on_surface(self) -> np.ndarray:
+        """(l,) bool: points on the surface or within snapping tolerance of it (the
+        others are missing for the later stages)."""
+        n = self.n_points
+        if len(self.status) != n:
+            return np.ones(n, dtype=bool)
+        return np.array(
+            [s != STATUS_OFF_SURFACE or not self._beyond_tolerance(i)
+             for i, s in enumerate(self.status)],
+            dtype=bool,
+        )
+
     @property
     def n_off_surface_inner(self) -> int:
-        """Off-surface points that should lie on the surface (not jaw, not inner lips)."""
+        """Off-surface points beyond snapping tolerance that should lie on the surface
+        (not jaw, not inner lips)."""
         return sum(
-            s == STATUS_OFF_SURFACE and i not in _EDGE_POINTS for i, s in enumerate(self.status)
+            s == STATUS_OFF_SURFACE and i not in _EDGE_POINTS and self._beyond_tolerance(i)
+            for i, s in enumerate(self.status)
         )
 
 
@@ -133,9 +260,24 @@ class QAEntry:
         RMS Procrustes residual relative to the mean shape's RMS size (dimensionless);
         NaN when the scan has no landmarks.
     robust_z : float
-        ``(residual - median) / (1.4826 MAD)`` over the batch; NaN when not computed.
+        ``(residual - median) / robust SD`` over the batch (floored SD, see the module
+        docstring); NaN when not computed.
     n_off_surface : int
     source : str
+    severity : int
+        0 failed, 1 gross error, 2 flagged, 3 clean.
+    worst_point_mm : float
+        Largest distance of a point from its model-predicted position, mm (NaN: no model).
+    rotation_deg : float
+        Rotation of the shape's alignment away from the batch's, degrees (NaN unknown).
+    unit : str
+        The scan's unit as recorded at landmarking (empty unknown).
+    up : str
+        The scan's up direction as recorded (e.g. ``"+y"``, or three numbers; empty unknown).
+    manual : bool
+        Corrected by hand.
+    point_error_mm : tuple of float
+        Per point, distance from the model-predicted position, mm (empty: no model).
     """
 
     scan_id: str
@@ -145,12 +287,18 @@ class QAEntry:
     robust_z: float
     n_off_surface: int
     source: str
+    severity: int = CLEAN
+    worst_point_mm: float = float("nan")
+    rotation_deg: float = float("nan")
+    unit: str = ""
+    up: str = ""
+    manual: bool = False
+    point_error_mm: tuple[float, ...] = ()
 
     def sort_key(self) -> tuple:
-        """Worst first: failures, then flagged by z, then the rest by z; then id."""
-        failed = self.source == ""
+        """Worst first: failures, gross errors, other flags, the rest; then by z, id."""
         z = self.robust_z if math.isfinite(self.robust_z) else -math.inf
-        return (not failed, not self.flagged, -z, -self.n_off_surface, self.scan_id)
+        return (self.severity, -z, -self.n_off_surface, self.scan_id)
 
 
 def _normalise(shape: np.ndarray) -> np.ndarray:
@@ -159,12 +307,33 @@ def _normalise(shape: np.ndarray) -> np.ndarray:
     return centred / size if size > 0 else centred
 
 
+def _rms_radius(shape: np.ndarray) -> float:
+    return float(np.sqrt(((shape - shape.mean(axis=0)) ** 2).sum(axis=1).mean()))
+
+
+def is_degenerate(shape: np.ndarray) -> bool:
+    """True when the points are coincident or collinear (no orientation is defined).
+
+    Examples
+    --------
+    >>> is_degenerate(np.column_stack([np.arange(5.0), 2 * np.arange(5.0)]))
+    True
+    >>> is_degenerate(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]))
+    False
+    """
+    shape = np.asarray(shape, dtype=np.float64)
+    if len(shape) < 3 or not np.isfinite(shape).all():
+        return True
+    s = np.linalg.svd(shape - shape.mean(axis=0), compute_uv=False)
+    return bool(not s[0] > 0 or s[1] < _COLLINEAR * s[0])
+
+
 def shape_residuals(shapes: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Similarity-aligned residual of each shape to the robust mean shape.
 
     The mean shape is the coordinate-wise median of the shapes after similarity
-    alignment to it, iterated from the first shape (a robust variant of generalised
-    Procrustes analysis, thesis 4: a few gross outliers do not move it).
+    alignment to it, iterated from the first non-degenerate shape (a robust variant of
+    generalised Procrustes analysis, thesis 4: a few gross outliers do not move it).
 
     Parameters
     ----------
@@ -174,9 +343,16 @@ def shape_residuals(shapes: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarra
     Returns
     -------
     residuals : (s,) float64
-        RMS point distance after alignment, relative to the mean shape's RMS radius.
+        RMS point distance after alignment, relative to the mean shape's RMS radius;
+        ``inf`` for a degenerate shape (collinear or coincident points), which takes no
+        part in the mean.
     mean : (l, d) float64
         The mean shape, centred, unit RMS radius.
+
+    Raises
+    ------
+    ValueError
+        Fewer than 3 points, or every shape is degenerate.
 
     Examples
     --------
@@ -189,14 +365,206 @@ def shape_residuals(shapes: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarra
     stack = np.stack([np.asarray(s, dtype=np.float64) for s in shapes])
     if stack.ndim != 3 or stack.shape[1] < 3:
         raise ValueError(f"shapes must be (s, l >= 3, d) points, got {stack.shape}")
+    good = np.array([not is_degenerate(s) for s in stack])
+    if not good.any():
+        raise ValueError("every shape is degenerate (collinear or coincident points)")
+    aligned, mean = _robust_align(stack[good])
+    residuals = np.full(len(stack), np.inf)
+    residuals[good] = np.sqrt(((aligned - mean) ** 2).sum(axis=2).mean(axis=1))
+    return residuals, mean
+
+
+def _robust_align(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Shapes (non-degenerate) aligned to their robust mean (unit RMS radius)."""
     mean = _normalise(stack[0])
-    aligned = stack
     for _ in range(_MEAN_ITERATIONS):
         aligned = np.stack([procrustes(s, mean).transform.apply(s) for s in stack])
         mean = _normalise(np.median(aligned, axis=0))
     aligned = np.stack([procrustes(s, mean).transform.apply(s) for s in stack])
-    residuals = np.sqrt(((aligned - mean) ** 2).sum(axis=2).mean(axis=1))
-    return residuals, mean
+    return aligned, mean
+
+
+def _rotation_angles(stack: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    """Degrees between each shape's rotation onto ``mean`` and the batch's typical one."""
+    rotations = np.stack([procrustes(s, mean).transform.rotation for s in stack])
+    u, _, vt = np.linalg.svd(np.median(rotations, axis=0))
+    typical = u @ vt
+    if np.linalg.det(typical) < 0:
+        u[:, -1] *= -1
+        typical = u @ vt
+    d = stack.shape[2]
+    relative = np.einsum("sij,kj->sik", rotations, typical)  # R_s R_typical^T
+    cos = (np.trace(relative, axis1=1, axis2=2) - (d - 2)) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def _fit_model(
+    target: np.ndarray, others: np.ndarray, modes: int, valid: np.ndarray
+) -> np.ndarray:
+    """Per-point distance of ``target`` from a robust PCA-model fit of ``others``.
+
+    ``target`` (l, d) and ``others`` (k, l, d) are aligned shapes in mm; ``valid`` (l,)
+    bool the target's points that take part in the fit. Returns (l,).
+    """
+    mean = others.mean(axis=0)
+    centred = (others - mean).reshape(len(others), -1)
+    _, sing, vt = np.linalg.svd(centred, full_matrices=False)
+    modes = min(modes, len(others) - 1, int((sing > 1e-9 * max(sing[0], 1e-300)).sum()))
+    basis = vt[:modes].T  # (l d, m)
+    variance = sing[:modes] ** 2 / max(len(others) - 1, 1)
+    d = target.shape[1]
+    weights = valid.astype(np.float64)
+    shape = target
+    for _ in range(_IRLS_ITERATIONS):
+        # Re-align the model mean to the target with the current weights, then fit.
+        w = np.repeat(weights, d)
+        delta = (shape - mean).ravel()
+        if modes:
+            a = basis * w[:, None]
+            ridge = np.diag(_HUBER_MM**2 / np.maximum(variance, 1e-12))
+            coef = np.linalg.solve(basis.T @ a + ridge, a.T @ delta)
+            predicted = mean + (basis @ coef).reshape(mean.shape)
+        else:
+            predicted = mean
+        error = np.linalg.norm(shape - predicted, axis=1)
+        weights = np.minimum(1.0, _HUBER_MM / np.maximum(error, 1e-12)) * valid
+        # Weighted similarity alignment of the target onto the prediction.
+        shape = _weighted_align(target, predicted, weights)
+    return error
+
+
+def _weighted_align(source: np.ndarray, target: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    w = weights / weights.sum()
+    ms, mt = w @ source, w @ target
+    a, b = source - ms, target - mt
+    cov = (b * w[:, None]).T @ a
+    u, s, vt = np.linalg.svd(cov)
+    sign = np.ones(len(s))
+    sign[-1] = np.sign(np.linalg.det(u @ vt)) or 1.0
+    rotation = u @ np.diag(sign) @ vt
+    var = float((w * (a**2).sum(axis=1)).sum())
+    scale = float((s * sign).sum()) / var if var > 0 else 1.0
+    return scale * a @ rotation.T + mt
+
+
+def _point_errors(
+    stack: np.ndarray, keep: np.ndarray, sizes: np.ndarray, valid: np.ndarray
+) -> np.ndarray:
+    """(s, l) mm distance of every point from its leave-one-out model prediction.
+
+    ``stack`` (s, l, d) raw shapes in mm; ``keep`` (s,) bool shapes allowed in the
+    models; ``sizes`` (s,) RMS radius of each shape in mm; ``valid`` (s, l) bool points
+    on the surface (the others are missing: imputed by the mean in the models, NaN in
+    the result).
+    """
+    aligned, mean = _robust_align(stack)
+    radius = float(np.median(sizes))
+    aligned = aligned * radius  # back to mm at the batch's typical size
+    filled = np.where(valid[:, :, None], aligned, mean[None] * radius)
+    errors = np.full(stack.shape[:2], np.nan)
+    for i in range(len(stack)):
+        others = keep.copy()
+        others[i] = False
+        if others.sum() < 2 or valid[i].sum() < 3:
+            continue
+        errors[i] = _fit_model(aligned[i], filled[others], MODEL_MODES, valid[i])
+        errors[i] *= sizes[i] / radius  # in the scan's own mm
+        errors[i][~valid[i]] = np.nan
+    return errors
+
+
+def _gross_thresholds(n_points: int) -> np.ndarray:
+    """(l,) mm: :data:`JAW_GROSS_ERROR_MM` on the jaw contour, :data:`GROSS_ERROR_MM` else."""
+    limit = np.full(n_points, GROSS_ERROR_MM)
+    limit[: min(17, n_points)] = JAW_GROSS_ERROR_MM
+    return limit
+
+
+def nose_tip_offset(
+    mesh_points: np.ndarray, landmarks: np.ndarray, forward: np.ndarray, *, radius: float = 25.0
+) -> float:
+    """Distance of the nose-tip landmark (iBUG 30) from the scan's nose tip, mm.
+
+    The geometric nose tip is the vertex most advanced along ``forward`` within
+    ``radius`` mm of the landmark (pronasale). A landmark set shifted or misplaced by
+    1 cm leaves the tip at that distance.
+
+    Parameters
+    ----------
+    mesh_points : (n, 3) float
+        Scan vertices, mm.
+    landmarks : (l >= 31, 3) float
+        Mesh landmarks, mm, iBUG order.
+    forward : (3,) float
+        Unit direction the face looks in (scan frame).
+    radius : float, keyword-only
+        Search radius, mm.
+
+    Returns
+    -------
+    float
+        NaN when no vertex lies within ``radius``.
+    """
+    tip = np.asarray(landmarks, dtype=np.float64)[_NOSE_TIP]
+    points = np.asarray(mesh_points, dtype=np.float64)
+    near = points[np.linalg.norm(points - tip, axis=1) <= radius]
+    if not len(near):
+        return float("nan")
+    best = near[int(np.argmax(near @ np.asarray(forward, dtype=np.float64)))]
+    return float(np.linalg.norm(best - tip))
+
+
+def _up_label(up) -> str:
+    if up is None:
+        return ""
+    v = np.asarray(up, dtype=np.float64)
+    k = int(np.argmax(np.abs(v)))
+    if abs(v[k]) > 0.99:
+        return ("+" if v[k] > 0 else "-") + "xyz"[k]
+    return " ".join(f"{x:.3f}" for x in v)
+
+
+def _intrinsic_checks(r: ScanLandmarks) -> list[str]:
+    """Gross reasons one scan's landmarks show on their own (count, shape, orientation)."""
+    reasons = []
+    n = r.n_points
+    if n not in VALID_COUNTS:
+        reasons.append(
+            f"wrong landmark count: {n} points ({' or '.join(map(str, VALID_COUNTS))} expected)"
+        )
+        return reasons
+    for lm in (r.texture_landmarks, r.mesh_landmarks):
+        if lm is not None and is_degenerate(lm.points):
+            reasons.append(f"degenerate {lm.space} landmarks: all collinear or coincident")
+            return reasons
+    tex = r.texture_landmarks
+    if tex is not None and r.source in ("texture", "manual"):
+        eyes, mouth = tex.points[_EYES, 1].mean(), tex.points[_MOUTH, 1].mean()
+        if eyes > mouth:  # image y points down
+            reasons.append("upside down: the eyes lie below the mouth in the texture image")
+    mesh = r.mesh_landmarks
+    if mesh is not None:
+        if r.up is not None:
+            rise = (mesh.points[_EYES].mean(axis=0) - mesh.points[_MOUTH].mean(axis=0)) @ (
+                np.asarray(r.up, dtype=np.float64)
+            )
+            if rise < 0:
+                reasons.append(
+                    f"upside down: the eyes lie below the mouth along the scan's up"
+                    f" ({_up_label(r.up)})"
+                )
+        span = float(np.linalg.norm(mesh.points[_EYE_CORNERS[0]] - mesh.points[_EYE_CORNERS[1]]))
+        lo, hi = EYE_SPAN_MM
+        if not lo <= span <= hi:
+            reasons.append(
+                f"wrong unit: outer eye corners {span:.3g} apart, {lo:.0f}-{hi:.0f} mm expected"
+                + (f" (scan unit recorded: {r.unit})" if r.unit else "")
+            )
+    if len(r.surface_mm):
+        median = float(np.median(r.surface_mm))
+        if median > SURFACE_TOLERANCE_MM:
+            reasons.append(f"landmarks off the scan surface: median {median:.1f} mm from it")
+    return reasons
 
 
 def qa_report(
@@ -213,67 +581,141 @@ def qa_report(
     z_threshold : float, keyword-only
         Robust z-score above which a residual is an outlier.
     min_batch : int, keyword-only
-        Fewest landmarked scans for the outlier test.
+        Fewest landmarked scans for the outlier, rotation, size and model tests.
 
     Returns
     -------
     list of QAEntry
-        Sorted by :meth:`QAEntry.sort_key`: failed scans, then flagged ones by
-        decreasing robust z, then the rest.
+        Sorted by :meth:`QAEntry.sort_key`: failed scans, gross errors, other flags,
+        then the rest, each by decreasing robust z.
     """
-    judged = [r for r in results if r.ok]
+    gross: dict[str, list[str]] = {}
+    for r in results:
+        if r.ok:
+            gross[r.scan_id] = _intrinsic_checks(r)
+    judged = [
+        r for r in results if r.ok and not (gross[r.scan_id] and r.n_points not in VALID_COUNTS)
+    ]
+    judged = [
+        r for r in judged if not any(g.startswith("degenerate") for g in gross[r.scan_id])
+    ]
     use_mesh = bool(judged) and all(r.mesh_landmarks is not None for r in judged)
+    if not use_mesh:
+        judged = [r for r in judged if r.texture_landmarks is not None]
 
     def shape_of(r: ScanLandmarks) -> np.ndarray:
-        lm = r.mesh_landmarks if use_mesh else r.texture_landmarks
-        return lm.points
+        return (r.mesh_landmarks if use_mesh else r.texture_landmarks).points
 
-    residual = {}
-    z = {}
-    shapes = [shape_of(r) for r in judged if (use_mesh or r.texture_landmarks is not None)]
-    ids = [r.scan_id for r in judged if (use_mesh or r.texture_landmarks is not None)]
+    residual, z, angle, point_error = {}, {}, {}, {}
+    outlier = set()
+    shapes = [shape_of(r) for r in judged]
+    ids = [r.scan_id for r in judged]
+    test = len(shapes) >= min_batch
     if shapes:
         n_points = min(len(s) for s in shapes)
         if any(len(s) != n_points for s in shapes):
             n_points = min(n_points, 68)
-        res, _ = shape_residuals([s[:n_points] for s in shapes])
+        stack = np.stack([s[:n_points] for s in shapes])
+        res, mean = shape_residuals(stack)
         median = float(np.median(res))
         mad = float(np.median(np.abs(res - median)))
-        spread = _MAD_TO_SD * max(mad, _MAD_FLOOR * median)
+        spread = _MAD_TO_SD * max(mad, _MAD_FLOOR * median, Z_SPREAD_FLOOR)
         for sid, r in zip(ids, res, strict=True):
             residual[sid] = float(r)
-            z[sid] = float((r - median) / spread) if spread > 0 else 0.0
-    test_outliers = len(shapes) >= min_batch
+            z[sid] = float((r - median) / spread)
+            if r - median > z_threshold * spread:
+                outlier.add(sid)
+        if test:
+            angles = _rotation_angles(stack, mean)
+            sizes = np.array([_rms_radius(s) for s in stack])
+            size_median = float(np.median(sizes))
+            for sid, a, size in zip(ids, angles, sizes, strict=True):
+                angle[sid] = float(a)
+                if a > MAX_ROTATION_DEG:
+                    gross[sid].append(
+                        f"upside down or turned: landmarks rotated {a:.0f}° from the rest of"
+                        " the batch"
+                    )
+                ratio = size / size_median
+                if use_mesh and not 1 / SIZE_RATIO <= ratio <= SIZE_RATIO:
+                    gross[sid].append(
+                        f"wrong unit? landmark shape {ratio:.2g}x the batch's median size"
+                    )
+            if use_mesh:
+                keep = np.array([sid not in outlier and not gross[sid] for sid in ids])
+                valid = np.stack([r.on_surface[:n_points] for r in judged])
+                errors = _point_errors(stack, keep, sizes, valid)
+                for sid, e in zip(ids, errors, strict=True):
+                    if not np.isfinite(e).any():
+                        continue
+                    point_error[sid] = e
+                    excess = np.nan_to_num(e / _gross_thresholds(len(e)), nan=0.0)
+                    worst = int(np.argmax(excess))
+                    if excess[worst] > 1.0:
+                        n_bad = int((excess > 1.0).sum())
+                        gross[sid].append(
+                            f"gross error: point {worst} {e[worst]:.0f} mm from its"
+                            f" model-predicted position ({n_bad} point(s) over"
+                            f" {GROSS_ERROR_MM:.0f} mm, {JAW_GROSS_ERROR_MM:.0f} on the jaw)"
+                        )
     entries = []
     for r in results:
         reasons = []
+        severity = CLEAN
         if r.error:
             reasons.append(r.error)
+            severity = FAILED
         elif not r.ok:
             reasons.append("no landmarks")
-        zi = z.get(r.scan_id, float("nan"))
-        if test_outliers and math.isfinite(zi) and zi > z_threshold:
-            reasons.append(
-                f"landmark shape is an outlier: Procrustes residual {residual[r.scan_id]:.3f}"
-                f" is {zi:.1f} robust SD above the batch median"
-            )
-        if r.n_off_surface_inner:
-            reasons.append(
-                f"{r.n_off_surface_inner} eye/brow/nose/lip point(s) off the textured surface"
-            )
+            severity = FAILED
+        else:
+            if gross.get(r.scan_id):
+                reasons += gross[r.scan_id]
+                severity = GROSS
+            zi = z.get(r.scan_id, float("nan"))
+            if test and r.scan_id in outlier:
+                reasons.append(
+                    f"landmark shape is an outlier: Procrustes residual"
+                    f" {residual[r.scan_id]:.3f} is {zi:.1f} robust SD above the batch median"
+                )
+            if r.n_off_surface_inner >= MIN_INNER_OFF:
+                reasons.append(
+                    f"{r.n_off_surface_inner} eye/brow/nose/lip point(s) more than"
+                    f" {SURFACE_TOLERANCE_PX:g} px off the textured surface"
+                )
+            if math.isfinite(r.nose_tip_mm) and r.nose_tip_mm > NOSE_TIP_MM:
+                reasons.append(
+                    f"nose-tip landmark {r.nose_tip_mm:.0f} mm from the scan's nose tip"
+                )
+            if reasons and severity == CLEAN:
+                severity = FLAGGED
+        errors = point_error.get(r.scan_id)
+        finite = None if errors is None else errors[np.isfinite(errors)]
         entries.append(
             QAEntry(
                 scan_id=r.scan_id,
                 flagged=bool(reasons),
                 reasons=tuple(reasons),
                 residual=residual.get(r.scan_id, float("nan")),
-                robust_z=zi,
+                robust_z=z.get(r.scan_id, float("nan")),
                 n_off_surface=r.n_off_surface,
                 source=r.source if r.ok else "",
+                severity=severity,
+                worst_point_mm=float("nan") if not len(finite if finite is not None else ())
+                else float(finite.max()),
+                rotation_deg=angle.get(r.scan_id, float("nan")),
+                unit=r.unit,
+                up=_up_label(r.up),
+                manual=r.manual,
+                point_error_mm=() if errors is None else tuple(float(v) for v in errors),
             )
         )
     entries.sort(key=QAEntry.sort_key)
     return entries
+
+
+def _number(value: float, digits: int):
+    return None if not math.isfinite(value) else round(value, digits)
 
 
 def _row(entry: QAEntry) -> dict:
@@ -281,20 +723,30 @@ def _row(entry: QAEntry) -> dict:
         "scan_id": entry.scan_id,
         "flagged": entry.flagged,
         "source": entry.source,
-        "residual": None if math.isnan(entry.residual) else round(entry.residual, 6),
-        "robust_z": None if math.isnan(entry.robust_z) else round(entry.robust_z, 3),
+        "residual": _number(entry.residual, 6),
+        "robust_z": _number(entry.robust_z, 3),
         "n_off_surface": entry.n_off_surface,
         "reasons": list(entry.reasons),
+        "severity": entry.severity,
+        "worst_point_mm": _number(entry.worst_point_mm, 3),
+        "rotation_deg": _number(entry.rotation_deg, 2),
+        "unit": entry.unit,
+        "up": entry.up,
+        "manual": entry.manual,
     }
+
+
+_NUMERIC = ("residual", "robust_z", "worst_point_mm", "rotation_deg")
 
 
 def write_qa_report(path: str | Path, entries: Sequence[QAEntry]) -> Path:
     """Write a QA report as CSV (``.csv``) or JSON (``.json``), atomically.
 
     CSV columns: ``scan_id, flagged, source, residual, robust_z, n_off_surface,
-    reasons`` (reasons joined by ``"; "``, empty numbers for NaN). JSON: a list of
-    objects with the same keys (``reasons`` a list, ``null`` for NaN), in the given
-    order.
+    reasons, severity, worst_point_mm, rotation_deg, unit, up, manual`` (reasons joined
+    by ``"; "``, empty numbers for NaN). JSON: a list of objects with the same keys
+    (``reasons`` a list, ``null`` for NaN) plus ``point_error_mm`` (per point, mm, or
+    ``null``), in the given order.
 
     Returns
     -------
@@ -305,6 +757,12 @@ def write_qa_report(path: str | Path, entries: Sequence[QAEntry]) -> Path:
     rows = [_row(e) for e in entries]
     suffix = path.suffix.lower()
     if suffix == ".json":
+        for row, entry in zip(rows, entries, strict=True):
+            row["point_error_mm"] = (
+                [round(v, 3) if math.isfinite(v) else None for v in entry.point_error_mm]
+                if entry.point_error_mm
+                else None
+            )
         text = json.dumps(rows, indent=1) + "\n"
     elif suffix == ".csv":
         buffer = io.StringIO()
@@ -314,8 +772,7 @@ def write_qa_report(path: str | Path, entries: Sequence[QAEntry]) -> Path:
             writer.writerow(
                 {
                     **row,
-                    "residual": "" if row["residual"] is None else row["residual"],
-                    "robust_z": "" if row["robust_z"] is None else row["robust_z"],
+                    **{k: "" if row[k] is None else row[k] for k in _NUMERIC},
                     "reasons": "; ".join(row["reasons"]),
                 }
             )
@@ -325,3 +782,28 @@ def write_qa_report(path: str | Path, entries: Sequence[QAEntry]) -> Path:
     with atomic_write(path, "w", newline="") as handle:
         handle.write(text)
     return path
+
+
+def read_qa_report(path: str | Path) -> list[dict]:
+    """Read a ``landmarks_qa.json`` written by :func:`write_qa_report`.
+
+    Returns
+    -------
+    list of dict
+        The rows in file order (keys as written).
+
+    Raises
+    ------
+    morphable.errors.FormatError
+        The file is not a JSON list of objects with ``scan_id``.
+    """
+    from morphable.errors import FormatError
+
+    path = Path(path)
+    try:
+        rows = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise FormatError(path, f"unreadable QA report ({error})") from None
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and "scan_id" in r for r in rows):
+        raise FormatError(path, "a QA report is a JSON list of objects with 'scan_id'")
+    return rows

@@ -150,10 +150,14 @@ def view_direction(mesh: TexturedMesh) -> np.ndarray:
     return total / norm
 
 
-def _camera(direction: np.ndarray) -> np.ndarray:
+def _camera(direction: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
     f = np.asarray(direction, dtype=np.float64)
     f = f / np.linalg.norm(f)
     hint = np.array([0.0, 1.0, 0.0]) if abs(f[1]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    if up is not None:
+        up = np.asarray(up, dtype=np.float64)
+        if np.linalg.norm(np.cross(up, f)) > 1e-6 * np.linalg.norm(up):
+            hint = up
     r = np.cross(hint, f)
     r /= np.linalg.norm(r)
     u = np.cross(f, r)
@@ -166,6 +170,7 @@ def render_frontal(
     direction: np.ndarray | str = "auto",
     size: int = DEFAULT_SIZE,
     shading: bool | None = None,
+    up: np.ndarray | None = None,
 ) -> FrontalView:
     """Render a mesh orthographically, looking at its face.
 
@@ -181,6 +186,9 @@ def render_frontal(
     shading : bool, keyword-only, optional
         Multiply colours by headlight Lambertian shading. Default: only for meshes
         with neither texture nor colours (a texture carries its own lighting).
+    up : (3,) float, keyword-only, optional
+        The scan's up direction (mesh frame): the image's up axis is its part
+        orthogonal to ``direction``. Default: the mesh's +y (+z when looking along y).
 
     Returns
     -------
@@ -202,7 +210,7 @@ def render_frontal(
             direction = np.array([0.0, 0.0, 1.0])
         else:
             raise ValueError(f"direction must be 'auto', 'z' or a 3-vector, got {direction!r}")
-    rotation = _camera(direction)
+    rotation = _camera(direction, up)
     used = np.unique(mesh.triangles)
     cam = mesh.points @ rotation.T
     lo = cam[used].min(axis=0)

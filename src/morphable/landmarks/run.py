@@ -27,26 +27,45 @@ stem — so ``F001/Happy/000.wrl`` gives ``F001/Happy/000.pts``)
     ``triangle, w0, w1, w2`` (the surface point as barycentric weights of a triangle of
     the scan, so it can be re-evaluated on the mesh or a deformation of it),
     ``status`` (``ok``, ``ambiguous``, ``off_surface``), ``source`` (``texture``,
-    ``render``, ``manual``), ``group`` (``;``-separated group names) and, for the
+    ``render``, ``manual``), ``surface_px`` (how far the detection was from the surface
+    it was mapped onto, pixels), ``group`` (``;``-separated group names) and, for the
     ``"nearest"`` mapping, ``vertex``. It is a landmark CSV of
     :mod:`morphable.io.landmarks` (``read_landmarks`` reads it); see also
     :func:`read_mesh_landmarks`.
+``<base>.frame.json``
+    The scan's unit and orientation (:mod:`morphable.landmarks.orientation`): ``unit``,
+    ``scale_to_mm``, ``up``, ``forward`` (scan frame), how each was found, plus the
+    landmarks' ``source``, ``score``, ``scheme`` and ``coordinates`` (always
+    ``"mm, scan frame"``: the ``.mesh.csv`` points are the scan's coordinates times
+    ``scale_to_mm``; divide by it to get back to the file's unit).
 ``landmarks_qa.csv``, ``landmarks_qa.json``
-    The QA report, worst first, at ``out`` (or the dataset root).
+    The QA report, worst first, at ``out`` (or the dataset root). A run over part of
+    a dataset (``build`` landmarking only the scans that lack files) re-judges its scans
+    together with those already in the report, whose landmark files are read back: the
+    report always covers every scan landmarked so far.
+
+Scans without a texture image
+    Get landmarks from a render (shaded, or coloured by skin-like vertex colours) and
+    only a ``.mesh.csv`` (there is no texture for a ``.pts``): the 3D landmark file is
+    what the correspondence stage reads for them.
 
 Hand corrections
     A landmark file is *corrected by hand* when a sidecar ``<base>.pts.manual`` exists
     (any content, empty is fine; the landmark browser creates it when it saves). Such a
     ``.pts`` is never overwritten: it is read and used as the texture landmarks (source
-    ``"manual"``), and only the derived ``.mesh.csv`` is rewritten from it.
+    ``"manual"``), and only the derived ``.mesh.csv`` is rewritten from it. A
+    hand-marked file with a count no scheme has (not 68 or 112) is a failure of its
+    scan (the derived files are removed, so no stale ``.mesh.csv`` is used), never
+    counted as landmarked.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import unicodedata
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -57,7 +76,22 @@ from morphable.geometry.landmarks import Landmarks
 from morphable.geometry.mesh import TexturedMesh
 from morphable.io.atomic import atomic_write
 from morphable.landmarks.detect import DlibLandmarker, default_landmarker
-from morphable.landmarks.qa import QAEntry, ScanLandmarks, qa_report, write_qa_report
+from morphable.landmarks.orientation import (
+    ScanFrame,
+    estimate_frame,
+    frame_from_extent,
+    frame_from_landmarks,
+    write_frame,
+)
+from morphable.landmarks.qa import (
+    VALID_COUNTS,
+    QAEntry,
+    ScanLandmarks,
+    nose_tip_offset,
+    qa_report,
+    read_qa_report,
+    write_qa_report,
+)
 from morphable.landmarks.render import (
     DEFAULT_SIZE,
     map_to_surface,
@@ -73,6 +107,7 @@ from morphable.landmarks.texture_to_mesh import (
 )
 
 __all__ = [
+    "FRAME_SUFFIX",
     "MANUAL_SUFFIX",
     "MAX_OFF_SURFACE",
     "MIN_PROJECTION_R2",
@@ -82,7 +117,10 @@ __all__ = [
     "landmark_dataset",
     "landmark_mesh",
     "landmark_paths",
+    "printable",
     "read_mesh_landmarks",
+    "read_scan_landmarks",
+    "scan_result",
     "write_mesh_landmarks",
 ]
 
@@ -95,12 +133,43 @@ MIN_PROJECTION_R2 = 0.5
 #: Largest fraction of texture detections allowed off the textured surface before the
 #: texture detection is distrusted and the render tried instead.
 MAX_OFF_SURFACE = 0.25
+#: Suffix of the unit-and-orientation file beside the landmark files.
+FRAME_SUFFIX = ".frame.json"
+#: Longest error message kept per scan (characters).
+_MAX_MESSAGE = 240
 QA_CSV = "landmarks_qa.csv"
 QA_JSON = "landmarks_qa.json"
 _SCHEMES = (68, 112)
 #: Errors a bad scan can raise that must not stop the batch (unreadable files, invalid
 #: geometry, dlib refusing an image); programming errors still propagate.
 _SCAN_ERRORS = (MorphableError, ValueError, OSError, RuntimeError)
+
+
+def printable(text: str, *, limit: int = _MAX_MESSAGE) -> str:
+    """``text`` safe for a terminal and a report: control and non-ASCII characters (a
+    binary file's bytes quoted in a parser's message) become ``?``, runs of them one
+    ``?``; at most ``limit`` characters.
+
+    Examples
+    --------
+    >>> printable("bad line '\\x00\\x97\\ufffd\\ufffdab' here")
+    "bad line '?ab' here"
+    """
+    out = []
+    for ch in str(text):
+        ok = ch.isascii() and (ch.isprintable() or ch == " ") and (
+            unicodedata.category(ch)[0] != "C"
+        )
+        if ok:
+            out.append(ch)
+        elif not out or out[-1] != "?":
+            out.append("?")
+    cleaned = "".join(out)
+    # Escapes as repr() writes them (\x97) are binary bytes too.
+    import re
+
+    cleaned = re.sub(r"(?:\\x[0-9a-fA-F]{2}|\\u[0-9a-fA-F]{4}|\?)+", "?", cleaned)
+    return cleaned if len(cleaned) <= limit else cleaned[: limit - 3] + "..."
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,6 +190,12 @@ class MeshLandmarking:
     score : float
     error : str
         Empty, or why no landmarks were found.
+    distance_px : (l,) float64
+        Per point, distance from where it was detected to the surface it was mapped
+        onto (texture or render pixels; 0 on the surface).
+    frame : ScanFrame or None
+        The scan's unit and orientation; the mesh landmarks are in mm
+        (``frame.scale`` x the scan's coordinates). None only on failure.
     """
 
     texture_landmarks: Landmarks | None
@@ -132,6 +207,8 @@ class MeshLandmarking:
     source: str
     score: float = float("nan")
     error: str = ""
+    distance_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    frame: ScanFrame | None = None
 
 
 def _failed(error: str) -> MeshLandmarking:
@@ -155,7 +232,24 @@ def _from_texture(mesh, texture_lm, mapping, source, score) -> MeshLandmarking:
         mapped.status,
         source,
         score,
+        distance_px=np.asarray(mapped.distance_px, dtype=np.float64),
     )
+
+
+def _in_mm(result: MeshLandmarking, mesh: TexturedMesh, frame: ScanFrame) -> MeshLandmarking:
+    """``result`` with its mesh landmarks in mm (scan frame) and ``frame`` recorded."""
+    lm = result.mesh_landmarks
+    if lm is not None and frame.scale != 1.0:
+        lm = Landmarks(frame.to_mm(lm.points), "mesh", lm.groups, lm.vertex_indices)
+    return replace(result, mesh_landmarks=lm, frame=frame)
+
+
+def _frame_of(mesh, result, unit, up) -> ScanFrame:
+    """The frame the landmarks give the scan (extent only for a wrong count)."""
+    points = result.mesh_landmarks.points
+    if len(points) in VALID_COUNTS:
+        return frame_from_landmarks(mesh, points, unit=unit, up=up, score=result.score)
+    return frame_from_extent(mesh, unit=unit, up=up)
 
 
 def _scheme(landmarks: Landmarks, scheme: int) -> Landmarks:
@@ -170,12 +264,15 @@ def landmark_mesh(
     landmarker: DlibLandmarker | None = None,
     render_size: int = DEFAULT_SIZE,
     texture_landmarks: Landmarks | None = None,
+    unit: str | None = None,
+    up: np.ndarray | None = None,
 ) -> MeshLandmarking:
-    """Landmark one mesh: texture first, frontal render as the fallback.
+    """Landmark one mesh: texture first, an upright render as the fallback.
 
     Parameters
     ----------
     mesh : TexturedMesh
+        As read: the scan's own unit and frame.
     scheme : {68, 112}, keyword-only
     mapping : {"barycentric", "nearest"}, keyword-only
         Texture-to-mesh mapping (:func:`~morphable.landmarks.texture_to_mesh.texture_to_mesh`).
@@ -184,18 +281,31 @@ def landmark_mesh(
         Longer side of the fallback render, pixels.
     texture_landmarks : Landmarks, keyword-only, optional
         Given (e.g. corrected by hand): no detection, only the mapping to the mesh.
+    unit : str, keyword-only, optional
+        The scan's unit (``"mm"``, ``"cm"``, ``"m"``, ``"in"``); default estimated
+        (:mod:`morphable.landmarks.orientation`).
+    up : (3,) float, keyword-only, optional
+        The scan's up direction; default estimated.
 
     Returns
     -------
     MeshLandmarking
-        ``error`` set (not an exception) when no face is found in texture nor render.
+        Mesh landmarks in mm (scan frame) with the :class:`ScanFrame` found; ``error``
+        set (not an exception) when no face is found in texture nor render.
+
+    Raises
+    ------
+    ImplausibleScan
+        The scan's extent is not a face's in any unit (or in ``unit``).
     """
     if scheme not in _SCHEMES:
         raise ValueError(f"scheme must be one of {_SCHEMES}, got {scheme!r}")
     if mapping not in MAPPINGS:
         raise ValueError(f"mapping must be one of {MAPPINGS}, got {mapping!r}")
+    frame_from_extent(mesh, unit=unit, up=up)  # refuse an implausible scan before detecting
     if texture_landmarks is not None:
-        return _from_texture(mesh, texture_landmarks, mapping, "manual", float("nan"))
+        result = _from_texture(mesh, texture_landmarks, mapping, "manual", float("nan"))
+        return _in_mm(result, mesh, _frame_of(mesh, result, unit, up))
     landmarker = landmarker or default_landmarker()
     textured = mesh.has_texture
     reasons = []
@@ -207,16 +317,20 @@ def landmark_mesh(
             )
             off = sum(s == STATUS_OFF_SURFACE for s in result.status)
             if off <= MAX_OFF_SURFACE * len(result.status):
-                return result
+                return _in_mm(result, mesh, _frame_of(mesh, result, unit, up))
             reasons.append(f"texture: {off} of {len(result.status)} points off the surface")
         else:
             reasons.append(f"texture: {found.reason}")
     elif textured:
         reasons.append("texture: a UV atlas, not a frontal image")
-    view = render_frontal(mesh, size=render_size)
+    search = estimate_frame(mesh, landmarker=landmarker, unit=unit, up=up)
+    frame = search.frame
+    view = render_frontal(
+        mesh, direction=np.asarray(frame.forward), up=np.asarray(frame.up), size=render_size
+    )
     found = landmarker.detect(view.image)
     if not found.found:
-        reasons.append(f"frontal render: {found.reason}")
+        reasons.append(f"render ({search.n_tried} orientations tried): {found.reason}")
         return _failed("; ".join(reasons))
     render_lm = _scheme(found.landmarks, scheme)
     surface = map_to_surface(view, mesh, render_lm.points)
@@ -225,8 +339,9 @@ def landmark_mesh(
     if surface.texture_pixels is not None:
         texture_lm = Landmarks(surface.texture_pixels, "image", render_lm.groups)
         if mapping == "nearest":
-            return _from_texture(mesh, texture_lm, mapping, "render", found.score)
-    return MeshLandmarking(
+            result = _from_texture(mesh, texture_lm, mapping, "render", found.score)
+            return _in_mm(result, mesh, frame)
+    result = MeshLandmarking(
         texture_lm,
         Landmarks(surface.points, "mesh", render_lm.groups),
         surface.triangle,
@@ -235,17 +350,24 @@ def landmark_mesh(
         status,
         "render",
         found.score,
+        distance_px=np.asarray(surface.distance_px, dtype=np.float64),
     )
+    if frame.up_source == "assumed":  # the search found no face; the upright render did
+        frame = frame_from_landmarks(
+            mesh, surface.points[:68], forward=view.rotation[2], unit=unit, up=up
+        )
+    return _in_mm(result, mesh, frame)
 
 
 def landmark_paths(dataset: Dataset, scan: Scan, out: Path | None) -> dict[str, Path]:
-    """The landmark files of a scan: keys ``"pts"``, ``"manual"``, ``"mesh"``."""
+    """The landmark files of a scan: keys ``"pts"``, ``"manual"``, ``"mesh"``, ``"frame"``."""
     root = Path(out) if out is not None else Path(dataset.root)
     base = root / scan.id
     return {
         "pts": base.with_name(base.name + ".pts"),
         "manual": base.with_name(base.name + ".pts" + MANUAL_SUFFIX),
         "mesh": base.with_name(base.name + ".mesh.csv"),
+        "frame": base.with_name(base.name + FRAME_SUFFIX),
     }
 
 
@@ -257,6 +379,7 @@ def is_manual(pts_path: Path) -> bool:
 
 _MESH_COLUMNS = (
     "index", "name", "x", "y", "z", "group", "triangle", "w0", "w1", "w2", "status", "source",
+    "surface_px",
 )  # fmt: skip
 
 
@@ -283,6 +406,7 @@ def write_mesh_landmarks(path: Path, result: MeshLandmarking) -> Path:
         row = [i, names[i], *(repr(float(v)) for v in lm.points[i]), ";".join(membership[i])]
         row += [int(result.triangle[i]), *(repr(float(v)) for v in w)]
         row += [result.status[i], result.source]
+        row.append(repr(float(result.distance_px[i])) if i < len(result.distance_px) else "")
         if with_vertex:
             row.append(int(result.vertex[i]))
         writer.writerow(row)
@@ -317,42 +441,8 @@ def read_mesh_landmarks(path: str | Path) -> Landmarks:
     return lm
 
 
-@dataclass(frozen=True, eq=False)
-class LandmarkRunResult:
-    """The outcome of :func:`landmark_dataset`.
-
-    Attributes
-    ----------
-    scans : tuple of ScanLandmarks
-        One per scan, in dataset order.
-    qa : tuple of QAEntry
-        The QA report, worst first.
-    report_paths : tuple of Path
-        The QA report files written (empty when nothing was written).
-    """
-
-    scans: tuple[ScanLandmarks, ...]
-    qa: tuple[QAEntry, ...]
-    report_paths: tuple[Path, ...]
-
-    @property
-    def n_landmarked(self) -> int:
-        """Scans with landmarks."""
-        return sum(s.ok for s in self.scans)
-
-    @property
-    def failed(self) -> tuple[ScanLandmarks, ...]:
-        """Scans without landmarks (no face, unreadable ...)."""
-        return tuple(s for s in self.scans if not s.ok)
-
-    @property
-    def flagged(self) -> tuple[QAEntry, ...]:
-        """QA entries with a reason, worst first."""
-        return tuple(e for e in self.qa if e.flagged)
-
-
 def _landmark_scan(
-    dataset: Dataset, scan: Scan, out, scheme, mapping, landmarker, render_size
+    dataset: Dataset, scan: Scan, out, scheme, mapping, landmarker, render_size, unit, up
 ) -> ScanLandmarks:
     from morphable.io.landmarks import read_landmarks, write_landmarks
 
@@ -365,6 +455,13 @@ def _landmark_scan(
             if not paths["pts"].is_file():
                 raise FormatError(paths["pts"], "marked as corrected by hand but missing")
             given = read_landmarks(paths["pts"])
+            if given.n_points not in VALID_COUNTS:
+                _remove_derived(paths)
+                raise FormatError(
+                    paths["pts"],
+                    f"hand-marked file has {given.n_points} points, a scheme has"
+                    f" {' or '.join(map(str, VALID_COUNTS))}; fix it (`morphable serve`)",
+                )
             if given.n_points == 112:
                 given = Landmarks(given.points, "image", SCHEME_112_GROUPS)
         result = landmark_mesh(
@@ -374,19 +471,66 @@ def _landmark_scan(
             landmarker=landmarker,
             render_size=render_size,
             texture_landmarks=given,
+            unit=unit,
+            up=up,
         )
     except _SCAN_ERRORS as error:
-        return ScanLandmarks(scan.id, error=f"{type(error).__name__}: {error}")
+        return ScanLandmarks(scan.id, error=printable(f"{type(error).__name__}: {error}"),
+                             manual=manual)
     if result.error:
-        return ScanLandmarks(scan.id, error=result.error)
+        return ScanLandmarks(scan.id, error=printable(result.error), manual=manual)
+    frame = result.frame
     files = []
     if result.texture_landmarks is not None and not manual:
         write_landmarks(paths["pts"], result.texture_landmarks)
         files.append(paths["pts"])
     write_mesh_landmarks(paths["mesh"], result)
     files.append(paths["mesh"])
+    write_frame(
+        paths["frame"],
+        frame,
+        source=result.source,
+        score=None if not np.isfinite(result.score) else float(result.score),
+        scheme=result.mesh_landmarks.n_points,
+        coordinates="mm, scan frame",
+    )
+    files.append(paths["frame"])
+    return scan_result(scan.id, mesh, result, manual=manual, files=tuple(files))
+
+
+def scan_result(
+    scan_id: str,
+    mesh: TexturedMesh,
+    result: MeshLandmarking,
+    *,
+    manual: bool = False,
+    files: tuple[Path, ...] = (),
+) -> ScanLandmarks:
+    """The QA record of one scan's landmarking (:class:`~morphable.landmarks.qa.ScanLandmarks`).
+
+    Parameters
+    ----------
+    scan_id : str
+    mesh : TexturedMesh
+        The scan as read (its own unit).
+    result : MeshLandmarking
+        From :func:`landmark_mesh` on ``mesh``.
+    manual : bool, keyword-only
+        The texture landmarks were corrected by hand.
+    files : tuple of Path, keyword-only
+        The files written for it.
+    """
+    if result.error or result.mesh_landmarks is None:
+        return ScanLandmarks(scan_id, error=printable(result.error or "no landmarks"),
+                             manual=manual)
+    frame = result.frame
+    nose = float("nan")
+    if result.mesh_landmarks.n_points in VALID_COUNTS:
+        nose = nose_tip_offset(
+            frame.to_mm(mesh.points), result.mesh_landmarks.points, np.asarray(frame.forward)
+        )
     return ScanLandmarks(
-        scan.id,
+        scan_id,
         result.texture_landmarks,
         result.mesh_landmarks,
         result.source,
@@ -394,7 +538,137 @@ def _landmark_scan(
         result.score,
         "",
         tuple(files),
+        distance_px=tuple(float(v) for v in result.distance_px),
+        nose_tip_mm=nose,
+        up=frame.up,
+        unit=frame.unit,
+        manual=manual,
     )
+
+
+def _remove_derived(paths: dict[str, Path]) -> None:
+    """Remove the files derived from a ``.pts`` (never the ``.pts`` itself)."""
+    for key in ("mesh", "frame"):
+        paths[key].unlink(missing_ok=True)
+
+
+def read_scan_landmarks(scan_id: str, paths: dict[str, Path]) -> ScanLandmarks | None:
+    """A scan's landmarking outcome read back from its files (for a merged QA report).
+
+    Parameters
+    ----------
+    scan_id : str
+    paths : dict
+        :func:`landmark_paths` of the scan.
+
+    Returns
+    -------
+    ScanLandmarks or None
+        None when the scan has neither a ``.mesh.csv`` nor a ``.pts``; an ``error``
+        naming the file when one is unreadable.
+    """
+    from morphable.io.landmarks import read_landmarks
+    from morphable.landmarks.orientation import read_frame
+
+    if not paths["mesh"].is_file() and not paths["pts"].is_file():
+        return None
+    manual = is_manual(paths["pts"])
+    try:
+        texture = read_landmarks(paths["pts"]) if paths["pts"].is_file() else None
+        mesh = status = None
+        source, distance = ("manual" if manual else "texture"), ()
+        if paths["mesh"].is_file():
+            mesh = read_mesh_landmarks(paths["mesh"])
+            with paths["mesh"].open(newline="", encoding="utf-8") as handle:
+                rows = list(csv.DictReader(handle))
+            status = tuple(r.get("status") or "ok" for r in rows)
+            source = (rows[0].get("source") if rows else "") or source
+            cells = [r.get("surface_px") or "" for r in rows]
+            if all(cells):
+                distance = tuple(float(c) for c in cells)
+        frame = read_frame(paths["frame"]) if paths["frame"].is_file() else None
+    except (MorphableError, ValueError, OSError, csv.Error) as error:
+        return ScanLandmarks(scan_id, error=printable(str(error)), manual=manual)
+    return ScanLandmarks(
+        scan_id,
+        texture,
+        mesh,
+        source,
+        status or (),
+        distance_px=distance,
+        up=None if frame is None else frame.up,
+        unit="" if frame is None else frame.unit,
+        manual=manual,
+    )
+
+
+def _previous_results(root: Path, done: set[str]) -> list[ScanLandmarks]:
+    """The scans of an existing QA report at ``root`` that this run did not redo."""
+    report = root / QA_JSON
+    if not report.is_file():
+        return []
+    try:
+        rows = read_qa_report(report)
+    except MorphableError:
+        return []
+    previous = []
+    for row in rows:
+        sid = str(row["scan_id"])
+        if sid in done:
+            continue
+        base = root / sid
+        paths = {
+            "pts": base.with_name(base.name + ".pts"),
+            "mesh": base.with_name(base.name + ".mesh.csv"),
+            "frame": base.with_name(base.name + FRAME_SUFFIX),
+        }
+        found = read_scan_landmarks(sid, paths)
+        if found is None:  # no files: it failed before; keep why
+            reasons = [str(r) for r in row.get("reasons") or []]
+            found = ScanLandmarks(sid, error=reasons[0] if reasons else "no landmarks")
+        previous.append(found)
+    return previous
+
+
+@dataclass(frozen=True, eq=False)
+class LandmarkRunResult:
+    """The outcome of :func:`landmark_dataset`.
+
+    Attributes
+    ----------
+    scans : tuple of ScanLandmarks
+        One per scan of this run, in dataset order.
+    qa : tuple of QAEntry
+        The QA report, worst first (this run's scans and, merged, the earlier report's).
+    report_paths : tuple of Path
+        The QA report files written (empty when nothing was written).
+    """
+
+    scans: tuple[ScanLandmarks, ...]
+    qa: tuple[QAEntry, ...]
+    report_paths: tuple[Path, ...]
+
+    @property
+    def n_landmarked(self) -> int:
+        """Scans of this run with landmarks."""
+        return sum(s.ok for s in self.scans)
+
+    @property
+    def n_mesh_only(self) -> int:
+        """Scans of this run landmarked without a texture image (a ``.mesh.csv`` only)."""
+        return sum(s.ok and s.texture_landmarks is None for s in self.scans)
+
+    @property
+    def failed(self) -> tuple[ScanLandmarks, ...]:
+        """Scans without landmarks (no face, unreadable ...)."""
+        return tuple(s for s in self.scans if not s.ok)
+
+    @property
+    def flagged(self) -> tuple[QAEntry, ...]:
+        """QA entries of landmarked scans with a reason, worst first (failures are in
+        :attr:`failed`)."""
+        ok = {s.scan_id for s in self.scans if s.ok}
+        return tuple(e for e in self.qa if e.flagged and e.scan_id in ok)
 
 
 def landmark_dataset(
@@ -407,6 +681,8 @@ def landmark_dataset(
     landmarker: DlibLandmarker | None = None,
     render_size: int = DEFAULT_SIZE,
     write_report: bool = True,
+    unit: str | None = None,
+    up: np.ndarray | None = None,
 ) -> LandmarkRunResult:
     """Landmark every scan of a dataset and write the landmark files and QA report.
 
@@ -422,7 +698,12 @@ def landmark_dataset(
     landmarker : DlibLandmarker, keyword-only, optional
     render_size : int, keyword-only
     write_report : bool, keyword-only
-        Write ``landmarks_qa.csv`` and ``landmarks_qa.json`` (default True).
+        Write ``landmarks_qa.csv`` and ``landmarks_qa.json`` (default True), merged
+        with the scans of an existing report that this run did not landmark.
+    unit : str, keyword-only, optional
+        Every scan's unit (``--unit``); default estimated per scan.
+    up : (3,) float, keyword-only, optional
+        Every scan's up direction (``--up``); default estimated per scan.
 
     Returns
     -------
@@ -438,13 +719,18 @@ def landmark_dataset(
     results = []
     total = len(dataset)
     for done, scan in enumerate(dataset, start=1):
-        results.append(_landmark_scan(dataset, scan, out, scheme, mapping, landmarker, render_size))
+        results.append(
+            _landmark_scan(
+                dataset, scan, out, scheme, mapping, landmarker, render_size, unit, up
+            )
+        )
         if progress is not None:
             progress(done, total, scan.id)
-    entries = qa_report(results)
+    root = Path(out) if out is not None else Path(dataset.root)
+    previous = _previous_results(root, {r.scan_id for r in results}) if write_report else []
+    entries = qa_report(results + previous)
     reports = ()
     if write_report:
-        root = Path(out) if out is not None else Path(dataset.root)
         reports = (
             write_qa_report(root / QA_CSV, entries),
             write_qa_report(root / QA_JSON, entries),

@@ -1,0 +1,145 @@
+"""Landmark QA: flagged rate on clean landmark files, catch rate on corrupted ones (issue 18.4).
+
+Synthetic scans (``morphable synth``) come with their true landmarks: the iBUG
+annotation in 3D (``<scan>.gt.npz`` ``annotation_3d``, mm, scan frame). Each scan's
+true 3D landmarks are taken as its landmark file (a ``.mesh.csv`` as ``morphable
+landmark`` writes, with the scan's unit and up as the landmark stage records them and
+each point's distance from the scan surface) and judged by
+:func:`morphable.landmarks.qa.qa_report`:
+
+* **clean**: the batch of true files; the share of scans flagged (target <= 10 %);
+* **corrupted**: each scan's file in turn replaced by a corrupted copy, judged in the
+  batch of the others' clean files; a corruption is caught when its scan is flagged or
+  fails (target >= 95 % over all kinds). Kinds, in mm:
+
+  - ``random``: 68 points uniform over the box of the true points;
+  - ``shifted 10 mm``: every point moved 10 mm in a random direction;
+  - ``upside down``: the points mirrored top to bottom (along the scan's up) about
+    their centre;
+  - ``wrong count``: 5 to 67 of the points kept (a scheme has 68 or 112);
+  - ``jaw on the ear``: one end of the jaw (point 0 or 16) moved onto the scan's ear:
+    the vertex farthest out on that side within 20 mm of the eyes' height.
+
+Printed: flagged clean scans (and their reasons), caught corruptions per kind and overall.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_landmark_qa.py [--subjects 10] [--data DIR]
+        [--seed 0] [--work /tmp/bench_landmark_qa]
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from morphable.dataset import find_scans
+from morphable.geometry.closest import closest_points_on_mesh
+from morphable.geometry.landmarks import Landmarks
+from morphable.landmarks.qa import VALID_COUNTS, ScanLandmarks, nose_tip_offset, qa_report
+from morphable.landmarks.render import view_direction
+
+KINDS = ("random", "shifted 10 mm", "upside down", "wrong count", "jaw on the ear")
+SHIFT_MM = 10.0
+
+
+def record(scan_id, mesh, points: np.ndarray) -> ScanLandmarks:
+    """The QA record of a mesh-landmark file holding ``points`` (mm, scan frame)."""
+    if len(points) not in VALID_COUNTS:  # as `morphable landmark` treats such a file
+        return ScanLandmarks(scan_id, error=f"landmark file has {len(points)} points")
+    surface = closest_points_on_mesh(mesh.points, mesh.triangles, points)
+    forward = view_direction(mesh)
+    return ScanLandmarks(
+        scan_id,
+        mesh_landmarks=Landmarks(points, "mesh"),
+        source="manual",
+        surface_mm=tuple(float(v) for v in surface.distances),
+        nose_tip_mm=nose_tip_offset(mesh.points, points, forward),
+        up=(0.0, 1.0, 0.0),
+        unit="mm",
+        manual=True,
+    )
+
+
+def corrupt(kind: str, truth: np.ndarray, mesh, rng) -> np.ndarray:
+    lo, hi = truth.min(axis=0), truth.max(axis=0)
+    up = np.array([0.0, 1.0, 0.0])
+    if kind == "random":
+        return rng.uniform(lo, hi, size=truth.shape)
+    if kind == "shifted 10 mm":
+        direction = rng.normal(size=3)
+        return truth + SHIFT_MM * direction / np.linalg.norm(direction)
+    if kind == "upside down":
+        height = truth @ up
+        return truth + np.outer(2 * (height.mean() - height), up)
+    if kind == "wrong count":
+        keep = np.sort(rng.choice(len(truth), size=int(rng.integers(5, 68)), replace=False))
+        return truth[keep]
+    if kind == "jaw on the ear":
+        side = int(rng.choice([0, 16]))
+        right = np.cross(up, view_direction(mesh))
+        right /= np.linalg.norm(right)
+        eye_height = truth[[36, 45]].mean(axis=0) @ up
+        outward = np.sign((truth[side] - truth[27]) @ right) * right
+        near = np.flatnonzero(np.abs(mesh.points @ up - eye_height) < 20.0)
+        out = truth.copy()
+        out[side] = mesh.points[near[int(np.argmax(mesh.points[near] @ outward))]]
+        return out
+    raise ValueError(kind)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--subjects", type=int, default=10)
+    parser.add_argument("--data", type=Path, help="a `morphable synth` folder (default: made)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--work", type=Path, default=Path("/tmp/bench_landmark_qa"))
+    args = parser.parse_args()
+    data = args.data
+    if data is None:
+        from morphable.synth import synthesise_dataset
+
+        data = args.work / "scans"
+        if not data.is_dir():
+            synthesise_dataset(data, subjects=args.subjects,
+                               emotions=("neutral", "happy", "sad"), seed=args.seed)
+    rng = np.random.default_rng(args.seed)
+    scans = list(find_scans(data))
+    meshes, truths, clean = {}, {}, {}
+    for scan in scans:
+        mesh = scan.load()
+        truth = np.load(scan.path.with_name(scan.path.stem + ".gt.npz"))["annotation_3d"]
+        meshes[scan.id], truths[scan.id] = mesh, truth
+        clean[scan.id] = record(scan.id, mesh, truth)
+    report = qa_report(list(clean.values()))
+    flagged = [e for e in report if e.flagged]
+    print(f"{len(scans)} scans under {data}")
+    print(f"clean: {len(flagged)} of {len(report)} flagged "
+          f"({100 * len(flagged) / len(report):.1f} %, target <= 10 %)")
+    for e in flagged:
+        print(f"  {e.scan_id}: {'; '.join(e.reasons)}")
+    caught, total = Counter(), Counter()
+    missed = []
+    for scan in scans:
+        others = [r for sid, r in clean.items() if sid != scan.id]
+        for kind in KINDS:
+            points = corrupt(kind, truths[scan.id], meshes[scan.id], rng)
+            bad = record(scan.id, meshes[scan.id], points)
+            entry = next(e for e in qa_report(others + [bad]) if e.scan_id == scan.id)
+            total[kind] += 1
+            caught[kind] += entry.flagged
+            if not entry.flagged:
+                missed.append(f"{scan.id} {kind}")
+    n, c = sum(total.values()), sum(caught.values())
+    for kind in KINDS:
+        print(f"  {kind}: {caught[kind]}/{total[kind]} caught")
+    print(f"corrupted: {c}/{n} caught ({100 * c / n:.1f} %, target >= 95 %)")
+    for line in missed:
+        print(f"  missed: {line}")
+
+
+if __name__ == "__main__":
+    main()
