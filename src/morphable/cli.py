@@ -104,6 +104,39 @@ def _correspond_config(*, warp: str, refine: str, **options):
     return CorrespondConfig(warp=warp, refine=refine, landmark_prior=prior, **options)
 
 
+def _extent_text(extent) -> str:
+    """An extent for the table: significant digits, and a word when it is empty."""
+    if max(extent) == 0.0:
+        return "0×0×0 (all vertices coincide)"
+    return "×".join(f"{v:.3g}" if v < 100 else f"{v:.0f}" for v in extent)
+
+
+def _unit_text(dataset, summary) -> tuple[str, str]:
+    """(extent in mm, unit/up note) of a readable scan: the unit the landmark stage
+    recorded (``<scan>.frame.json``), else the units its extent is plausible in."""
+    from morphable.landmarks.orientation import plausible_units as units_of
+    from morphable.landmarks.orientation import read_frame
+    from morphable.landmarks.run import landmark_paths
+
+    extent = summary.extent_mm
+    frame_path = landmark_paths(dataset, summary.scan, None)["frame"]
+    if frame_path.is_file():
+        try:
+            frame = read_frame(frame_path)
+        except MorphableError:
+            frame = None
+        if frame is not None:
+            mm = tuple(v * frame.scale for v in extent)
+            return _extent_text(mm), f"{frame.unit} ({frame.unit_source}), up {frame.up_label}"
+    diagonal = float(np.linalg.norm(extent))
+    units = units_of(diagonal)
+    if not units:
+        return _extent_text(extent) + " units", "[red]implausible for a face in any unit[/red]"
+    if units == ("mm",):
+        return _extent_text(extent), "mm (by extent)"
+    return _extent_text(extent) + " units", " or ".join(units) + " (by extent)"
+
+
 def _summary_table(dataset, summaries) -> Table:
     table = Table(title=f"{dataset.root}  ({dataset.layout} layout, {len(dataset)} scans)")
     for column in (
@@ -114,10 +147,11 @@ def _summary_table(dataset, summaries) -> Table:
         "triangles",
         "texture",
         "extent mm (x×y×z)",
+        "unit",
         "rim/hole edges",
     ):
         table.add_column(
-            column, justify="left" if column in ("scan", "subject", "emotion") else "right"
+            column, justify="left" if column in ("scan", "subject", "emotion", "unit") else "right"
         )
     for s in summaries:
         if not s.ok:
@@ -125,7 +159,8 @@ def _summary_table(dataset, summaries) -> Table:
                 s.scan.id,
                 s.scan.subject,
                 s.scan.emotion,
-                f"[red]error: {s.error}[/red]",
+                f"[red]error: {_printable(s.error)}[/red]",
+                "",
                 "",
                 "",
                 "",
@@ -133,7 +168,7 @@ def _summary_table(dataset, summaries) -> Table:
             )
             continue
         texture = "none" if s.texture_size is None else "{}×{}".format(*s.texture_size)
-        extent = "×".join(f"{v:.0f}" for v in s.extent_mm)
+        extent, unit = _unit_text(dataset, s)
         table.add_row(
             s.scan.id,
             s.scan.subject,
@@ -142,9 +177,18 @@ def _summary_table(dataset, summaries) -> Table:
             f"{s.n_triangles:,}",
             texture,
             extent,
+            unit,
             f"{s.boundary_edges:,}",
         )
     return table
+
+
+def _printable(text: str) -> str:
+    from rich.markup import escape
+
+    from morphable.landmarks.run import printable
+
+    return escape(printable(text))
 
 
 def _summarise(root: Path) -> int:
@@ -158,9 +202,11 @@ def _summarise(root: Path) -> int:
     good = [s for s in summaries if s.ok]
     if good:
         points = np.array([s.n_points for s in good])
+        subjects = sorted({s.scan.subject for s in good})
+        emotions = [e for e in dataset.emotions if any(s.scan.emotion == e for s in good)]
         _out.print(
-            f"{len(good)} scans read, {len(dataset.subjects)} subjects, emotions "
-            f"{', '.join(dataset.emotions)}; vertices per scan {points.min():,}–{points.max():,}"
+            f"{len(good)} scans read, {len(subjects)} subjects, emotions "
+            f"{', '.join(emotions)}; vertices per scan {points.min():,}–{points.max():,}"
             f" (mean {points.mean():,.0f})"
         )
     if bad:
@@ -170,8 +216,19 @@ def _summarise(root: Path) -> int:
 
 @app.command()
 def info(dataset: Annotated[Path, typer.Argument(help="Dataset folder.")]) -> None:
-    """List the scans a folder holds (layout, subject, emotion, size), bad ones flagged."""
-    _summarise(dataset)
+    """List the scans a folder holds (layout, subject, emotion, size, unit), bad ones flagged.
+
+    The unit column is the one `morphable landmark` recorded for the scan (with how it
+    was found, and the up axis), else the units its size is plausible in. Exits with
+    code 1 when no scan can be read.
+
+    Example: morphable info scans/
+    """
+    from morphable.dataset import find_scans
+
+    bad = _summarise(dataset)
+    if bad and bad == len(find_scans(dataset)):
+        raise MorphableError(f"{dataset}: no scan could be read ({bad} tried)")
 
 
 @app.command()

@@ -82,9 +82,8 @@ def test_failures_and_off_surface_points_are_reported(rng):
     results[3] = ScanLandmarks("s03", Landmarks(shapes[3]), source="texture", status=status)
     report = qa_report(results)
     assert report[0].scan_id == "nofound" and report[0].reasons == ("texture: no face found",)
-    assert (
-        report[1].scan_id == "s03" and "8 eye/brow/nose/lip point(s) more than" in report[1].reasons[-1]
-    )
+    assert report[1].scan_id == "s03"
+    assert "8 eye/brow/nose/lip point(s) more than" in report[1].reasons[-1]
     assert report[1].n_off_surface == 8
     # Jaw-outline points off the surface are counted but not flagged.
     jaw = ("off_surface",) * 5 + ("ok",) * 63

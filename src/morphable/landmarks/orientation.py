@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -292,9 +292,14 @@ def frame_from_landmarks(
     else:
         u = points[_EYES].mean(axis=0) - points[_MOUTH].mean(axis=0)
         up_source = "landmarks"
-    f = _orthogonal(f, u)
-    if f is None:  # forward along up: take the landmarks' own normal
-        f = _orthogonal(np.cross(points[_EYE_CORNERS[1]] - points[_EYE_CORNERS[0]], u), u)
+    if not np.linalg.norm(u) > 0:  # coincident eyes and mouth: nothing to go by
+        return replace(frame_from_extent(mesh, unit=unit, up=up), score=float(score))
+    f_up = _orthogonal(f, u)
+    if f_up is None:  # forward along up: take the landmarks' own normal
+        f_up = _orthogonal(np.cross(points[_EYE_CORNERS[1]] - points[_EYE_CORNERS[0]], u), u)
+    if f_up is None:  # collinear landmarks
+        return replace(frame_from_extent(mesh, unit=unit, up=up), score=float(score))
+    f = f_up
     u = u / np.linalg.norm(u)
     return ScanFrame(
         unit=chosen,

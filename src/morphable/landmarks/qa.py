@@ -297,7 +297,10 @@ class QAEntry:
 
     def sort_key(self) -> tuple:
         """Worst first: failures, gross errors, other flags, the rest; then by z, id."""
-        z = self.robust_z if math.isfinite(self.robust_z) else -math.inf
+        if math.isfinite(self.robust_z):
+            z = self.robust_z
+        else:  # not comparable with the batch: a gross one (wrong count ...) leads
+            z = math.inf if self.severity == GROSS else -math.inf
         return (self.severity, -z, -self.n_off_surface, self.scan_id)
 
 
