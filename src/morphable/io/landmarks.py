@@ -9,13 +9,22 @@ the file conventions differ and are converted here:
     ``version: 1``, ``n_points: N``, ``{``, N lines ``x y``, ``}``. Coordinates are
     **1-based** on disk: readers subtract 1, writers add 1 (so a round trip is exact up
     to the rounding of that shift). 2D image landmarks only.
-``.ljson`` (menpo, version 2; version 1 is read too)
-    ``{"version": 2, "labels": [{"label": name, "mask": [indices]}], "landmarks":
-    {"points": [[...], ...], "connectivity": [[i, j], ...]}}``. menpo stores image
-    points as ``[y, x]`` (row, column): they are swapped to and from ``(x, y)``. 3D
-    points are ``[x, y, z]`` (space ``"mesh"``). Labels become groups; connectivity is
-    not kept (written empty). menpo writes ``null`` for a missing point: the reader
-    raises, naming the point, since :class:`Landmarks` holds finite points only.
+``.ljson`` (menpo, versions 1, 2 and 3; written as version 2)
+    Version 2: ``{"version": 2, "labels": [{"label": name, "mask": [indices]}],
+    "landmarks": {"points": [[...], ...], "connectivity": [[i, j], ...]}}``. Version 3
+    (menpo's own ``james.ljson``, ``lenna.ljson``): ``{"version": 3, "groups": {name:
+    {version 2's "labels" and "landmarks"}}}``, several named sets in one file; the
+    reader takes the one named ``group=`` or, by default, the only one, else the first
+    with 68 points, else the first. Version 1 (landmarker.io): ``{"version": 1,
+    "groups": [{"label": name, "landmarks": [{"point": [...]}, ...]}]}``, points listed
+    group by group; when the groups are the iBUG 68 parts under the names menpo and
+    landmarker.io use (``chin``/``jaw``, ``leye``/``left_eye``, ``reyebrow`` ...; see
+    :data:`IBUG_LJSON_PARTS`), the points are put into iBUG order whatever the order of
+    the groups in the file. menpo stores image points as ``[y, x]`` (row, column): they
+    are swapped to and from ``(x, y)``. 3D points are ``[x, y, z]`` (space ``"mesh"``).
+    Labels become groups; connectivity is not kept (written empty). menpo writes
+    ``null`` for a missing point: the reader raises, naming the point, since
+    :class:`Landmarks` holds finite points only.
 ``.bnd`` (BU-3DFE)
     83 lines ``index x y z`` (or ``x y z``): 3D mesh landmarks with the
     :data:`~morphable.geometry.BU3DFE_83_GROUPS`. The leading index is ignored unless
@@ -46,6 +55,7 @@ from morphable.io.atomic import atomic_write
 
 __all__ = [
     "BND_POINTS",
+    "IBUG_LJSON_PARTS",
     "LANDMARK_SUFFIXES",
     "read_bnd",
     "read_csv",
@@ -61,6 +71,17 @@ __all__ = [
 
 #: Feature points in a BU-3DFE ``.bnd`` file (Yin et al., FG 2006).
 BND_POINTS = 83
+#: iBUG 68 parts as menpo and landmarker.io name them in ``.ljson`` groups: name ->
+#: (first, stop) iBUG index range. Left and right are the image's (menpo's convention).
+IBUG_LJSON_PARTS = {
+    "chin": (0, 17), "jaw": (0, 17),
+    "leyebrow": (17, 22), "left_eyebrow": (17, 22),
+    "reyebrow": (22, 27), "right_eyebrow": (22, 27),
+    "nose": (27, 36),
+    "leye": (36, 42), "left_eye": (36, 42),
+    "reye": (42, 48), "right_eye": (42, 48),
+    "mouth": (48, 68),
+}  # fmt: skip
 #: iBUG ``.pts`` files are 1-based (Matlab convention); memory is 0-based.
 _PTS_ORIGIN = 1.0
 
@@ -183,11 +204,68 @@ def _ljson_points(path: Path, raw, where: str) -> np.ndarray:
     return points
 
 
-def read_ljson(path: str | os.PathLike) -> Landmarks:
-    """Read a menpo ``.ljson`` file (version 2, or 1).
+def _ljson_labels(path: Path, labels, where: str) -> dict[str, np.ndarray]:
+    groups: dict[str, np.ndarray] = {}
+    for k, label in enumerate(labels or []):
+        try:
+            name, mask = label["label"], label["mask"]
+        except (TypeError, KeyError):
+            raise FormatError(path, f"{where}[{k}] needs 'label' and 'mask'") from None
+        if isinstance(mask, list) and mask and all(isinstance(v, bool) for v in mask):
+            mask = [i for i, v in enumerate(mask) if v]  # a boolean mask
+        if not isinstance(mask, list) or not all(
+            isinstance(v, int) and not isinstance(v, bool) for v in mask
+        ):
+            raise FormatError(path, f"{where}[{k}] ({name!r}) mask must be point indices")
+        groups[str(name)] = np.asarray(mask, dtype=np.int64)
+    return groups
+
+
+def _ljson_v1(path: Path, data: dict) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Points and groups of a version-1 file, in iBUG order when its groups are iBUG's."""
+    raw, names, sizes = [], [], []
+    for k, group in enumerate(data.get("groups") or []):
+        try:
+            name, members = group["label"], [p["point"] for p in group["landmarks"]]
+        except (TypeError, KeyError):
+            raise FormatError(path, f"groups[{k}] needs 'label' and 'landmarks' with"
+                              " 'point' entries") from None
+        raw.extend(members)
+        names.append(str(name))
+        sizes.append(len(members))
+    points = _ljson_points(path, raw, "groups[].landmarks")
+    starts = np.cumsum([0] + sizes[:-1]).tolist()
+    parts = [IBUG_LJSON_PARTS.get(n.lower()) for n in names]
+    ibug = (
+        len(points) == 68
+        and all(part is not None and part[1] - part[0] == size
+                for part, size in zip(parts, sizes, strict=True))
+        and sorted(i for part in parts for i in range(*part)) == list(range(68))
+    )
+    if not ibug:
+        groups = {n: np.arange(s0, s0 + size)
+                  for n, s0, size in zip(names, starts, sizes, strict=True)}
+        return points, groups
+    order = np.empty(68, dtype=np.int64)
+    groups = {}
+    for name, s0, (lo, hi) in zip(names, starts, parts, strict=True):
+        order[lo:hi] = np.arange(s0, s0 + hi - lo)
+        groups[name] = np.arange(lo, hi)
+    return points[order], groups
+
+
+def read_ljson(path: str | os.PathLike, *, group: str | None = None) -> Landmarks:
+    """Read a menpo ``.ljson`` file (version 1, 2 or 3; module docstring).
 
     2D points are menpo's ``[y, x]`` and are returned as ``(x, y)`` image landmarks; 3D
     points are ``[x, y, z]`` mesh landmarks. Labels become groups.
+
+    Parameters
+    ----------
+    path : path-like
+    group : str, keyword-only, optional
+        Version 3: the landmark set to read (default: the only one, else the first with
+        68 points, else the first).
     """
     path = Path(path)
     try:
@@ -197,38 +275,40 @@ def read_ljson(path: str | os.PathLike) -> Landmarks:
     if not isinstance(data, dict):
         raise FormatError(path, "expected a JSON object")
     version = data.get("version")
-    groups: dict[str, object] = {}
+    if version == 3:
+        sets = data.get("groups")
+        if not isinstance(sets, dict) or not sets:
+            raise FormatError(path, "version 3 needs a non-empty 'groups' object")
+        if group is not None:
+            if group not in sets:
+                raise FormatError(path, f"no landmark group {group!r} (groups:"
+                                  f" {', '.join(map(str, sets))})")
+            name = group
+        else:
+            def n_points(key):
+                body = sets[key].get("landmarks") if isinstance(sets[key], dict) else None
+                pts = body.get("points") if isinstance(body, dict) else None
+                return len(pts) if isinstance(pts, list) else 0
+
+            names = list(sets)
+            name = next((n for n in names if n_points(n) == 68), names[0])
+        data = sets[name]
+        if not isinstance(data, dict):
+            raise FormatError(path, f"groups[{name!r}] must be an object")
+        version, where = 2, f"groups[{name!r}]."
+    else:
+        where = ""
     if version == 2:
         body = data.get("landmarks")
         if not isinstance(body, dict):
-            raise FormatError(path, "version 2 needs a 'landmarks' object")
-        points = _ljson_points(path, body.get("points"), "landmarks.points")
-        for k, label in enumerate(data.get("labels") or []):
-            try:
-                name, mask = label["label"], label["mask"]
-            except (TypeError, KeyError):
-                raise FormatError(path, f"labels[{k}] needs 'label' and 'mask'") from None
-            if isinstance(mask, list) and mask and all(isinstance(v, bool) for v in mask):
-                mask = [i for i, v in enumerate(mask) if v]  # a boolean mask
-            if not isinstance(mask, list) or not all(
-                isinstance(v, int) and not isinstance(v, bool) for v in mask
-            ):
-                raise FormatError(path, f"labels[{k}] ({name!r}) mask must be point indices")
-            groups[str(name)] = np.asarray(mask, dtype=np.int64)
+            raise FormatError(path, f"{where}landmarks must be an object" if where
+                              else "version 2 needs a 'landmarks' object")
+        points = _ljson_points(path, body.get("points"), f"{where}landmarks.points")
+        groups = _ljson_labels(path, data.get("labels"), f"{where}labels")
     elif version == 1:
-        raw, offset = [], 0
-        for k, group in enumerate(data.get("groups") or []):
-            try:
-                name, members = group["label"], [p["point"] for p in group["landmarks"]]
-            except (TypeError, KeyError):
-                raise FormatError(path, f"groups[{k}] needs 'label' and 'landmarks' with"
-                                  " 'point' entries") from None
-            raw.extend(members)
-            groups[str(name)] = np.arange(offset, offset + len(members))
-            offset += len(members)
-        points = _ljson_points(path, raw, "groups[].landmarks")
+        points, groups = _ljson_v1(path, data)
     else:
-        raise FormatError(path, f"unsupported ljson version {version!r} (1 or 2 supported)")
+        raise FormatError(path, f"unsupported ljson version {version!r} (1, 2 or 3 supported)")
     if points.shape[1] == 2:
         return _landmarks(path, points[:, ::-1], "image", groups)  # menpo [y, x] -> (x, y)
     return _landmarks(path, points, "mesh", groups)
