@@ -191,10 +191,17 @@ def _printable(text: str) -> str:
     return escape(printable(text))
 
 
+def _warn_dataset(dataset) -> None:
+    """Print what was odd about how the scans were found (one line each, stderr)."""
+    for warning in dataset.warnings:
+        _err.print(f"warning: {warning}", markup=False, highlight=False)
+
+
 def _summarise(root: Path) -> int:
     from morphable.dataset import find_scans, summarise
 
     dataset = find_scans(root)
+    _warn_dataset(dataset)
     with _progress("reading scans") as progress:
         summaries = summarise(dataset, progress=progress)
     _out.print(_summary_table(dataset, summaries))
@@ -313,6 +320,7 @@ def landmark(
         _check_choice("--unit", unit, tuple(UNITS))
     up_vector = None if up is None else _user_input(parse_up)(up)
     data = find_scans(dataset)
+    _warn_dataset(data)
     with _progress("landmarking") as update:
         result = landmark_dataset(
             data,

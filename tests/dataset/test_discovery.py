@@ -98,3 +98,25 @@ def test_select(tmp_path):
     dataset = find_scans(tmp_path)
     assert len(dataset.select(emotions={"sad"})) == 2
     assert len(dataset.select(subjects={"F001"}, emotions={"sad"})) == 1
+
+
+def test_meshes_missing_from_the_manifest_are_found_with_a_warning(tmp_path):
+    """Issue 18: meshes not listed in manifest.csv were ignored without a word."""
+    _touch(tmp_path, "a/x.obj", "F001/Happy/000.obj", "c/z.ply")
+    (tmp_path / "manifest.csv").write_text("path,subject,emotion\na/x.obj,s1,happy\n")
+    dataset = find_scans(tmp_path)
+    assert [s.id for s in dataset] == ["F001/Happy/000", "a/x", "c/z"]
+    assert dataset["a/x"].subject == "s1"
+    assert (dataset["F001/Happy/000"].subject, dataset["F001/Happy/000"].emotion) == (
+        "F001",
+        "happy",
+    )
+    (warning,) = dataset.warnings
+    assert "2 mesh file(s) not listed" in warning and "c/z" in warning
+    assert dataset.select(subjects=("s1",)).warnings == dataset.warnings
+
+
+def test_a_complete_manifest_gives_no_warning(tmp_path):
+    _touch(tmp_path, "a/x.obj")
+    (tmp_path / "manifest.csv").write_text("path,subject,emotion\na/x.obj,s1,happy\n")
+    assert find_scans(tmp_path).warnings == ()

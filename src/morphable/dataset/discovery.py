@@ -4,7 +4,10 @@ Three layouts are recognised, in this order:
 
 ``manifest``
     A ``manifest.csv`` at the root with columns ``path`` (relative to the root),
-    ``subject``, ``emotion`` and any extra columns, kept in :attr:`Scan.extra`.
+    ``subject``, ``emotion`` and any extra columns, kept in :attr:`Scan.extra`. The
+    manifest gives metadata, it does not select: meshes under the root that it does not
+    list are found too (labelled from their paths as below) and named in
+    :attr:`Dataset.warnings`.
 ``bu4dfe``
     ``F001/Happy/000.wrl`` (+ ``000.bmp``): subject folder, emotion folder, frame.
 ``bu3dfe``
@@ -65,6 +68,8 @@ _BU4DFE_EMOTIONS = {
 _MESH_SUFFIXES = (".obj", ".ply", ".wrl", ".vrml", ".off", ".stl")
 _IMAGE_SUFFIXES = (".png", ".bmp", ".jpg", ".jpeg")
 MANIFEST = "manifest.csv"
+#: Scans named in a warning before "and N more".
+_MAX_NAMED = 5
 
 
 @dataclass(frozen=True)
@@ -113,11 +118,22 @@ class Scan:
 
 @dataclass(frozen=True)
 class Dataset:
-    """The scans found under a root folder, sorted by id."""
+    """The scans found under a root folder, sorted by id.
+
+    Attributes
+    ----------
+    root : Path
+    layout : str
+    scans : tuple of Scan
+    warnings : tuple of str
+        What a user should know about how the scans were found (meshes a manifest does
+        not list ...); empty when nothing is odd.
+    """
 
     root: Path
     layout: str
     scans: tuple[Scan, ...]
+    warnings: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.scans)
@@ -150,7 +166,7 @@ class Dataset:
             if (subjects is None or s.subject in subjects)
             and (emotions is None or s.emotion in emotions)
         )
-        return Dataset(self.root, self.layout, keep)
+        return Dataset(self.root, self.layout, keep, self.warnings)
 
 
 def _scan_id(root: Path, path: Path) -> str:
@@ -276,7 +292,19 @@ def find_scans(root: str | os.PathLike) -> Dataset:
         raise DatasetError(f"{root}: not a folder")
     manifest = root / MANIFEST
     if manifest.is_file():
-        return Dataset(root, "manifest", _read_manifest(root, manifest))
+        listed = _read_manifest(root, manifest)
+        known = {s.path.resolve() for s in listed}
+        extra = [_classify(root, p)[1] for p in _mesh_files(root) if p.resolve() not in known]
+        warnings = ()
+        if extra:
+            names = ", ".join(s.id for s in extra[:_MAX_NAMED])
+            more = f" and {len(extra) - _MAX_NAMED} more" if len(extra) > _MAX_NAMED else ""
+            warnings = (
+                f"{manifest}: {len(extra)} mesh file(s) not listed were found too, labelled"
+                f" from their paths: {names}{more}",
+            )
+        scans = tuple(sorted(listed + tuple(extra), key=lambda s: s.id))
+        return Dataset(root, "manifest", scans, warnings)
     classified = [_classify(root, path) for path in _mesh_files(root)]
     if not classified:
         raise DatasetError(f"{root}: no mesh files ({', '.join(_MESH_SUFFIXES)}) found")
