@@ -139,3 +139,21 @@ def test_untextured_mesh_is_shaded():
     assert lit.std() > 3  # shading varies over the bumps
     with pytest.raises(ValueError):
         render_frontal(bare, size=4)
+
+
+def test_false_colours_fall_back_to_a_shaded_render():
+    """Issue 18: a mesh with heat-map vertex colours got 'no face found'."""
+    from morphable.landmarks.render import skin_like
+
+    mesh = bumpy_mesh()
+    plain = TexturedMesh(mesh.points, mesh.triangles)
+    z = (mesh.points[:, 2] - mesh.points[:, 2].min()) / np.ptp(mesh.points[:, 2])
+    heat = np.rint(255 * np.stack([z, 1 - np.abs(2 * z - 1), 1 - z], axis=1)).astype(np.uint8)
+    assert not skin_like(heat)
+    shaded = render_frontal(plain, size=64).image
+    np.testing.assert_array_equal(render_frontal(plain.with_colours(heat), size=64).image, shaded)
+    rng = np.random.default_rng(0)
+    skin = np.clip([205, 160, 130] + rng.normal(0, 12, (mesh.n_points, 3)), 0, 255).astype(np.uint8)
+    assert skin_like(skin)
+    coloured = render_frontal(plain.with_colours(skin), size=64).image
+    assert not np.array_equal(coloured, shaded)

@@ -33,6 +33,7 @@ __all__ = [
     "SurfacePoints",
     "map_to_surface",
     "render_frontal",
+    "skin_like",
     "texture_projection_r2",
     "view_direction",
 ]
@@ -123,6 +124,51 @@ class SurfacePoints:
         return self.distance_px == 0.0
 
 
+#: Vertex colours are skin when at least this share of them has a skin hue (red to
+#: yellow, R >= G >= B up to :data:`_HUE_SLACK`) and is not fully saturated ...
+_SKIN_SHARE = 0.6
+_HUE_SLACK = 12.0
+_MAX_SATURATION = 0.8
+#: ... and their brightness varies by at least this much (0-255; a flat colour shows no
+#: face to a detector).
+_MIN_LUMA_SD = 4.0
+
+
+def skin_like(colours: np.ndarray) -> bool:
+    """True when per-vertex colours look like a photograph of skin.
+
+    A scanner's colours of a face are mostly red-to-yellow hues of moderate saturation
+    with shading and features in them; a false-colour map (a heat map of error or
+    curvature), a single flat colour or grey are not, and a detector finds no face in
+    a render coloured by them, so :func:`render_frontal` shades the geometry instead.
+
+    Parameters
+    ----------
+    colours : (n, 3) float or uint8
+        RGB, 0-255.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> skin = np.clip([200, 150, 120] + rng.normal(0, 15, (500, 3)), 0, 255)
+    >>> hue = rng.uniform(0, 1, 500)  # a jet-like map from blue to red
+    >>> heat = 255 * np.stack([np.clip(2 * hue - 0.5, 0, 1), 1 - abs(2 * hue - 1),
+    ...                        np.clip(1.5 - 2 * hue, 0, 1)], axis=1)
+    >>> skin_like(skin), skin_like(heat), skin_like(np.full((500, 3), 128.0))
+    (True, False, False)
+    """
+    c = np.asarray(colours, dtype=np.float64).reshape(-1, 3)
+    if not len(c):
+        return False
+    r, g, b = c[:, 0], c[:, 1], c[:, 2]
+    hi, lo = c.max(axis=1), c.min(axis=1)
+    saturation = np.where(hi > 0, (hi - lo) / np.maximum(hi, 1e-12), 0.0)
+    hue_ok = (r + _HUE_SLACK >= g) & (g + _HUE_SLACK >= b) & (r > b)
+    skin = hue_ok & (saturation <= _MAX_SATURATION)
+    luma = 0.299 * r + 0.587 * g + 0.114 * b
+    return bool(skin.mean() >= _SKIN_SHARE and luma.std() >= _MIN_LUMA_SD)
+
+
 def view_direction(mesh: TexturedMesh) -> np.ndarray:
     """The direction a face scan faces: its area-weighted mean triangle normal.
 
@@ -177,7 +223,9 @@ def render_frontal(
     Parameters
     ----------
     mesh : TexturedMesh
-        Coloured by its texture when it has one, else by its vertex colours, else grey.
+        Coloured by its texture when it has one, else by its vertex colours when they
+        look like skin (:func:`skin_like`; a heat map or a flat colour does not), else
+        grey.
     direction : (3,) float, "auto" or "z", keyword-only
         From the face towards the camera, mesh frame. ``"auto"`` (default):
         :func:`view_direction`; ``"z"``: ``+z``.
@@ -210,6 +258,7 @@ def render_frontal(
             direction = np.array([0.0, 0.0, 1.0])
         else:
             raise ValueError(f"direction must be 'auto', 'z' or a 3-vector, got {direction!r}")
+    colours = not mesh.has_texture and mesh.colours is not None and skin_like(mesh.colours)
     rotation = _camera(direction, up)
     used = np.unique(mesh.triangles)
     cam = mesh.points @ rotation.T
@@ -238,12 +287,12 @@ def render_frontal(
     if mesh.has_texture:
         uv = interpolate(buffers, mesh.corner_uv, mesh.triangles)
         colour[mask] = sample_texture(mesh.texture, uv[mask])
-    elif mesh.colours is not None:
+    elif colours:
         colour[mask] = interpolate(buffers, mesh.colours / 255.0, mesh.triangles)[mask]
     else:
         colour[mask] = 0.8
     if shading is None:
-        shading = not mesh.has_texture and mesh.colours is None
+        shading = not mesh.has_texture and not colours
     if shading:
         normals = interpolate(buffers, mesh.vertex_normals, mesh.triangles)[mask]
         lambert = np.clip(normals @ rotation[2], 0.0, None) / np.maximum(
