@@ -485,9 +485,19 @@ def fit(
     lighting: Annotated[
         str, typer.Option(help="sh (spherical harmonics) or phong (ambient + directional).")
     ] = "sh",
+    face: Annotated[
+        int | None,
+        typer.Option(
+            min=1, help="With several faces in the photo, fit face N (1-based, left to right;"
+            " default the largest)."
+        ),
+    ] = None,
 ) -> None:
     """Fit the model to a photograph: landmarks, then a five-stage analysis-by-synthesis
-    fit with spherical-harmonics lighting (thesis 7.2.1)."""
+    fit with spherical-harmonics lighting (thesis 7.2.1).
+
+    Example: morphable fit model.h5 photo.png -o fit/ --face 2
+    """
     from morphable.fitting.fit import STAGE_NAMES, FitConfig, fit_image, write_fit
     from morphable.io.images import read_image
     from morphable.io.landmarks import read_landmarks
@@ -498,6 +508,18 @@ def fit(
     face_model = read_model_h5(model)
     photo = read_image(image)
     points = None if landmarks is None else read_landmarks(landmarks, expected=68)
+    if points is None:
+        from morphable.landmarks.detect import choose_face, default_landmarker
+
+        try:
+            chosen, note = choose_face(default_landmarker().detect_all(photo), face)
+        except ValueError as error:
+            raise MorphableError(f"{image}: {error}") from None
+        if note:
+            _out.print(note, markup=False)
+        points = chosen.landmarks
+    elif face is not None:
+        raise MorphableError("--face picks a detected face; it does not go with --landmarks")
 
     def report(p) -> None:
         if p.done:

@@ -71,3 +71,32 @@ def test_synthetic_face(landmarker, synthetic_face):
     if max(big.shape[:2]) > 1600:
         doubled = landmarker.detect(big)
         np.testing.assert_array_equal(doubled.landmarks.points, 2 * lm.points)
+
+
+def test_choose_face_largest_by_default_and_face_n():
+    """Issue 18: a photo with two faces silently took the more confident one."""
+    from morphable.landmarks.detect import DetectionResult, choose_face
+
+    left = DetectionResult(None, 2.0, (0.0, 0.0, 19.0, 19.0), "")
+    right = DetectionResult(None, 0.1, (40.0, 0.0, 99.0, 59.0), "")
+    chosen, note = choose_face((left, right))
+    assert chosen is right and "2 faces found" in note and "--face" in note
+    chosen, note = choose_face((left, right), 1)
+    assert chosen is left and "fitting face 1" in note
+    assert choose_face((left,)) == (left, "")
+    with pytest.raises(ValueError, match="2 face"):
+        choose_face((left, right), 3)
+    with pytest.raises(ValueError, match="no face"):
+        choose_face(())
+
+
+def test_detect_all_finds_both_faces_left_to_right(landmarker, synthetic_face):
+    image, _ = synthetic_face
+    if not landmarker.detect(image).found:
+        pytest.skip("dlib finds no face in this synthetic photograph (synthesis fidelity)")
+    pair = np.ascontiguousarray(np.concatenate([image, image[:, ::-1]], axis=1))
+    faces = landmarker.detect_all(pair)
+    assert len(faces) == 2 and faces[0].n_faces == 2
+    assert faces[0].box[0] < faces[1].box[0]
+    assert faces[0].landmarks.points[:, 0].max() < image.shape[1]  # the left copy
+    assert faces[1].landmarks.points[:, 0].min() > image.shape[1]  # the mirrored right one

@@ -34,6 +34,7 @@ __all__ = [
     "NO_FACE",
     "DetectionResult",
     "DlibLandmarker",
+    "choose_face",
     "default_landmarker",
     "detect_landmarks",
 ]
@@ -75,8 +76,17 @@ class DetectionResult:
     upsample : int
         The upsampling level at which the face was found (-1 when none).
     n_faces : int
-        Faces found at that level; the highest-scoring one is used.
+        Faces found at that level; the highest-scoring one is used by
+        :meth:`DlibLandmarker.detect` (all by :meth:`DlibLandmarker.detect_all`).
     """
+
+    @property
+    def area(self) -> float:
+        """The face box's area, pixels^2 (0 when no face)."""
+        if self.box is None:
+            return 0.0
+        left, top, right, bottom = self.box
+        return float((right - left + 1) * (bottom - top + 1))
 
     landmarks: Landmarks | None
     score: float
@@ -168,6 +178,26 @@ class DlibLandmarker:
         ValueError
             The image is not uint8 (h, w) or (h, w, 3).
         """
+        faces = self._detect(image, every=False)
+        return faces[0] if faces else DetectionResult(None, float("nan"), None, NO_FACE)
+
+    def detect_all(self, image: np.ndarray) -> tuple[DetectionResult, ...]:
+        """Every face and its 68 landmarks, ordered left to right (box centres).
+
+        Parameters
+        ----------
+        image : (h, w, 3) uint8 RGB or (h, w) uint8 grey
+
+        Returns
+        -------
+        tuple of DetectionResult
+            Empty when no face is found (the same search as :meth:`detect`); each
+            result's ``n_faces`` is the number found.
+        """
+        faces = self._detect(image, every=True)
+        return tuple(sorted(faces, key=lambda f: f.box[0] + f.box[2]))
+
+    def _detect(self, image: np.ndarray, *, every: bool) -> list[DetectionResult]:
         image = np.asarray(image)
         if (
             image.dtype != np.uint8
@@ -192,21 +222,32 @@ class DlibLandmarker:
                 if len(boxes):
                     break
             else:
-                return DetectionResult(None, float("nan"), None, NO_FACE)
-            best = int(np.argmax(scores))
-            rect = boxes[best]
-            shape = predictor(
-                small, dlib.rectangle(rect.left(), rect.top(), rect.right(), rect.bottom())
+                return []
+            chosen = range(len(boxes)) if every else [int(np.argmax(scores))]
+            found = []
+            for k in chosen:
+                rect = boxes[k]
+                shape = predictor(
+                    small, dlib.rectangle(rect.left(), rect.top(), rect.right(), rect.bottom())
+                )
+                found.append((k, np.array([[p.x, p.y] for p in shape.parts()], np.float64)))
+        results = []
+        for k, parts in found:
+            if len(parts) != 68:
+                raise ValueError(
+                    f"{self.predictor_path}: model gives {len(parts)} points, not 68"
+                )
+            rect = boxes[k]
+            # Pixel centre k of the subsampled image is centre k * factor of the input.
+            box = tuple(
+                float(v) * factor for v in (rect.left(), rect.top(), rect.right(), rect.bottom())
             )
-            parts = np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64)
-        if len(parts) != 68:
-            raise ValueError(f"{self.predictor_path}: model gives {len(parts)} points, not 68")
-        # Pixel centre k of the subsampled image is centre k * factor of the input.
-        parts *= factor
-        box = tuple(
-            float(v) * factor for v in (rect.left(), rect.top(), rect.right(), rect.bottom())
-        )
-        return DetectionResult(Landmarks(parts), float(scores[best]), box, "", level, len(boxes))
+            results.append(
+                DetectionResult(
+                    Landmarks(parts * factor), float(scores[k]), box, "", level, len(boxes)
+                )
+            )
+        return results
 
     def face_score(self, image: np.ndarray, *, upsample: int = 1) -> float:
         """The SVM margin of the most face-like window in ``image`` (no landmarks).
@@ -234,6 +275,54 @@ class DlibLandmarker:
             detector, _ = self._load()
             _, scores, _ = detector.run(image, upsample, _FALLBACK_THRESHOLD)
         return float(max(scores)) if len(scores) else -np.inf
+
+
+def choose_face(
+    faces: tuple[DetectionResult, ...], face: int | None = None
+) -> tuple[DetectionResult, str]:
+    """Pick one of several detected faces: face ``face`` (1-based, left to right) or the
+    largest, with a note for the user when there was a choice.
+
+    Parameters
+    ----------
+    faces : tuple of DetectionResult
+        From :meth:`DlibLandmarker.detect_all` (left to right).
+    face : int, optional
+        1-based index; default the face with the largest box.
+
+    Returns
+    -------
+    (DetectionResult, str)
+        The face and a note (empty when there was one face and none was asked for).
+
+    Raises
+    ------
+    ValueError
+        No face, or ``face`` out of range.
+
+    Examples
+    --------
+    >>> small = DetectionResult(None, 1.0, (0, 0, 9, 9), "")
+    >>> big = DetectionResult(None, 0.5, (50, 0, 89, 39), "")
+    >>> chosen, note = choose_face((small, big))
+    >>> chosen is big, note
+    (True, '2 faces found; fitting face 2 (the largest, left to right); --face N picks another')
+    """
+    if not faces:
+        raise ValueError(NO_FACE)
+    if face is not None:
+        if not 1 <= face <= len(faces):
+            raise ValueError(f"--face {face}: {len(faces)} face(s) found (1 to {len(faces)})")
+        note = f"{len(faces)} faces found; fitting face {face}" if len(faces) > 1 else ""
+        return faces[face - 1], note
+    index = max(range(len(faces)), key=lambda k: faces[k].area)
+    note = (
+        f"{len(faces)} faces found; fitting face {index + 1} (the largest, left to right);"
+        " --face N picks another"
+        if len(faces) > 1
+        else ""
+    )
+    return faces[index], note
 
 
 @cache
