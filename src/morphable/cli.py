@@ -104,6 +104,39 @@ def _correspond_config(*, warp: str, refine: str, **options):
     return CorrespondConfig(warp=warp, refine=refine, landmark_prior=prior, **options)
 
 
+def _extent_text(extent) -> str:
+    """An extent for the table: significant digits, and a word when it is empty."""
+    if max(extent) == 0.0:
+        return "0×0×0 (all vertices coincide)"
+    return "×".join(f"{v:.3g}" if v < 100 else f"{v:.0f}" for v in extent)
+
+
+def _unit_text(dataset, summary) -> tuple[str, str]:
+    """(extent in mm, unit/up note) of a readable scan: the unit the landmark stage
+    recorded (``<scan>.frame.json``), else the units its extent is plausible in."""
+    from morphable.landmarks.orientation import plausible_units as units_of
+    from morphable.landmarks.orientation import read_frame
+    from morphable.landmarks.run import landmark_paths
+
+    extent = summary.extent_mm
+    frame_path = landmark_paths(dataset, summary.scan, None)["frame"]
+    if frame_path.is_file():
+        try:
+            frame = read_frame(frame_path)
+        except MorphableError:
+            frame = None
+        if frame is not None:
+            mm = tuple(v * frame.scale for v in extent)
+            return _extent_text(mm), f"{frame.unit} ({frame.unit_source}), up {frame.up_label}"
+    diagonal = float(np.linalg.norm(extent))
+    units = units_of(diagonal)
+    if not units:
+        return _extent_text(extent) + " units", "[red]implausible for a face in any unit[/red]"
+    if units == ("mm",):
+        return _extent_text(extent), "mm (by extent)"
+    return _extent_text(extent) + " units", " or ".join(units) + " (by extent)"
+
+
 def _summary_table(dataset, summaries) -> Table:
     table = Table(title=f"{dataset.root}  ({dataset.layout} layout, {len(dataset)} scans)")
     for column in (
@@ -114,10 +147,11 @@ def _summary_table(dataset, summaries) -> Table:
         "triangles",
         "texture",
         "extent mm (x×y×z)",
+        "unit",
         "rim/hole edges",
     ):
         table.add_column(
-            column, justify="left" if column in ("scan", "subject", "emotion") else "right"
+            column, justify="left" if column in ("scan", "subject", "emotion", "unit") else "right"
         )
     for s in summaries:
         if not s.ok:
@@ -125,7 +159,8 @@ def _summary_table(dataset, summaries) -> Table:
                 s.scan.id,
                 s.scan.subject,
                 s.scan.emotion,
-                f"[red]error: {s.error}[/red]",
+                f"[red]error: {_printable(s.error)}[/red]",
+                "",
                 "",
                 "",
                 "",
@@ -133,7 +168,7 @@ def _summary_table(dataset, summaries) -> Table:
             )
             continue
         texture = "none" if s.texture_size is None else "{}×{}".format(*s.texture_size)
-        extent = "×".join(f"{v:.0f}" for v in s.extent_mm)
+        extent, unit = _unit_text(dataset, s)
         table.add_row(
             s.scan.id,
             s.scan.subject,
@@ -142,15 +177,31 @@ def _summary_table(dataset, summaries) -> Table:
             f"{s.n_triangles:,}",
             texture,
             extent,
+            unit,
             f"{s.boundary_edges:,}",
         )
     return table
+
+
+def _printable(text: str) -> str:
+    from rich.markup import escape
+
+    from morphable.landmarks.run import printable
+
+    return escape(printable(text))
+
+
+def _warn_dataset(dataset) -> None:
+    """Print what was odd about how the scans were found (one line each, stderr)."""
+    for warning in dataset.warnings:
+        _err.print(f"warning: {warning}", markup=False, highlight=False)
 
 
 def _summarise(root: Path) -> int:
     from morphable.dataset import find_scans, summarise
 
     dataset = find_scans(root)
+    _warn_dataset(dataset)
     with _progress("reading scans") as progress:
         summaries = summarise(dataset, progress=progress)
     _out.print(_summary_table(dataset, summaries))
@@ -158,9 +209,11 @@ def _summarise(root: Path) -> int:
     good = [s for s in summaries if s.ok]
     if good:
         points = np.array([s.n_points for s in good])
+        subjects = sorted({s.scan.subject for s in good})
+        emotions = [e for e in dataset.emotions if any(s.scan.emotion == e for s in good)]
         _out.print(
-            f"{len(good)} scans read, {len(dataset.subjects)} subjects, emotions "
-            f"{', '.join(dataset.emotions)}; vertices per scan {points.min():,}–{points.max():,}"
+            f"{len(good)} scans read, {len(subjects)} subjects, emotions "
+            f"{', '.join(emotions)}; vertices per scan {points.min():,}–{points.max():,}"
             f" (mean {points.mean():,.0f})"
         )
     if bad:
@@ -170,8 +223,19 @@ def _summarise(root: Path) -> int:
 
 @app.command()
 def info(dataset: Annotated[Path, typer.Argument(help="Dataset folder.")]) -> None:
-    """List the scans a folder holds (layout, subject, emotion, size), bad ones flagged."""
-    _summarise(dataset)
+    """List the scans a folder holds (layout, subject, emotion, size, unit), bad ones flagged.
+
+    The unit column is the one `morphable landmark` recorded for the scan (with how it
+    was found, and the up axis), else the units its size is plausible in. Exits with
+    code 1 when no scan can be read.
+
+    Example: morphable info scans/
+    """
+    from morphable.dataset import find_scans
+
+    bad = _summarise(dataset)
+    if bad and bad == len(find_scans(dataset)):
+        raise MorphableError(f"{dataset}: no scan could be read ({bad} tried)")
 
 
 @app.command()
@@ -266,19 +330,36 @@ def landmark(
     mapping: Annotated[str, typer.Option(help="barycentric or nearest (thesis 3.4).")] = (
         "barycentric"
     ),
+    unit: Annotated[
+        str | None,
+        typer.Option(help="The scans' unit: mm, cm, m or in (default: estimated per scan)."),
+    ] = None,
+    up: Annotated[
+        str | None,
+        typer.Option(help="The scans' up axis: +x, -x, +y, -y, +z or -z (default: estimated)."),
+    ] = None,
 ) -> None:
     """Detect landmarks on each scan's texture, map them to the mesh, and rank for review.
 
-    Writes <scan id>.pts (iBUG, texture pixels) and <scan id>.mesh.csv (mm) per scan and
-    landmarks_qa.csv / .json, worst first. A .pts with a .pts.manual marker beside it
-    was corrected by hand and is never overwritten.
+    Writes <scan id>.pts (iBUG, texture pixels; not for scans without a texture),
+    <scan id>.mesh.csv (mm, scan frame), <scan id>.frame.json (unit and orientation) per
+    scan and landmarks_qa.csv / .json, worst first. A .pts with a .pts.manual marker
+    beside it was corrected by hand and is never overwritten. Exits with code 1 when no
+    scan could be landmarked.
+
+    Example: morphable landmark scans/ --unit m --up +z
     """
     from morphable.dataset import find_scans
+    from morphable.landmarks.orientation import UNITS, parse_up
     from morphable.landmarks.run import landmark_dataset
 
     _check_choice("--scheme", scheme, (68, 112))
     _check_choice("--mapping", mapping, ("barycentric", "nearest"))
+    if unit is not None:
+        _check_choice("--unit", unit, tuple(UNITS))
+    up_vector = None if up is None else _user_input(parse_up)(up)
     data = find_scans(dataset)
+    _warn_dataset(data)
     with _progress("landmarking") as update:
         result = landmark_dataset(
             data,
@@ -286,10 +367,15 @@ def landmark(
             scheme=scheme,
             mapping=mapping,
             progress=lambda done, total, _id: update(done, total),
+            unit=unit,
+            up=up_vector,
         )
+    mesh_only = result.n_mesh_only
     _out.print(
-        f"landmarked {result.n_landmarked} of {len(data)} scans; "
-        f"{len(result.flagged)} flagged for review"
+        f"landmarked {result.n_landmarked} of {len(data)} scans"
+        + (f" ({mesh_only} without a texture: .mesh.csv only)" if mesh_only else "")
+        + f"; {len(result.flagged)} flagged for review",
+        markup=False,
     )
     for entry in result.flagged[:10]:
         _out.print(f"  review {entry.scan_id}: {'; '.join(entry.reasons)}", markup=False)
@@ -297,6 +383,8 @@ def landmark(
         _err.print(f"failed {scan.scan_id}: {scan.error}", markup=False, highlight=False)
     for path in result.report_paths:
         _out.print(f"QA report: {path}", markup=False)
+    if not result.n_landmarked:
+        raise MorphableError(f"{dataset}: no scan could be landmarked ({len(data)} tried)")
 
 
 @app.command()
@@ -462,9 +550,19 @@ def fit(
     lighting: Annotated[
         str, typer.Option(help="sh (spherical harmonics) or phong (ambient + directional).")
     ] = "sh",
+    face: Annotated[
+        int | None,
+        typer.Option(
+            min=1, help="With several faces in the photo, fit face N (1-based, left to right;"
+            " default the largest)."
+        ),
+    ] = None,
 ) -> None:
     """Fit the model to a photograph: landmarks, then a five-stage analysis-by-synthesis
-    fit with spherical-harmonics lighting (thesis 7.2.1)."""
+    fit with spherical-harmonics lighting (thesis 7.2.1).
+
+    Example: morphable fit model.h5 photo.png -o fit/ --face 2
+    """
     from morphable.fitting.fit import STAGE_NAMES, FitConfig, fit_image, write_fit
     from morphable.io.images import read_image
     from morphable.io.landmarks import read_landmarks
@@ -475,6 +573,18 @@ def fit(
     face_model = read_model_h5(model)
     photo = read_image(image)
     points = None if landmarks is None else read_landmarks(landmarks, expected=68)
+    if points is None:
+        from morphable.landmarks.detect import choose_face, default_landmarker
+
+        try:
+            chosen, note = choose_face(default_landmarker().detect_all(photo), face)
+        except ValueError as error:
+            raise MorphableError(f"{image}: {error}") from None
+        if note:
+            _out.print(note, markup=False)
+        points = chosen.landmarks
+    elif face is not None:
+        raise MorphableError("--face picks a detected face; it does not go with --landmarks")
 
     def report(p) -> None:
         if p.done:
