@@ -9,8 +9,10 @@ from morphable.geometry.conventions import pixel_to_uv, uv_to_pixel
 from morphable.geometry.landmarks import Landmarks
 from morphable.geometry.mesh import TexturedMesh
 from morphable.landmarks.texture_to_mesh import (
+    SNAP_TOLERANCE_PX,
     STATUS_OFF_SURFACE,
     STATUS_OK,
+    STATUS_SNAPPED,
     texture_to_mesh,
 )
 
@@ -190,3 +192,58 @@ def test_bad_inputs():
     bare = TexturedMesh(mesh.points, mesh.triangles)
     with pytest.raises(ValueError, match="texture coordinates"):
         texture_to_mesh(bare, Landmarks(np.zeros((2, 2))))
+
+
+def holed_grid(size: int = 64, hole=(24, 40, 28, 36)) -> TexturedMesh:
+    """A curved 1 mm grid textured 1:1 (vertex (c, r) at pixel (c, r)), with a hole.
+
+    ``hole = (c0, c1, r0, r1)``: the cells with c0 <= c < c1 and r0 <= r < r1 are
+    removed, like an eye hole of a scan.
+    """
+    r, c = np.mgrid[0:size, 0:size]
+    pixels = np.column_stack([c.ravel(), r.ravel()]).astype(np.float64)
+    z = 5.0 * np.sin(pixels[:, 0] / 15.0) * np.cos(pixels[:, 1] / 20.0)
+    points = np.column_stack([pixels[:, 0], -pixels[:, 1], z])
+    c0, c1, r0, r1 = hole
+    triangles = []
+    for rr in range(size - 1):
+        for cc in range(size - 1):
+            if c0 <= cc < c1 and r0 <= rr < r1:
+                continue
+            a, b, d, e = rr * size + cc, rr * size + cc + 1, (rr + 1) * size + cc, (
+                rr + 1
+            ) * size + cc + 1
+            triangles += [[a, b, e], [a, e, d]]
+    uv = pixel_to_uv(pixels, size, size)
+    texture = np.zeros((size, size, 3), np.uint8)
+    return TexturedMesh(points, np.array(triangles), uv, texture=texture)
+
+
+def test_a_landmark_near_a_hole_rim_snaps_onto_the_rim_and_one_far_off_is_off_surface():
+    mesh = holed_grid()
+    # The hole spans pixels x 24..40, y 28..36 (its rim: the grid lines there).
+    near = [[30.0, 28.0 + 2.5], [24.0 + 1.0, 32.0]]  # 2.5 px below the top rim, 1 px in
+    far = [[32.0, 32.0]]  # the middle: 4 px from every rim
+    mapped = texture_to_mesh(mesh, Landmarks(np.array(near + far)))
+    assert mapped.status == (STATUS_SNAPPED, STATUS_SNAPPED, STATUS_OFF_SURFACE)
+    np.testing.assert_array_equal(mapped.snapped, [True, True, False])
+    np.testing.assert_array_equal(mapped.off_surface, [False, False, True])
+    np.testing.assert_allclose(mapped.distance_px, [2.5, 1.0, 4.0], atol=1e-9)
+    # The snapped point is the rim's closest point in the texture, lifted to 3D.
+    def surface_at(x, y):
+        return [x, -y, 5.0 * np.sin(x / 15.0) * np.cos(y / 20.0)]
+
+    np.testing.assert_allclose(mapped.landmarks.points[0], surface_at(30.0, 28.0), atol=1e-9)
+    np.testing.assert_allclose(mapped.landmarks.points[1], surface_at(24.0, 32.0), atol=1e-9)
+
+
+def test_the_snap_tolerance_is_an_option():
+    mesh = holed_grid()
+    rim = Landmarks(np.array([[30.0, 30.5], [32.0, 32.0]]))  # 2.5 and 4 px off
+    assert texture_to_mesh(mesh, rim, snap_tolerance_px=0.0).status == (STATUS_OFF_SURFACE,) * 2
+    assert texture_to_mesh(mesh, rim, snap_tolerance_px=4.0).status == (STATUS_SNAPPED,) * 2
+    assert texture_to_mesh(mesh, rim).status[0] == (
+        STATUS_SNAPPED if 2.5 <= SNAP_TOLERANCE_PX else STATUS_OFF_SURFACE
+    )
+    with pytest.raises(ValueError, match="snap_tolerance_px"):
+        texture_to_mesh(mesh, rim, snap_tolerance_px=-1.0)

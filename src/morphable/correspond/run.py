@@ -32,6 +32,7 @@ import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Literal
 
 import numpy as np
@@ -50,12 +51,35 @@ from morphable.correspond.reference import ReferenceGrid, build_reference
 from morphable.dataset import Dataset, Scan
 from morphable.errors import MorphableError
 from morphable.flatten.unwrap import fit_cylindrical_unwrap
-from morphable.geometry import TexturedMesh
+from morphable.geometry import IBUG_68_GROUPS, TexturedMesh
 from morphable.io import write_mesh
 from morphable.io.atomic import atomic_write
+from morphable.landmarks.schemes import SCHEME_112_GROUPS
+from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE, STATUS_SNAPPED
 
-#: A scan needs at least this fraction of its landmarks on its surface.
+#: The landmarks a 68- or 112-point scan needs for its warp: each group's member iBUG
+#: groups (a 112-point scheme's extra eye and lip points count with their eye or the
+#: lips) and the fewest of them that must be present. Eye and lip points on the rim of a
+#: hole are snapped or missing, and a turned head hides half the jaw outline, so the
+#: minimums ask for the structure (both eyes, the nose, the mouth, some outline and the
+#: brows), not for every point; a scan short in any group is refused, naming the groups.
+REQUIRED_LANDMARKS = MappingProxyType(
+    {
+        "jaw": (("jaw",), 3),
+        "brows": (("right_eyebrow", "left_eyebrow"), 3),
+        "nose": (("nose_bridge", "nose_base"), 4),
+        "right eye": (("right_eye", "right_eye_extra"), 2),
+        "left eye": (("left_eye", "left_eye_extra"), 2),
+        "lips": (("outer_lips", "inner_lips", "outer_lips_extra", "inner_lips_extra"), 6),
+    }
+)
+#: Landmark schemes other than 68 / 112 (3D files are taken as given) need at least this
+#: fraction of their landmarks present.
 MIN_VALID_FRACTION = 0.75
+#: The landmark stage's mesh landmarks beside its ``<base>.pts``: ``<base>.mesh.csv``
+_MESH_CSV = ".mesh.csv"
+#: A ``.pts`` with ``<name>.manual`` beside it was corrected by hand (morphable.landmarks.run)
+_MANUAL_SUFFIX = ".manual"
 #: Landmarks whose RMS distance from their centroid is below this (mm) are coincident:
 #: no similarity transform, warp or mask can be fitted to them.
 MIN_LANDMARK_SPREAD_MM = 1.0
@@ -68,7 +92,16 @@ MAX_DEGENERATE_FRACTION = 0.1
 #: Registrations wait on disk in ``OUT/<prefix>*`` between registering and writing
 _SPILL_PREFIX = ".registrations-"
 
-__all__ = ["CorrespondConfig", "CorrespondResult", "correspond_dataset", "scan_landmarks"]
+__all__ = [
+    "REQUIRED_LANDMARKS",
+    "CorrespondConfig",
+    "CorrespondResult",
+    "ScanLandmarks",
+    "check_landmarks",
+    "correspond_dataset",
+    "landmark_shortfall",
+    "scan_landmarks",
+]
 
 
 @dataclass(frozen=True)
@@ -141,46 +174,150 @@ def landmark_path(scan: Scan, config: CorrespondConfig) -> Path:
     return Path(config.landmarks_dir) / (scan.id + config.landmark_suffix)
 
 
-def scan_landmarks(
-    scan: Scan, mesh: TexturedMesh, config: CorrespondConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """The scan's 3D landmarks: its texture landmark file mapped onto the surface.
+def mesh_landmark_path(path: Path) -> Path | None:
+    """The landmark stage's ``<base>.mesh.csv`` beside a ``<base>.pts``; None otherwise."""
+    if not path.name.lower().endswith(".pts"):
+        return None
+    return path.with_name(path.name[: -len(".pts")] + _MESH_CSV)
+
+
+@dataclass(frozen=True, eq=False)
+class ScanLandmarks:
+    """A scan's landmarks as correspondence takes them (:func:`scan_landmarks`).
+
+    Attributes
+    ----------
+    points : (l, 3) float64
+        mm, scan frame; a missing point holds the nearest surface point.
+    valid : (l,) bool
+        False for missing points: those the later stages ignore.
+    status : tuple of str
+        Per point: ``ok``, ``ambiguous`` or ``snapped`` (from the texture mapping or the
+        ``.mesh.csv``), ``given`` (a 3D file), or ``off_surface`` (missing).
+    source : tuple of str
+        Per point: ``texture``, ``render`` or ``manual`` (the ``.mesh.csv``'s source
+        column; ``manual`` also for a ``.pts`` marked as corrected by hand), else
+        ``file`` (a landmark file read as given, or a 2D file mapped here).
+    path : Path
+        The file read.
+    """
+
+    points: np.ndarray
+    valid: np.ndarray
+    status: tuple[str, ...]
+    source: tuple[str, ...]
+    path: Path
+
+    def summary(self) -> dict:
+        """JSON-ready: the file, points per source, snapped and off-surface points."""
+        sources = {name: self.source.count(name) for name in sorted(set(self.source))}
+        return {
+            "file": str(self.path),
+            "sources": sources,
+            "snapped": [i for i, s in enumerate(self.status) if s == STATUS_SNAPPED],
+            "off_surface": [i for i, s in enumerate(self.status) if s == STATUS_OFF_SURFACE],
+        }
+
+
+def scan_landmarks(scan: Scan, mesh: TexturedMesh, config: CorrespondConfig) -> ScanLandmarks:
+    """The scan's 3D landmarks, from the first of these that exists:
+
+    1. The landmark stage's ``<base>.mesh.csv`` beside a ``<base>.pts`` landmark file
+       (``morphable landmark``: its ``--mapping``, its render fallback and hand
+       corrections made in ``morphable serve``), unless the ``.pts`` is newer (edited
+       since): each point as the file's status says (``off_surface`` is missing).
+    2. The landmark file itself: 3D files (CSV ``x,y,z``, BU-3DFE ``.bnd``, 3D
+       ``.ljson``) are taken as given; 2D texture landmarks (``.pts``, 2D ``.ljson``
+       or CSV) are mapped onto the surface
+       (:func:`~morphable.landmarks.texture_to_mesh.texture_to_mesh`, ``barycentric``):
+       a point off the textured surface by at most
+       :data:`~morphable.landmarks.texture_to_mesh.SNAP_TOLERANCE_PX` texture pixels is
+       snapped onto it, one farther off is missing.
+
+    Whether enough remain is :func:`check_landmarks`'s question.
 
     Returns
     -------
-    points : (l, 3) float64
-        Landmarks on the scan surface, mm, scan frame.
-    valid : (l,) bool
-        False for texture landmarks that fall on no textured triangle (a hole, the
-        silhouette of a turned head, a gap between the lips): the later stages treat
-        them as missing rather than trust the nearest surface point.
+    ScanLandmarks
 
     Raises
     ------
     MorphableError
-        The landmark file is missing or malformed, or fewer than
-        :data:`MIN_VALID_FRACTION` of the landmarks lie on the surface.
+        The landmark file is missing or malformed, has the wrong number of points, or
+        is 2D and the scan has no texture coordinates.
     """
-    from morphable.io.landmarks import read_landmarks
+    from morphable.io.landmarks import read_landmarks, read_mesh_csv
     from morphable.landmarks.texture_to_mesh import texture_to_mesh
 
     path = landmark_path(scan, config)
+    mesh_csv = mesh_landmark_path(path)
+    if mesh_csv is not None and mesh_csv.is_file() and not _newer(path, mesh_csv):
+        stage = read_mesh_csv(mesh_csv)
+        points = stage.landmarks.points
+        valid = np.array([s != STATUS_OFF_SURFACE for s in stage.status], dtype=bool)
+        return ScanLandmarks(points, valid, stage.status, stage.source, mesh_csv)
     if not path.is_file():
         raise MorphableError(f"{path}: landmark file not found (run `morphable landmark`)")
     landmarks = read_landmarks(path)
+    n = len(landmarks)
     if landmarks.space == "mesh":
-        return landmarks.points, np.ones(len(landmarks), dtype=bool)
-    if len(landmarks) not in (68, 112):
-        raise MorphableError(f"{path}: expected 68 or 112 landmarks, found {len(landmarks)}")
+        return ScanLandmarks(
+            landmarks.points, np.ones(n, dtype=bool), ("given",) * n, ("file",) * n, path
+        )
+    if n not in (68, 112):
+        raise MorphableError(f"{path}: expected 68 or 112 landmarks, found {n}")
     if mesh.uv is None:
         raise MorphableError(f"{scan.path}: scan has no texture coordinates to place landmarks")
     mapping = texture_to_mesh(mesh, landmarks, method="barycentric")
-    valid = ~mapping.off_surface
-    if valid.mean() < MIN_VALID_FRACTION:
-        raise MorphableError(
-            f"{path}: {int((~valid).sum())} of {len(valid)} landmarks lie off the textured surface"
+    source = "manual" if path.with_name(path.name + _MANUAL_SUFFIX).exists() else "file"
+    return ScanLandmarks(
+        mapping.landmarks.points, ~mapping.off_surface, mapping.status, (source,) * n, path
+    )
+
+
+def _newer(path: Path, than: Path) -> bool:
+    """True when ``path`` exists and was modified after ``than``."""
+    try:
+        return path.stat().st_mtime_ns > than.stat().st_mtime_ns
+    except OSError:
+        return False
+
+
+def landmark_shortfall(valid: np.ndarray) -> str:
+    """Why too few landmarks remain for the warp, or ``""`` when enough do.
+
+    68 (iBUG) and 112 (iBUG + 44 eye and lip points) landmarks: every group of
+    :data:`REQUIRED_LANDMARKS` needs its minimum present. Other schemes (3D files,
+    taken as given): :data:`MIN_VALID_FRACTION` of the points.
+
+    Parameters
+    ----------
+    valid : (l,) bool
+        True for present landmarks.
+
+    Examples
+    --------
+    >>> valid = np.ones(68, bool); valid[36:42] = False; valid[42:47] = False
+    >>> landmark_shortfall(valid)
+    'too few landmarks for the warp: right eye 0 of 6 (needs 2), left eye 1 of 6 (needs 2)'
+    """
+    valid = np.asarray(valid, dtype=bool)
+    n = len(valid)
+    if n in (68, 112):
+        groups = SCHEME_112_GROUPS if n == 112 else IBUG_68_GROUPS
+        short = []
+        for name, (members, minimum) in REQUIRED_LANDMARKS.items():
+            index = np.concatenate([groups[m] for m in members if m in groups])
+            have = int(valid[index].sum())
+            if have < minimum:
+                short.append(f"{name} {have} of {len(index)} (needs {minimum})")
+        return "too few landmarks for the warp: " + ", ".join(short) if short else ""
+    if n == 0 or valid.mean() < MIN_VALID_FRACTION:
+        return (
+            f"too few landmarks for the warp: {int(valid.sum())} of {n} present"
+            f" (needs {MIN_VALID_FRACTION:.0%})"
         )
-    return mapping.landmarks.points, valid
+    return ""
 
 
 def check_scan_mesh(scan: Scan, mesh: TexturedMesh) -> None:
@@ -212,7 +349,8 @@ def check_scan_mesh(scan: Scan, mesh: TexturedMesh) -> None:
 
 
 def check_landmarks(points: np.ndarray, valid: np.ndarray, path: Path) -> None:
-    """Reject landmarks that are non-finite, coincident or collinear (see the constants).
+    """Reject landmarks too few for the warp (:func:`landmark_shortfall`), or non-finite,
+    coincident or collinear (see the constants).
 
     Parameters
     ----------
@@ -225,7 +363,11 @@ def check_landmarks(points: np.ndarray, valid: np.ndarray, path: Path) -> None:
     Raises
     ------
     MorphableError
+        Naming ``path`` and, for too few landmarks, the groups short of them.
     """
+    shortfall = landmark_shortfall(valid)
+    if shortfall:
+        raise MorphableError(f"{path}: {shortfall}")
     present = points[valid]
     if not np.isfinite(present).all():
         raise MorphableError(f"{path}: landmarks hold NaN or inf")
@@ -347,6 +489,7 @@ def _write_registered(
         "vertex_coverage": registration.coverage,
         "texture_coverage": registration.texture_coverage,
         "missing_landmarks": record["missing_landmarks"],
+        "landmarks": record["landmarks"],
         "subject_flow": record["subject_flow"],
         "landmark_prior": record["landmark_prior"],
     }
@@ -441,17 +584,18 @@ def _load_mesh(scan: Scan, mesh_dir: str | None) -> TexturedMesh:
 
 
 def _landmark_task(fields: tuple, *, config: CorrespondConfig, mesh_dir: str | None = None):
-    """Read one scan, check it and its landmarks: ``(points (l, 3), valid (l,))``.
+    """Read one scan, check it and its landmarks.
 
-    With ``mesh_dir`` the parsed scan is kept there for the registration stage.
+    Returns ``(points (l, 3), valid (l,), summary)`` (:class:`ScanLandmarks`). With
+    ``mesh_dir`` the parsed scan is kept there for the registration stage.
     """
     scan = Scan(*fields)
     mesh = scan.load()
     check_scan_mesh(scan, mesh)
-    points, present = scan_landmarks(scan, mesh, config)
-    check_landmarks(points, present, landmark_path(scan, config))
+    found = scan_landmarks(scan, mesh, config)
+    check_landmarks(found.points, found.valid, found.path)
     _keep_mesh(mesh_dir, scan.id, mesh)
-    return points, present
+    return found.points, found.valid, found.summary()
 
 
 def _register_task(item: tuple, *, unwrap, mean_uv, reference, warp, texture_width, mesh_dir=None):
@@ -763,6 +907,7 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
 
     landmarks: dict[str, np.ndarray] = {}
     valid: dict[str, np.ndarray] = {}
+    inputs: dict[str, dict] = {}  # scan id -> ScanLandmarks.summary()
     failed: dict[str, str] = {}
     scans = list(dataset)
     run = {"workers": workers, "scheduler": scheduler}
@@ -775,7 +920,7 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
     )
     for scan, outcome in zip(scans, outcomes, strict=True):
         if outcome.ok:
-            landmarks[scan.id], valid[scan.id] = outcome.value
+            landmarks[scan.id], valid[scan.id], inputs[scan.id] = outcome.value
         else:
             failed[scan.id] = outcome.error
     sizes = [len(v) for v in landmarks.values()]
@@ -807,7 +952,9 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
         outliers = landmark_outliers(completion, z=config.outlier_z)
         # never leave a landmark in fewer than two scans or a scan short of landmarks
         outliers[:, rare | ((mask & ~outliers).sum(axis=0) < 2)] = False
-        outliers[(mask & ~outliers).mean(axis=1) < MIN_VALID_FRACTION] = False
+        for k, kept in enumerate(mask & ~outliers):
+            if landmark_shortfall(kept):
+                outliers[k] = False
         if outliers.any():
             mask &= ~outliers
             completion = gpa_incomplete(shapes, mask, post_align=True, rescale_to_input=True)
@@ -882,6 +1029,7 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
                 "source": str(scan.path),
                 "procrustes_distance_mm": float(distances[scan_id]),
                 "missing_landmarks": np.flatnonzero(~valid[scan_id]).tolist(),
+                "landmarks": inputs[scan_id],
                 "subject_flow": scan_id in flowed,
                 "landmark_prior": scan_id in pulled,
             }

@@ -36,6 +36,7 @@ import io
 import json
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -47,10 +48,12 @@ from morphable.io.atomic import atomic_write
 __all__ = [
     "BND_POINTS",
     "LANDMARK_SUFFIXES",
+    "MeshLandmarkFile",
     "read_bnd",
     "read_csv",
     "read_landmarks",
     "read_ljson",
+    "read_mesh_csv",
     "read_pts",
     "write_bnd",
     "write_csv",
@@ -392,6 +395,51 @@ def write_csv(path: str | os.PathLike, landmarks: Landmarks) -> None:
         writer.writerow(row)
     with atomic_write(path, "w", newline="") as handle:
         handle.write(buffer.getvalue())
+
+
+@dataclass(frozen=True, eq=False)
+class MeshLandmarkFile:
+    """A landmark stage's ``<scan>.mesh.csv`` (``morphable.landmarks.run``).
+
+    Attributes
+    ----------
+    landmarks : Landmarks
+        ``space="mesh"``: (l, 3) mm, scan frame (as :func:`read_csv` reads them).
+    status : tuple of str
+        Per point, the ``status`` column (``ok``, ``ambiguous``, ``snapped``,
+        ``off_surface``, ...); ``""`` for every point when the file has none.
+    source : tuple of str
+        Per point, the ``source`` column (``texture``, ``render``, ``manual``); ``""``
+        when the file has none.
+    """
+
+    landmarks: Landmarks
+    status: tuple[str, ...]
+    source: tuple[str, ...]
+
+
+def read_mesh_csv(path: str | os.PathLike) -> MeshLandmarkFile:
+    """Read a ``.mesh.csv``: its mesh landmarks with each point's status and source.
+
+    Raises
+    ------
+    FormatError
+        Names the file: malformed, or not 3D (no ``z`` column).
+    """
+    path = Path(path)
+    landmarks = read_csv(path)
+    if landmarks.space != "mesh":
+        raise FormatError(path, "mesh landmarks need x, y and z columns")
+    rows = [r for r in csv.reader(io.StringIO(_read_text(path), newline="")) if any(
+        cell.strip() for cell in r)]
+    columns = [c.strip().lower() for c in rows[0]]
+
+    def column(name: str) -> tuple[str, ...]:
+        if name not in columns:
+            return ("",) * landmarks.n_points
+        return tuple(r[columns.index(name)].strip() for r in rows[1:])
+
+    return MeshLandmarkFile(landmarks, column("status"), column("source"))
 
 
 # -- dispatch ------------------------------------------------------------------------------

@@ -19,9 +19,17 @@ Two mappings from a landmark's position in the texture image to a point on the s
     point with the same barycentric coordinates on that triangle is returned: exact on
     the piecewise-linear surface. Where UV triangles overlap, the one with the
     texture layout's dominant orientation is preferred (a fold or a back-projected patch
-    has the opposite one), then the lower triangle index. A landmark inside no UV
-    triangle gets the closest point of the nearest UV triangle (in pixels) and the
-    status ``"off_surface"`` with that distance.
+    has the opposite one), then the lower triangle index.
+
+Snapping (``"barycentric"``)
+    A landmark inside no UV triangle — an annotator's click on the rim of an eye hole or
+    of the gap between open lips, where the photograph shows skin the scanner did not
+    capture — gets the closest point of the nearest UV triangle (nearest in texture
+    pixels), lifted to 3D through that triangle's barycentric coordinates. Within
+    ``snap_tolerance_px`` (default :data:`SNAP_TOLERANCE_PX`) of the surface it is
+    trusted: status ``"snapped"``. Farther off it is ``"off_surface"``: the point is
+    still given (the nearest surface point) but is to be treated as missing.
+    ``docs/landmark-input.md`` has the measurement behind the default.
 """
 
 from __future__ import annotations
@@ -41,6 +49,8 @@ __all__ = [
     "STATUS_AMBIGUOUS",
     "STATUS_OFF_SURFACE",
     "STATUS_OK",
+    "STATUS_SNAPPED",
+    "SNAP_TOLERANCE_PX",
     "TextureMapping",
     "texture_to_mesh",
 ]
@@ -52,8 +62,17 @@ MAPPINGS = ("barycentric", "nearest")
 STATUS_OK = "ok"
 #: Inside several overlapping UV triangles; one was chosen by the documented rule.
 STATUS_AMBIGUOUS = "ambiguous"
-#: Inside no UV triangle: the nearest triangle's closest point was used.
+#: Inside no UV triangle but within the snapping tolerance: the closest point of the
+#: nearest UV triangle, trusted.
+STATUS_SNAPPED = "snapped"
+#: Inside no UV triangle and beyond the snapping tolerance: the nearest triangle's closest
+#: point is given, but the landmark is missing for every later stage.
 STATUS_OFF_SURFACE = "off_surface"
+#: Texture pixels within which a landmark outside every UV triangle is snapped onto the
+#: surface (the closest point of the nearest UV triangle) rather than dropped. Chosen
+#: from the snapping error against the true surface point as a function of the
+#: distance, on synthetic scans with eye and mouth holes (docs/landmark-input.md).
+SNAP_TOLERANCE_PX = 3.0
 
 #: Barycentric tolerance for "inside" (points on a shared edge belong to both).
 _INSIDE_EPS = 1e-9
@@ -83,8 +102,8 @@ class TextureMapping:
         Weights of the triangle's corners, summing to 1; for ``"nearest"`` the assigned
         vertex's corner has weight 1.
     status : tuple of str
-        Per point: :data:`STATUS_OK`, :data:`STATUS_AMBIGUOUS` or
-        :data:`STATUS_OFF_SURFACE`.
+        Per point: :data:`STATUS_OK`, :data:`STATUS_AMBIGUOUS`, :data:`STATUS_SNAPPED`
+        or :data:`STATUS_OFF_SURFACE`.
     distance_px : (l,) float64
         Texture-space distance from the landmark to where it was mapped from: 0 inside a
         triangle, the gap to the nearest triangle off the surface, the distance to the
@@ -100,8 +119,13 @@ class TextureMapping:
 
     @property
     def off_surface(self) -> np.ndarray:
-        """(l,) bool: points that fell on no UV triangle."""
+        """(l,) bool: points on no UV triangle and beyond the snapping tolerance (missing)."""
         return np.array([s == STATUS_OFF_SURFACE for s in self.status], dtype=bool)
+
+    @property
+    def snapped(self) -> np.ndarray:
+        """(l,) bool: points on no UV triangle, snapped onto the nearest one."""
+        return np.array([s == STATUS_SNAPPED for s in self.status], dtype=bool)
 
 
 def _uv_pixels(mesh: TexturedMesh, image_size: tuple[int, int] | None) -> np.ndarray:
@@ -153,7 +177,9 @@ def _inside_weights(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
     return np.stack([1.0 - wb - wc, wb, wc], axis=1)
 
 
-def _barycentric(mesh: TexturedMesh, pixels: np.ndarray, corners: np.ndarray):
+def _barycentric(
+    mesh: TexturedMesh, pixels: np.ndarray, corners: np.ndarray, snap_tolerance_px: float
+):
     m = len(corners)
     lo = corners.min(axis=1) - 1e-9  # (m, 2)
     hi = corners.max(axis=1) + 1e-9
@@ -202,7 +228,7 @@ def _barycentric(mesh: TexturedMesh, pixels: np.ndarray, corners: np.ndarray):
             triangle[k] = near[best]
             weights[k] = w[best]
             distance[k] = d[best]
-            status[k] = STATUS_OFF_SURFACE
+            status[k] = STATUS_SNAPPED if d[best] <= snap_tolerance_px else STATUS_OFF_SURFACE
     corners3d = mesh.points[mesh.triangles[triangle]]  # (n, 3, 3)
     points = np.einsum("nk,nkd->nd", weights, corners3d)
     return points, triangle, weights, tuple(status), distance
@@ -294,6 +320,7 @@ def texture_to_mesh(
     *,
     method: Mapping = "barycentric",
     image_size: tuple[int, int] | None = None,
+    snap_tolerance_px: float = SNAP_TOLERANCE_PX,
 ) -> TextureMapping:
     """Map texture landmarks onto the mesh surface (thesis 3.4).
 
@@ -308,6 +335,10 @@ def texture_to_mesh(
         See the module docstring.
     image_size : (width, height), keyword-only, optional
         Texture image size in pixels; defaults to the mesh's texture.
+    snap_tolerance_px : float, keyword-only
+        ``"barycentric"``: a landmark inside no UV triangle and at most this many texture
+        pixels from the nearest one is snapped onto it (status ``"snapped"``); farther
+        off it is ``"off_surface"`` (missing). 0 snaps nothing.
 
     Returns
     -------
@@ -337,10 +368,14 @@ def texture_to_mesh(
         raise ValueError(f"texture landmarks must have space='image', got {landmarks.space!r}")
     if mesh.n_triangles == 0:
         raise ValueError("mesh has no triangles")
+    if not np.isfinite(snap_tolerance_px) or snap_tolerance_px < 0:
+        raise ValueError(f"snap_tolerance_px must be finite and >= 0, got {snap_tolerance_px!r}")
     corners = _uv_pixels(mesh, image_size)
     pixels = landmarks.points
     if method == "barycentric":
-        points, triangle, weights, status, distance = _barycentric(mesh, pixels, corners)
+        points, triangle, weights, status, distance = _barycentric(
+            mesh, pixels, corners, snap_tolerance_px
+        )
         lm = Landmarks(points, "mesh", landmarks.groups)
     else:
         points, vertex, triangle, weights, distance = _nearest(mesh, pixels, corners)
