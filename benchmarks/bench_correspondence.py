@@ -46,8 +46,8 @@ def time_registration(dataset, config: CorrespondConfig) -> list[float]:
     marks = {s.id: scan_landmarks(s, meshes[s.id], config) for s in dataset}  # all valid
     ids = list(marks)
     completion = gpa_incomplete(
-        np.stack([marks[i][0] for i in ids]),
-        np.stack([marks[i][1] for i in ids]),
+        np.stack([marks[i].points for i in ids]),
+        np.stack([marks[i].valid for i in ids]),
         post_align=True,
         rescale_to_input=True,
     )
@@ -59,8 +59,8 @@ def time_registration(dataset, config: CorrespondConfig) -> list[float]:
         start = time.perf_counter()
         register_scan(
             meshes[scan_id],
-            marks[scan_id][0],
-            valid=marks[scan_id][1],
+            marks[scan_id].points,
+            valid=marks[scan_id].valid,
             to_aligned=transform,
             unwrap=unwrap,
             mean_landmarks_uv=mean_uv,
