@@ -24,7 +24,7 @@ from morphable.io.landmarks import write_landmarks
 from morphable.landmarks.run import MeshLandmarking, write_mesh_landmarks
 from morphable.synth import synthesise_dataset
 
-SIZE = 96  # grid vertices per side; the texture is SIZE x SIZE pixels, 1 px = 1 mm
+SIZE = 96  # grid vertices per side; the texture is SIZE x SIZE pixels, 1 px ~ 0.5 mm
 RIGHT_EYE_HOLE = (20, 36, 30, 38)  # cells c0 <= c < c1, r0 <= r < r1 removed
 LEFT_EYE_HOLE = (60, 76, 30, 38)
 
@@ -32,7 +32,7 @@ LEFT_EYE_HOLE = (60, 76, 30, 38)
 def surface(x, y):
     """The grid's 3D point at texture pixel (x, y)."""
     x, y = np.asarray(x, float), np.asarray(y, float)
-    return np.stack([x, -y, 8.0 * np.sin(x / 30.0) * np.cos(y / 40.0)], axis=-1)
+    return np.stack([0.5 * x, -0.5 * y, 4.0 * np.sin(x / 30.0) * np.cos(y / 40.0)], axis=-1)
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +83,7 @@ def a_scan(folder: Path) -> Scan:
 def test_rim_landmarks_snap_and_those_deep_in_a_hole_are_missing(face_grid, tmp_path):
     pixels = face_pixels()
     pixels[36] += [2.0, 0.0]  # 2 px into the hole from its outer corner: snapped back
-    pixels[37] += [0.0, 2.5]  # 2.5 px below the upper rim: snapped
+    pixels[37] += [0.0, 2.5]  # 2.5 px (~1.25 mm) below the upper rim: snapped
     pixels[38] = [31.0, 34.0]  # the hole's middle, 4 px from the rims: missing
     pixels[41] = [26.0, 34.0]  # also 4 px off
     write_landmarks(tmp_path / "s.pts", Landmarks(pixels))

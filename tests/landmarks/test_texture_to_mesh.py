@@ -9,6 +9,7 @@ from morphable.geometry.conventions import pixel_to_uv, uv_to_pixel
 from morphable.geometry.landmarks import Landmarks
 from morphable.geometry.mesh import TexturedMesh
 from morphable.landmarks.texture_to_mesh import (
+    SNAP_TOLERANCE_MM,
     SNAP_TOLERANCE_PX,
     STATUS_OFF_SURFACE,
     STATUS_OK,
@@ -194,16 +195,16 @@ def test_bad_inputs():
         texture_to_mesh(bare, Landmarks(np.zeros((2, 2))))
 
 
-def holed_grid(size: int = 64, hole=(24, 40, 28, 36)) -> TexturedMesh:
-    """A curved 1 mm grid textured 1:1 (vertex (c, r) at pixel (c, r)), with a hole.
+def holed_grid(size: int = 64, hole=(24, 40, 28, 36), mm_per_px: float = 0.5) -> TexturedMesh:
+    """A curved grid textured 1:1 (vertex (c, r) at pixel (c, r)), with a hole.
 
     ``hole = (c0, c1, r0, r1)``: the cells with c0 <= c < c1 and r0 <= r < r1 are
     removed, like an eye hole of a scan.
     """
     r, c = np.mgrid[0:size, 0:size]
     pixels = np.column_stack([c.ravel(), r.ravel()]).astype(np.float64)
-    z = 5.0 * np.sin(pixels[:, 0] / 15.0) * np.cos(pixels[:, 1] / 20.0)
-    points = np.column_stack([pixels[:, 0], -pixels[:, 1], z])
+    z = 2.0 * np.sin(pixels[:, 0] / 15.0) * np.cos(pixels[:, 1] / 20.0)
+    points = np.column_stack([mm_per_px * pixels[:, 0], -mm_per_px * pixels[:, 1], z])
     c0, c1, r0, r1 = hole
     triangles = []
     for rr in range(size - 1):
@@ -231,7 +232,7 @@ def test_a_landmark_near_a_hole_rim_snaps_onto_the_rim_and_one_far_off_is_off_su
     np.testing.assert_allclose(mapped.distance_px, [2.5, 1.0, 4.0], atol=1e-9)
     # The snapped point is the rim's closest point in the texture, lifted to 3D.
     def surface_at(x, y):
-        return [x, -y, 5.0 * np.sin(x / 15.0) * np.cos(y / 20.0)]
+        return [0.5 * x, -0.5 * y, 2.0 * np.sin(x / 15.0) * np.cos(y / 20.0)]
 
     np.testing.assert_allclose(mapped.landmarks.points[0], surface_at(30.0, 28.0), atol=1e-9)
     np.testing.assert_allclose(mapped.landmarks.points[1], surface_at(24.0, 32.0), atol=1e-9)
@@ -240,10 +241,29 @@ def test_a_landmark_near_a_hole_rim_snaps_onto_the_rim_and_one_far_off_is_off_su
 def test_the_snap_tolerance_is_an_option():
     mesh = holed_grid()
     rim = Landmarks(np.array([[30.0, 30.5], [32.0, 32.0]]))  # 2.5 and 4 px off
-    assert texture_to_mesh(mesh, rim, snap_tolerance_px=0.0).status == (STATUS_OFF_SURFACE,) * 2
-    assert texture_to_mesh(mesh, rim, snap_tolerance_px=4.0).status == (STATUS_SNAPPED,) * 2
-    assert texture_to_mesh(mesh, rim).status[0] == (
-        STATUS_SNAPPED if 2.5 <= SNAP_TOLERANCE_PX else STATUS_OFF_SURFACE
+    loose = {"snap_tolerance_mm": np.inf}
+    assert texture_to_mesh(mesh, rim, snap_tolerance_px=0.0, **loose).status == (
+        STATUS_OFF_SURFACE,
+    ) * 2
+    assert texture_to_mesh(mesh, rim, snap_tolerance_px=4.0, **loose).status == (
+        STATUS_SNAPPED,
+    ) * 2
+    default = texture_to_mesh(mesh, rim)
+    assert default.status[0] == (
+        STATUS_SNAPPED
+        if 2.5 <= SNAP_TOLERANCE_PX and default.distance_mm[0] <= SNAP_TOLERANCE_MM
+        else STATUS_OFF_SURFACE
     )
-    with pytest.raises(ValueError, match="snap_tolerance_px"):
-        texture_to_mesh(mesh, rim, snap_tolerance_px=-1.0)
+    for name in ("snap_tolerance_px", "snap_tolerance_mm"):
+        with pytest.raises(ValueError, match=name):
+            texture_to_mesh(mesh, rim, **{name: -1.0})
+
+
+def test_snapping_is_refused_where_a_texture_pixel_spans_many_mm():
+    """The same 2.5 px step is 1.25 mm on a 0.5 mm/px face and 10 mm on a grazing rim."""
+    rim = Landmarks(np.array([[30.0, 30.5]]))  # 2.5 px below the hole's upper rim
+    fine = texture_to_mesh(holed_grid(mm_per_px=0.5), rim, snap_tolerance_mm=1.5)
+    coarse = texture_to_mesh(holed_grid(mm_per_px=4.0), rim, snap_tolerance_mm=1.5)
+    assert fine.status == (STATUS_SNAPPED,) and coarse.status == (STATUS_OFF_SURFACE,)
+    np.testing.assert_allclose(fine.distance_mm, 1.25, atol=0.05)  # the grid's slope adds
+    np.testing.assert_allclose(coarse.distance_mm, 10.0, atol=0.05)

@@ -55,7 +55,12 @@ from morphable.geometry import IBUG_68_GROUPS, TexturedMesh
 from morphable.io import write_mesh
 from morphable.io.atomic import atomic_write
 from morphable.landmarks.schemes import SCHEME_112_GROUPS
-from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE, STATUS_SNAPPED
+from morphable.landmarks.texture_to_mesh import (
+    SNAP_TOLERANCE_MM,
+    SNAP_TOLERANCE_PX,
+    STATUS_OFF_SURFACE,
+    STATUS_SNAPPED,
+)
 
 #: The landmarks a 68- or 112-point scan needs for its warp: each group's member iBUG
 #: groups (a 112-point scheme's extra eye and lip points count with their eye or the
@@ -121,6 +126,11 @@ class CorrespondConfig:
         Folder holding ``<scan id><landmark_suffix>`` files; None: beside each scan.
     landmark_suffix : str
         ``.pts`` (the landmark stage's output) or e.g. ``.gt.pts`` for synthetic truth.
+    snap_tolerance_px, snap_tolerance_mm : float
+        A 2D texture landmark on no textured triangle but within this many texture
+        pixels of one, and this many mm measured on its surface, is snapped onto it;
+        farther off it is missing (:func:`scan_landmarks`,
+        :func:`~morphable.landmarks.texture_to_mesh.texture_to_mesh`).
     fill : {"template", "harmonic"}
         How vertices without scan data are filled: from the mean registered face
         (:func:`~morphable.correspond.dense.fill_from_template`) or by a harmonic
@@ -151,6 +161,8 @@ class CorrespondConfig:
     mask_margin: float = 0.0
     landmarks_dir: Path | None = None
     landmark_suffix: str = ".pts"
+    snap_tolerance_px: float = SNAP_TOLERANCE_PX
+    snap_tolerance_mm: float = SNAP_TOLERANCE_MM
     fill: Literal["template", "harmonic"] = "template"
     outlier_z: float | None = 3.5
     refine: Literal["none", "nicp"] = "none"
@@ -230,9 +242,9 @@ def scan_landmarks(scan: Scan, mesh: TexturedMesh, config: CorrespondConfig) -> 
        ``.ljson``) are taken as given; 2D texture landmarks (``.pts``, 2D ``.ljson``
        or CSV) are mapped onto the surface
        (:func:`~morphable.landmarks.texture_to_mesh.texture_to_mesh`, ``barycentric``):
-       a point off the textured surface by at most
-       :data:`~morphable.landmarks.texture_to_mesh.SNAP_TOLERANCE_PX` texture pixels is
-       snapped onto it, one farther off is missing.
+       a point off the textured surface by at most ``config.snap_tolerance_px``
+       texture pixels and ``config.snap_tolerance_mm`` is snapped onto it, one farther
+       off is missing.
 
     Whether enough remain is :func:`check_landmarks`'s question.
 
@@ -268,7 +280,13 @@ def scan_landmarks(scan: Scan, mesh: TexturedMesh, config: CorrespondConfig) -> 
         raise MorphableError(f"{path}: expected 68 or 112 landmarks, found {n}")
     if mesh.uv is None:
         raise MorphableError(f"{scan.path}: scan has no texture coordinates to place landmarks")
-    mapping = texture_to_mesh(mesh, landmarks, method="barycentric")
+    mapping = texture_to_mesh(
+        mesh,
+        landmarks,
+        method="barycentric",
+        snap_tolerance_px=config.snap_tolerance_px,
+        snap_tolerance_mm=config.snap_tolerance_mm,
+    )
     source = "manual" if path.with_name(path.name + _MANUAL_SUFFIX).exists() else "file"
     return ScanLandmarks(
         mapping.landmarks.points, ~mapping.off_surface, mapping.status, (source,) * n, path

@@ -26,7 +26,9 @@ Snapping (``"barycentric"``)
     of the gap between open lips, where the photograph shows skin the scanner did not
     capture — gets the closest point of the nearest UV triangle (nearest in texture
     pixels), lifted to 3D through that triangle's barycentric coordinates. Within
-    ``snap_tolerance_px`` (default :data:`SNAP_TOLERANCE_PX`) of the surface it is
+    ``snap_tolerance_px`` (default :data:`SNAP_TOLERANCE_PX`) of the surface, and
+    within ``snap_tolerance_mm`` (:data:`SNAP_TOLERANCE_MM`) when that texture step is
+    measured on the surface through the nearest triangle's texture-to-3D map, it is
     trusted: status ``"snapped"``. Farther off it is ``"off_surface"``: the point is
     still given (the nearest surface point) but is to be treated as missing.
     ``docs/landmark-input.md`` has the measurement behind the default.
@@ -50,6 +52,7 @@ __all__ = [
     "STATUS_OFF_SURFACE",
     "STATUS_OK",
     "STATUS_SNAPPED",
+    "SNAP_TOLERANCE_MM",
     "SNAP_TOLERANCE_PX",
     "TextureMapping",
     "texture_to_mesh",
@@ -73,6 +76,10 @@ STATUS_OFF_SURFACE = "off_surface"
 #: from the snapping error against the true surface point as a function of the
 #: distance, on synthetic scans with eye and mouth holes (docs/landmark-input.md).
 SNAP_TOLERANCE_PX = 3.0
+#: ... and within this many mm, the snapping step measured through the nearest
+#: triangle's texture-to-3D map (about 3 px on a frontal face photographed at
+#: 0.5 mm per pixel; far fewer pixels on a rim seen at a grazing angle).
+SNAP_TOLERANCE_MM = 1.5
 
 #: Barycentric tolerance for "inside" (points on a shared edge belong to both).
 _INSIDE_EPS = 1e-9
@@ -108,6 +115,9 @@ class TextureMapping:
         Texture-space distance from the landmark to where it was mapped from: 0 inside a
         triangle, the gap to the nearest triangle off the surface, the distance to the
         assigned vertex's texture coordinate for ``"nearest"``.
+    distance_mm : (l,) float64
+        Off the surface (``"barycentric"``): the snapping step in mm, through the
+        nearest triangle's texture-to-3D map; 0 elsewhere.
     """
 
     landmarks: Landmarks
@@ -116,6 +126,7 @@ class TextureMapping:
     barycentric: np.ndarray
     status: tuple[str, ...]
     distance_px: np.ndarray
+    distance_mm: np.ndarray
 
     @property
     def off_surface(self) -> np.ndarray:
@@ -177,8 +188,23 @@ def _inside_weights(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
     return np.stack([1.0 - wb - wc, wb, wc], axis=1)
 
 
+def _extrapolated_mm(p: np.ndarray, tri2d: np.ndarray, tri3d: np.ndarray, w: np.ndarray) -> float:
+    """3D length (mm) of the texture step from the closest point ``w`` of a triangle to
+    ``p`` (px), through the triangle's own texture-to-surface map (inf if degenerate)."""
+    e2 = np.column_stack([tri2d[1] - tri2d[0], tri2d[2] - tri2d[0]])  # (2, 2) px
+    e3 = np.column_stack([tri3d[1] - tri3d[0], tri3d[2] - tri3d[0]])  # (3, 2) mm
+    if abs(np.linalg.det(e2)) < 1e-12:
+        return np.inf
+    step = np.linalg.solve(e2, p - w @ tri2d)  # px -> the triangle's edge coordinates
+    return float(np.linalg.norm(e3 @ step))
+
+
 def _barycentric(
-    mesh: TexturedMesh, pixels: np.ndarray, corners: np.ndarray, snap_tolerance_px: float
+    mesh: TexturedMesh,
+    pixels: np.ndarray,
+    corners: np.ndarray,
+    snap_tolerance_px: float,
+    snap_tolerance_mm: float,
 ):
     m = len(corners)
     lo = corners.min(axis=1) - 1e-9  # (m, 2)
@@ -192,6 +218,7 @@ def _barycentric(
     triangle = np.full(n, -1, dtype=np.int64)
     weights = np.zeros((n, 3))
     distance = np.zeros(n)
+    distance_mm = np.zeros(n)
     status = [STATUS_OK] * n
     for start in range(0, n, _CHUNK):
         block = pixels[start : start + _CHUNK]
@@ -228,10 +255,14 @@ def _barycentric(
             triangle[k] = near[best]
             weights[k] = w[best]
             distance[k] = d[best]
-            status[k] = STATUS_SNAPPED if d[best] <= snap_tolerance_px else STATUS_OFF_SURFACE
+            t = near[best]
+            corners3d = mesh.points[mesh.triangles[t]]
+            distance_mm[k] = _extrapolated_mm(p, corners[t], corners3d, w[best])
+            near_enough = d[best] <= snap_tolerance_px and distance_mm[k] <= snap_tolerance_mm
+            status[k] = STATUS_SNAPPED if near_enough else STATUS_OFF_SURFACE
     corners3d = mesh.points[mesh.triangles[triangle]]  # (n, 3, 3)
     points = np.einsum("nk,nkd->nd", weights, corners3d)
-    return points, triangle, weights, tuple(status), distance
+    return points, triangle, weights, tuple(status), distance, distance_mm
 
 
 def _shares_point(mesh: TexturedMesh, hits: np.ndarray, corners: np.ndarray, p) -> bool:
@@ -321,6 +352,7 @@ def texture_to_mesh(
     method: Mapping = "barycentric",
     image_size: tuple[int, int] | None = None,
     snap_tolerance_px: float = SNAP_TOLERANCE_PX,
+    snap_tolerance_mm: float = SNAP_TOLERANCE_MM,
 ) -> TextureMapping:
     """Map texture landmarks onto the mesh surface (thesis 3.4).
 
@@ -338,7 +370,12 @@ def texture_to_mesh(
     snap_tolerance_px : float, keyword-only
         ``"barycentric"``: a landmark inside no UV triangle and at most this many texture
         pixels from the nearest one is snapped onto it (status ``"snapped"``); farther
-        off it is ``"off_surface"`` (missing). 0 snaps nothing.
+        off it is ``"off_surface"`` (missing). 0 snaps nothing, ``inf`` every point.
+    snap_tolerance_mm : float, keyword-only
+        And at most this many mm: the snapping step measured on the surface, through
+        the nearest triangle's own texture-to-3D map (``distance_mm``). A rim triangle
+        seen at a grazing angle (the silhouette of a turned head) spans many mm per
+        texture pixel: a point a pixel beyond it is not snapped.
 
     Returns
     -------
@@ -368,18 +405,21 @@ def texture_to_mesh(
         raise ValueError(f"texture landmarks must have space='image', got {landmarks.space!r}")
     if mesh.n_triangles == 0:
         raise ValueError("mesh has no triangles")
-    if not np.isfinite(snap_tolerance_px) or snap_tolerance_px < 0:
-        raise ValueError(f"snap_tolerance_px must be finite and >= 0, got {snap_tolerance_px!r}")
+    for name, value in (("snap_tolerance_px", snap_tolerance_px),
+                        ("snap_tolerance_mm", snap_tolerance_mm)):
+        if not value >= 0:  # NaN too
+            raise ValueError(f"{name} must be >= 0, got {value!r}")
     corners = _uv_pixels(mesh, image_size)
     pixels = landmarks.points
     if method == "barycentric":
-        points, triangle, weights, status, distance = _barycentric(
-            mesh, pixels, corners, snap_tolerance_px
+        points, triangle, weights, status, distance, distance_mm = _barycentric(
+            mesh, pixels, corners, snap_tolerance_px, snap_tolerance_mm
         )
         lm = Landmarks(points, "mesh", landmarks.groups)
     else:
         points, vertex, triangle, weights, distance = _nearest(mesh, pixels, corners)
         status = (STATUS_OK,) * len(points)
+        distance_mm = np.zeros(len(points))
         lm = Landmarks(points, "mesh", landmarks.groups, vertex_indices=vertex)
     return TextureMapping(
         landmarks=lm,
@@ -388,4 +428,5 @@ def texture_to_mesh(
         barycentric=weights,
         status=status,
         distance_px=np.asarray(distance, dtype=np.float64),
+        distance_mm=distance_mm,
     )
