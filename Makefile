@@ -1,34 +1,44 @@
-# Set-up and entry points. `make demo` and `make test` create .venv on first use.
+# Set-up and entry points. `make demo` and `make test` create .venv on first use, in
+# either order: the demo installs the package alone, the tests add the test, bench and
+# dev extras on top.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+TEST_STAMP := $(VENV)/.installed-test
 
 .PHONY: demo test bench lint clean
 
-$(STAMP): pyproject.toml
+$(PY):
 	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' || \
 		{ echo "morphable needs Python >= 3.11 (found $$($(PYTHON) --version))"; exit 1; }
 	@$(PYTHON) -m venv $(VENV) 2>/dev/null || { \
 		echo "python venv module missing: installing python3-venv"; \
 		apt-get update -qq && apt-get install -y -qq python3-venv && $(PYTHON) -m venv $(VENV); }
 	$(PY) -m pip install -q --upgrade pip
+
+# the package and its run-time dependencies only: what `make demo` needs
+$(STAMP): pyproject.toml | $(PY)
+	$(PY) -m pip install -q -e .
+	@touch $@
+
+$(TEST_STAMP): $(STAMP)
 	$(PY) -m pip install -q -e '.[test,bench,dev]'
 	@touch $@
 
 demo: $(STAMP)
 	$(VENV)/bin/morphable demo
 
-test: $(STAMP)
+test: $(TEST_STAMP)
 	$(PY) -m pytest
 
-bench: $(STAMP)
+bench: $(TEST_STAMP)
 	$(PY) -m pip install -q -e '.[peers]'
 	@# every benchmark runs (quick defaults); a missed target fails `make bench` at the end
 	status=0; for f in benchmarks/bench_*.py; do echo "== $$f"; $(PY) $$f || status=1; done; \
 		exit $$status
 
-lint: $(STAMP)
+lint: $(TEST_STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 
 clean:

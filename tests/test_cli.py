@@ -1,6 +1,10 @@
+import os
+import shutil
 import subprocess
 import sys
+import time
 
+import numpy as np
 import pytest
 
 COMMANDS = [
@@ -108,3 +112,254 @@ def test_refine_and_subject_flow_reach_the_correspondence_config(tmp_path, monke
     assert seen["correspond_config"].landmark_prior is not None
     assert CliRunner().invoke(app, [*base, "--no-landmark-prior"]).exit_code == 0
     assert seen["correspond_config"].landmark_prior is None
+
+
+# --- issue 20: a CLI with no dead ends --------------------------------------------------
+
+HELP_COMMANDS = [
+    [],
+    ["build"],
+    ["correspond"],
+    ["demo"],
+    ["export"],
+    ["report"],
+    ["serve"],
+    ["fit"],
+    ["evaluate"],
+    ["evaluate", "correspondence"],
+    ["evaluate", "fit"],
+]
+
+
+def _main(capsys, *args):
+    """Run ``morphable ARGS`` in this process: (exit code, stdout, stderr)."""
+    from morphable.cli import main
+
+    try:
+        main(list(args))
+        code = 0
+    except SystemExit as stop:
+        code = stop.code if isinstance(stop.code, int) else 1
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+@pytest.mark.parametrize("args", HELP_COMMANDS, ids=lambda a: " ".join(a) or "morphable")
+def test_help_shows_no_bool_metavar(capsys, args):
+    code, out, _ = _main(capsys, *args, "--help")
+    assert code == 0
+    assert "<bool>" not in out
+    assert "--help" in out
+
+
+@pytest.mark.parametrize(
+    "args", [[], ["build"], ["export"], ["report"], ["evaluate"]], ids=lambda a: " ".join(a)
+)
+def test_help_has_examples(capsys, args):
+    code, out, _ = _main(capsys, *args, "--help")
+    assert code == 0 and "Examples" in out
+    assert "morphable " + (args[0] if args else "demo") in out
+
+
+def test_docstring_paragraphs_are_reflowed_not_broken_mid_sentence(capsys):
+    _, out, _ = _main(capsys, "demo", "--help")
+    text = " ".join(out.split())
+    assert "the built-in procedural head, landmarks them with dlib" in text
+    # each option has a description
+    for option, words in (("--subjects", "Synthetic subjects"), ("--seed", "Random seed")):
+        line = next(line for line in out.splitlines() if option in line)
+        assert words in line, line
+
+
+def test_version(capsys):
+    from morphable import __version__
+
+    code, out, _ = _main(capsys, "--version")
+    assert code == 0 and out.strip() == f"morphable {__version__}"
+
+
+def test_stage_progress_labels_each_stage_with_what_it_counts(monkeypatch):
+    """build's bar counts scans per stage (and models for the model stages), one row each."""
+    import io
+
+    from rich.console import Console
+
+    import morphable.cli as cli
+
+    buffer = io.StringIO()
+    monkeypatch.setattr(cli, "_err", Console(file=buffer, width=120))
+    with cli._stage_progress() as update:
+        for done in range(1, 10):
+            update("registration", done, 9)
+        for done in range(1, 4):
+            update("models", done, 3)
+    text = buffer.getvalue()
+    assert "registering" in text and "9/9 scans" in text
+    assert "building models" in text and "3/3 models" in text
+
+
+def test_a_cached_rerun_reports_its_hits(tmp_path, capsys):
+    """Hits are counted from the cache folder: entries a run touched but did not write."""
+    from morphable.cli import _cache_report
+    from morphable.pipeline.cache import NpzStore, digest
+
+    store = NpzStore(tmp_path / "cache")
+    for scan in range(3):  # a first run
+        store.save(digest("scan", scan), {"x": np.arange(3)})
+        old = time.time_ns() - 10**10
+        os.utime(store.path(digest("scan", scan)), ns=(old, old))
+    with _cache_report(tmp_path / "cache"):  # the re-run: 3 hits, one new scan
+        assert all(store.load(digest("scan", s)) is not None for s in range(3))
+        assert store.load(digest("scan", 99)) is None
+        store.save(digest("scan", 99), {"x": np.arange(2)})
+    assert "3 result(s) reused, 1 computed and stored" in capsys.readouterr().out
+
+
+def test_evaluate_fit_on_a_folder_without_photos_is_a_one_line_error(tmp_path, capsys):
+    from morphable.io.model_h5 import write_model_h5
+    from morphable.model import build_model
+
+    rng = np.random.default_rng(0)
+    model = tmp_path / "m.h5"
+    write_model_h5(model, build_model(rng.normal(size=(5, 4, 3)), None, [[0, 1, 2]]))
+    code, _, err = _main(capsys, "evaluate", "fit", str(tmp_path), "--model", str(model))
+    assert code == 1
+    assert "no synthetic photographs" in err and "Traceback" not in err
+
+
+def _busy_port(host: str):
+    import socket
+
+    busy = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    busy.bind((host, 0))
+    busy.listen(1)
+    return busy, busy.getsockname()[1]
+
+
+def test_serve_on_a_busy_port_names_the_port(tmp_path, capsys):
+    busy, port = _busy_port("127.0.0.1")
+    with busy:
+        code, _, err = _main(capsys, "serve", str(tmp_path), "--port", str(port))
+    assert code == 1
+    assert f"port {port} on 127.0.0.1 is already in use" in err
+    assert "--port 0" in err and "Traceback" not in err
+    assert "warning" not in err  # loopback: no exposure warning
+
+
+def test_serve_on_every_interface_warns(tmp_path, capsys):
+    busy, port = _busy_port("0.0.0.0")  # busy, so the server never starts
+    with busy:
+        code, _, err = _main(
+            capsys, "serve", str(tmp_path), "--host", "0.0.0.0", "--port", str(port)
+        )
+    assert code == 1
+    assert "warning: --host 0.0.0.0" in " ".join(err.split())
+
+
+def _tiny_model(path, *, colour=True):
+    from morphable.io.model_h5 import write_model_h5
+    from morphable.model import build_model
+
+    rng = np.random.default_rng(1)
+    shapes = rng.normal(size=(6, 5, 3)) * 3
+    colours = rng.uniform(0.2, 0.8, size=(6, 5, 3)) if colour else None
+    write_model_h5(path, build_model(shapes, colours, [[0, 1, 2], [1, 2, 3], [2, 3, 4]]))
+    return path
+
+
+def test_export_reaches_the_lsfm_and_ply_writers(tmp_path, capsys):
+    from scipy.io import loadmat
+
+    from morphable.io import read_mesh
+    from morphable.io.model_h5 import read_model_h5
+
+    model_path = _tiny_model(tmp_path / "m.h5")
+    model = read_model_h5(model_path)
+    code, out, err = _main(capsys, "export", str(model_path), "--format", "lsfm")
+    assert code == 0, err
+    shape = loadmat(tmp_path / "m_lsfm.mat")
+    np.testing.assert_allclose(shape["mean"].ravel(), model.shape.mean, rtol=1e-6)
+    colour = loadmat(tmp_path / "m_lsfm_colour.mat")
+    np.testing.assert_allclose(colour["mean"].ravel(), model.colour.mean, rtol=1e-6)
+    assert str(tmp_path / "m_lsfm_colour.mat") in out
+    code, out, err = _main(
+        capsys,
+        "export",
+        str(model_path),
+        "--format",
+        "ply",
+        "-o",
+        str(tmp_path / "faces"),
+        "--components",
+        "1",
+    )
+    assert code == 0, err
+    names = sorted(p.name for p in (tmp_path / "faces").iterdir())
+    assert "mean.ply" in names and "shape_pc01_plus3sd.ply" in names
+    assert read_mesh(tmp_path / "faces" / "mean.ply").n_points == model.n_points
+
+
+def test_export_eos(tmp_path, capsys):
+    pytest.importorskip("eos")
+    model_path = _tiny_model(tmp_path / "m.h5")
+    code, _, err = _main(
+        capsys, "export", str(model_path), "--format", "eos", "-o", str(tmp_path / "out.bin")
+    )
+    assert code == 0, err
+    import eos
+
+    loaded = eos.morphablemodel.load_model(str(tmp_path / "out.bin"))
+    assert loaded.get_shape_model().get_mean().shape[0] == 15
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--format", "fbx"], "--format must be eos, lsfm or ply"),
+        (["--format", "lsfm", "-o", "{tmp}"], "is a folder"),
+    ],
+)
+def test_export_errors_are_one_line(tmp_path, capsys, extra, message):
+    model_path = _tiny_model(tmp_path / "m.h5")
+    args = [a.format(tmp=tmp_path) for a in extra]
+    code, _, err = _main(capsys, "export", str(model_path), *args)
+    assert code == 1 and message in err and "Traceback" not in err
+
+
+def test_export_of_a_missing_model_fails(tmp_path, capsys):
+    code, _, err = _main(capsys, "export", str(tmp_path / "none.h5"), "--format", "lsfm")
+    assert code == 1 and "none.h5" in err
+    assert not list(tmp_path.iterdir())  # nothing produced
+
+
+def test_demo_verdict_states_the_expectation():
+    from morphable.cli import DEMO_EXPECTED_MM, _demo_verdict
+
+    good = _demo_verdict(DEMO_EXPECTED_MM * 0.9)
+    bad = _demo_verdict(DEMO_EXPECTED_MM * 1.5)
+    assert good.startswith("good") and f"{DEMO_EXPECTED_MM:.1f} mm" in good
+    assert bad.startswith("worse than expected") and f"{DEMO_EXPECTED_MM:.1f} mm" in bad
+
+
+def _make(target: str) -> str:
+    from pathlib import Path
+
+    if shutil.which("make") is None:
+        pytest.skip("make not installed")
+    root = Path(__file__).resolve().parents[1]
+    result = subprocess.run(
+        ["make", "-n", "-B", target], cwd=root, capture_output=True, text=True, timeout=60
+    )
+    assert result.returncode == 0, result.stderr
+    return result.stdout
+
+
+def test_make_demo_installs_the_package_alone_and_make_test_the_extras():
+    demo = _make("demo")
+    installs = [line for line in demo.splitlines() if "pip install" in line and "-e" in line]
+    assert installs and all("[" not in line for line in installs), installs
+    assert "morphable demo" in demo
+    test = _make("test")
+    assert "-e '.[test" in test and "pytest" in test
+    # `make test` first then `make demo`: the demo's stamp is made on the way
+    assert "touch .venv/.installed\n" in test

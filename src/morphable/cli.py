@@ -19,15 +19,61 @@ from rich.table import Table
 
 from morphable.errors import MorphableError
 
+#: the top-level help's examples: the whole job, one line per step
+_EXAMPLES = """Examples (one step each):
+  morphable demo --out demo                    # the whole job, synthetic scans
+  morphable info scans/                        # what a folder holds
+  morphable landmark scans/                    # landmarks, QA ranking
+  morphable build scans/ -o build/             # -> build/model.h5
+  morphable report build/                      # -> build/report.html
+  morphable export build/model.h5 --format eos # or lsfm (.mat), ply
+  morphable serve build/                       # review, explore in a browser"""
+
+
+def _examples(*lines: str) -> str:
+    """A command's help epilog: ``Examples:`` and one indented line per example."""
+    return "Examples:\n" + "\n".join(f"  {line}" for line in lines)
+
+
 app = typer.Typer(
     name="morphable",
     help="Build 3D Morphable Face Models from raw textured face scans.",
+    epilog=_EXAMPLES,
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-evaluate_app = typer.Typer(help="Measure results against ground truth (mm).", no_args_is_help=True)
+evaluate_app = typer.Typer(
+    help="Measure results against ground truth (mm).",
+    epilog=_examples(
+        "morphable evaluate correspondence build/correspond --truth scans/",
+        "morphable evaluate fit photos/ --model build/model.h5",
+    ),
+    no_args_is_help=True,
+)
 app.add_typer(evaluate_app, name="evaluate")
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from morphable import __version__
+
+        _out.print(f"morphable {__version__}", markup=False, highlight=False)
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_print_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    pass
+
+
 #: Width of tables when output is not a terminal (logs, CI): wide enough for scan ids.
 LOG_WIDTH = 120
 _out = Console(width=None if sys.stdout.isatty() else LOG_WIDTH)
@@ -50,6 +96,64 @@ def _progress(description: str):
             bar.update(task, completed=done, total=total)
 
         yield update
+
+
+#: what a stage of ``build_dataset(progress=...)`` counts, and how its bar is labelled
+_STAGES = {
+    "landmark": ("detecting landmarks", "scans"),
+    "landmarks": ("reading scans and landmarks", "scans"),
+    "registration": ("registering", "scans"),
+    "refinement": ("non-rigid refinement", "scans"),
+    "subject flow": ("subject flow", "subjects"),
+    "landmark prior": ("landmark prior", "scans"),
+    "writing": ("writing registrations", "scans"),
+    "read": ("reading registered faces", "faces"),
+    "models": ("building models", "models"),
+    "quality": ("quality metrics", "models"),
+}
+
+
+@contextmanager
+def _stage_progress():
+    """One rich progress bar per stage, each counting its own items (scans, models).
+
+    Yields a ``progress(stage, done, total)`` callback, the form the pipeline calls.
+    """
+    columns = (
+        TextColumn("{task.description:<28}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[unit]}"),
+        TimeElapsedColumn(),
+    )
+    tasks: dict[str, int] = {}
+    with Progress(*columns, console=_err, transient=False) as bar:
+
+        def update(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                label, unit = _STAGES.get(stage, (stage, ""))
+                tasks[stage] = bar.add_task(label, total=total, unit=unit)
+            bar.update(tasks[stage], completed=done, total=total)
+
+        yield update
+
+
+@contextmanager
+def _cache_report(folder: Path | None):
+    """Around a run with a cache folder: print how many entries it reused and wrote."""
+    if folder is None:
+        yield
+        return
+    from morphable.pipeline.cache import count_entries, entry_times
+
+    before = entry_times(folder)
+    yield
+    count = count_entries(folder, before)
+    _out.print(
+        f"cache {folder}: {count.hits} result(s) reused, {count.written} computed and stored",
+        markup=False,
+        highlight=False,
+    )
 
 
 WorkersOption = Annotated[
@@ -260,7 +364,13 @@ def landmark(
         _out.print(f"QA report: {path}", markup=False)
 
 
-@app.command()
+@app.command(
+    epilog=_examples(
+        "morphable correspond scans/ -o corr/                  # TPS warp",
+        "morphable correspond scans/ -o corr/ --refine nicp    # + non-rigid ICP",
+        "morphable correspond synth/ -o corr/ --landmark-suffix .gt.pts  # true landmarks",
+    )
+)
 def correspond(
     dataset: Annotated[Path, typer.Argument(help="Dataset folder with landmark files.")],
     out: Annotated[Path, typer.Option("-o", "--out", help="Output folder.")],
@@ -303,24 +413,26 @@ def correspond(
         landmark_prior=landmark_prior,
     )
     data = find_scans(dataset)
-    with _progress("corresponding") as update:
+    with _cache_report(cache), _stage_progress() as update:
         result = correspond_dataset(
             data,
             out,
             config,
-            progress=lambda stage, done, total: update(done, total),
+            progress=update,
             workers=workers,
             scheduler=scheduler,
             cache=cache,
         )
+    for scan_id, reason in sorted(result.failed.items()):
+        _err.print(f"skipped {scan_id}: {reason}", markup=False, highlight=False)
+    if not result.registered:
+        raise MorphableError(f"{dataset}: no scan could be registered")
     coverage = [r["vertex_coverage"] for r in result.registered.values()]
     _out.print(
         f"registered {len(result.registered)} scans onto {result.reference.n_points:,} vertices"
         f" ({len(result.reference.triangles):,} triangles) under {out}; vertex coverage "
         f"min {min(coverage):.3f}, mean {np.mean(coverage):.3f}"
     )
-    for scan_id, reason in sorted(result.failed.items()):
-        _err.print(f"skipped {scan_id}: {reason}", markup=False, highlight=False)
 
 
 def _error_table(title: str, rows: dict) -> Table:
@@ -384,7 +496,12 @@ def _stage_range(text: str) -> tuple[int, ...]:
     return stages
 
 
-@app.command()
+@app.command(
+    epilog=_examples(
+        "morphable fit build/model.h5 photo.jpg -o fit/        # landmarks from dlib",
+        "morphable fit build/model.h5 photo.jpg -o fit/ --landmarks photo.pts",
+    )
+)
 def fit(
     model: Annotated[Path, typer.Argument(help="Model file (.h5, statismo layout).")],
     image: Annotated[Path, typer.Argument(help="Photograph (PNG, JPEG, BMP).")],
@@ -463,9 +580,11 @@ def evaluate_fit_command(
             done.append(name)
             update(len(done), total * (2 if dlib else 1))
 
-        evaluation = evaluate_fits(
+        evaluation = _user_input(evaluate_fits)(
             photos, read_model_h5(model), dlib=dlib, limit=limit, progress=step
         )
+    if not evaluation.scores:
+        raise MorphableError(f"{photos}: no photograph could be fitted")
     for source in ("truth", "dlib") if dlib else ("truth",):
         summary = evaluation.summary(source)
         _out.print(
@@ -479,7 +598,13 @@ def evaluate_fit_command(
             json.dump(evaluation.to_dict(), handle, indent=1)
 
 
-@app.command()
+@app.command(
+    epilog=_examples(
+        "morphable build scans/ -o build/                      # mixed + per-emotion models",
+        "morphable build scans/ -o build/ --refine nicp --workers 4",
+        "morphable build scans/ -o build/ --no-evaluate        # models only, faster",
+    )
+)
 def build(
     dataset: Annotated[Path, typer.Argument(help="Dataset folder.")],
     out: Annotated[Path, typer.Option("-o", "--out", help="Output folder.")],
@@ -538,7 +663,8 @@ def build(
         subject_flow=subject_flow,
         landmark_prior=landmark_prior,
     )
-    with _progress("building") as update:
+    cache_dir = out / "cache" if cache else None
+    with _cache_report(cache_dir), _stage_progress() as update:
         result = build_dataset(
             dataset,
             out,
@@ -547,10 +673,10 @@ def build(
             tangent=not plain_pca,
             outlier_fraction=outlier_fraction,
             evaluate=evaluate,
-            progress=lambda stage, done, total: update(done, total),
+            progress=update,
             workers=workers,
             scheduler=scheduler,
-            cache=out / "cache" if cache else None,
+            cache=cache_dir,
             dtype=dtype,
             n_components=components,
         )
@@ -564,19 +690,94 @@ def build(
         _err.print(f"skipped {scan_id}: {reason}", markup=False, highlight=False)
 
 
-@app.command()
+@app.command(
+    epilog=_examples(
+        "morphable report build/                     # build/report.html",
+        "morphable report build/ --truth scans/      # + accuracy vs synthetic truth",
+    )
+)
 def report(
     build_dir: Annotated[Path, typer.Argument(help="Output folder of `morphable build`.")],
     out: Annotated[Path | None, typer.Option("-o", "--out", help="HTML file to write.")] = None,
+    truth: Annotated[
+        Path | None,
+        typer.Option(
+            help="The `morphable synth` folder the build came from: adds the correspondence"
+            " error by region and its heat map on the mean face."
+        ),
+    ] = None,
 ) -> None:
     """One self-contained HTML report with every figure and table of a build."""
     from morphable.viz.report import write_report
 
-    path = write_report(build_dir, out)
+    accuracy = None
+    if truth is not None:
+        import json
+
+        from morphable.evaluate.correspondence import evaluate_correspondence
+
+        summary = Path(build_dir) / "build.json"
+        if not summary.is_file():
+            raise MorphableError(f"{summary}: not found (run `morphable build`)")
+        correspond_dir = Path(build_dir) / "correspond"
+        if not (correspond_dir / "correspond.json").is_file():  # `build` writes it there
+            correspond_dir = Path(json.loads(summary.read_text())["correspond_dir"])
+        with _progress("measuring against the truth") as update:
+            accuracy = evaluate_correspondence(correspond_dir, truth, progress=update)
+    path = write_report(build_dir, out, accuracy=accuracy)
     _out.print(f"report: {path}", markup=False)
 
 
-@app.command()
+@app.command(
+    epilog=_examples(
+        "morphable export build/model.h5 --format eos          # build/model.bin",
+        "morphable export build/model.h5 --format lsfm -o m.mat  # m.mat, m_colour.mat",
+        "morphable export build/models/happy.h5 --format ply   # mean and +-3 sigma faces",
+    )
+)
+def export(
+    model: Annotated[Path, typer.Argument(help="Model file (.h5) of `morphable build`.")],
+    format: Annotated[
+        str,
+        typer.Option(
+            "--format",
+            help="eos (.bin, needs eos-py), lsfm (.mat, shape; colour beside it) or ply"
+            " (a folder: mean and ±3σ faces).",
+        ),
+    ],
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "-o",
+            "--out",
+            help="File to write (a folder for ply); default beside the model:"
+            " MODEL.bin, MODEL_lsfm.mat, MODEL_ply/.",
+        ),
+    ] = None,
+    components: Annotated[
+        int, typer.Option(min=0, help="ply: the leading components drawn at ±3σ.")
+    ] = 3,
+) -> None:
+    """Write a model in another tool's format: eos, LSFM (menpo3d) or PLY meshes."""
+    from morphable.pipeline.export import EXPORT_FORMATS, export_model
+
+    _check_choice("--format", format, tuple(EXPORT_FORMATS))
+    written = export_model(model, format, out, n_components=components)
+    _out.print(f"wrote {len(written)} file(s):", markup=False)
+    for path in written:
+        _out.print(f"  {path}", markup=False, highlight=False)
+
+
+#: addresses that only this machine can reach
+_LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+
+@app.command(
+    epilog=_examples(
+        "morphable serve scans/                                # review landmarks",
+        "morphable serve build/ --port 0                       # any free port",
+    )
+)
 def serve(
     path: Annotated[Path, typer.Argument(help="Folder to serve: scans, build outputs, models.")],
     port: Annotated[int, typer.Option(min=0, max=65535, help="TCP port (0: any free).")] = 8765,
@@ -597,22 +798,51 @@ def serve(
     (<scan>.pts, <scan>.pts.manual, <scan>.mesh.csv: beside the scans, or with
     --landmarks DIR at DIR/<scan id>.*) when a review is saved. Ctrl-C stops.
     """
+    import errno
+
     from morphable.serve import serve as run_server
 
-    run_server(
-        path,
-        landmarks=landmarks,
-        host=host,
-        port=port,
-        announce=lambda text: _out.print(text, markup=False),
+    if host not in _LOOPBACK_HOSTS:
+        _err.print(
+            f"warning: --host {host} lets every machine that can reach this one read the files"
+            f" under {path} and save landmark files; there is no password",
+            markup=False,
+            highlight=False,
+        )
+    try:
+        run_server(
+            path,
+            landmarks=landmarks,
+            host=host,
+            port=port,
+            announce=lambda text: _out.print(text, markup=False),
+        )
+    except OSError as error:
+        if error.errno == errno.EADDRINUSE:
+            raise MorphableError(
+                f"port {port} on {host} is already in use (another `morphable serve`?);"
+                " choose another with --port N, or --port 0 for any free port"
+            ) from None
+        raise
+
+
+@app.command(
+    epilog=_examples(
+        "morphable demo                                        # ./morphable-demo",
+        "morphable demo --out /tmp/demo --subjects 6 --seed 1",
     )
-
-
-@app.command()
+)
 def demo(
     out: Annotated[Path, typer.Option(help="Where to write the demo.")] = Path("morphable-demo"),
-    subjects: Annotated[int, typer.Option(min=2)] = 4,
-    seed: Annotated[int, typer.Option()] = 0,
+    subjects: Annotated[
+        int,
+        typer.Option(
+            min=2, help="Synthetic subjects, each scanned neutral, happy and sad (3 scans each)."
+        ),
+    ] = 4,
+    seed: Annotated[
+        int, typer.Option(help="Random seed of the synthetic subjects: same seed, same scans.")
+    ] = 0,
 ) -> None:
     """The main job on built-in data: synthesise scans, build the models, write the report.
 
@@ -640,13 +870,8 @@ def demo(
     bad = _summarise(scans)
     if bad:
         raise MorphableError(f"{bad} synthesised scan(s) could not be read back")
-    with _progress("landmark, correspond, build") as update:
-        result = build_dataset(
-            scans,
-            built,
-            group_by="emotion",
-            progress=lambda stage, done, total: update(done, total),
-        )
+    with _stage_progress() as update:
+        result = build_dataset(scans, built, group_by="emotion", progress=update)
     accuracy = evaluate_correspondence(built / "correspond", scans)
     _out.print(
         _error_table(
@@ -657,7 +882,8 @@ def demo(
             },
         )
     )
-    report_path = write_report(built)
+    _out.print(_demo_verdict(accuracy.correspondence.mean), markup=False, highlight=False)
+    report_path = write_report(built, accuracy=accuracy)
     groups = ", ".join(f"{name} ({count} faces)" for name, count in sorted(result.groups.items()))
     _out.print(
         f"mixed model of {result.n_faces} faces: {result.models['mixed']}; "
@@ -668,10 +894,65 @@ def demo(
         _err.print(f"skipped {scan_id}: {reason}", markup=False, highlight=False)
 
 
+#: What the demo's mean dense correspondence error should be, mm: the default demo (4
+#: subjects, seed 0, dlib landmarks on the procedural head) measured DEMO_MEASURED_MM;
+#: with ground-truth landmarks the same pipeline reaches 1.6 mm
+#: (benchmarks/bench_correspondence.py), so dlib's landmarks account for the rest.
+DEMO_MEASURED_MM = 0.0
+#: above this the demo says its correspondence is worse than expected
+DEMO_EXPECTED_MM = 0.0
+
+
+def _demo_verdict(mean_mm: float) -> str:
+    """One line judging the demo's mean correspondence error against the expectation."""
+    if not np.isfinite(mean_mm):
+        return "correspondence error: not measured (no scan with ground truth was registered)"
+    if mean_mm <= DEMO_EXPECTED_MM:
+        return (
+            f"good: mean correspondence error {mean_mm:.2f} mm is within what this demo "
+            f"should reach (<= {DEMO_EXPECTED_MM:.1f} mm with dlib's landmarks; 1.6 mm with "
+            "true landmarks, benchmarks/bench_correspondence.py)"
+        )
+    return (
+        f"worse than expected: mean correspondence error {mean_mm:.2f} mm is above the "
+        f"{DEMO_EXPECTED_MM:.1f} mm this demo should reach with dlib's landmarks; see the "
+        "landmark QA (landmarks_qa.csv) and the report's correspondence section"
+    )
+
+
+def _reflow(text: str | None) -> str | None:
+    """Help text with each paragraph on one line (the terminal wraps it), lines of a
+    paragraph that starts with ``\\b`` kept."""
+    if not text:
+        return text
+    paragraphs = text.split("\n\n")
+    kept = (p if p.lstrip().startswith("\b") else " ".join(p.split()) for p in paragraphs)
+    return "\n\n".join(kept)
+
+
+def _tidy_help(command) -> None:
+    """Show flags without a type (``--cache / --no-cache``, not ``<bool>``) and docstring
+    paragraphs as paragraphs, on ``command`` and every command under it."""
+    help_option = command.get_help_option(command.context_class(command))
+    for param in (*command.params, help_option):
+        if param is not None and getattr(param, "is_flag", False):
+            param.metavar = ""
+    command.help = _reflow(command.help)
+    for sub in getattr(command, "commands", {}).values():
+        _tidy_help(sub)
+
+
+def command():
+    """The ``morphable`` program as a click command (what :func:`main` runs)."""
+    program = typer.main.get_command(app)
+    _tidy_help(program)
+    return program
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``morphable`` program."""
     try:
-        app(args=argv, prog_name="morphable")
+        command()(args=argv, prog_name="morphable")
     except MorphableError as error:
         _err.print(f"morphable: error: {error}", markup=False, highlight=False, soft_wrap=True)
         sys.exit(1)

@@ -333,10 +333,26 @@ def _mean_aligned(registrations) -> np.ndarray:
 def _write_registered(
     out: Path, registration: Registration, reference: ReferenceGrid, record: dict
 ) -> dict:
-    """Write ``registered/<id>.ply`` (+ texture) and ``.json``; return the summary."""
+    """Write ``registered/<id>.ply`` (+ texture) and ``.json``; return the summary.
+
+    The mesh files are left alone when they already hold this registration (the JSON's
+    ``content_sha256`` matches): a cached re-run then skips the texture's PNG encoding,
+    the costliest part of writing.
+    """
+    from morphable.pipeline.cache import digest
+
     scan_id = record["scan"]
     target = out / "registered" / f"{scan_id}.ply"
-    write_mesh(target, registration.mesh(reference))
+    mesh = registration.mesh(reference)
+    content = digest(
+        "registered-mesh",
+        tuple(
+            None if a is None else np.asarray(a)
+            for a in (mesh.points, mesh.triangles, mesh.uv, mesh.texture, mesh.colours)
+        ),
+    )
+    if not _holds(target, content, mesh.texture is not None):
+        write_mesh(target, mesh)
     summary = {
         "scan": scan_id,
         "subject": record["subject"],
@@ -351,8 +367,25 @@ def _write_registered(
         "landmark_prior": record["landmark_prior"],
     }
     holes = np.flatnonzero(~registration.covered).tolist()
-    _write_json(target.with_suffix(".json"), {**summary, "filled_vertices": holes})
+    _write_json(
+        target.with_suffix(".json"),
+        {**summary, "filled_vertices": holes, "content_sha256": content},
+    )
     return summary
+
+
+def _holds(target: Path, content: str, textured: bool) -> bool:
+    """Whether ``target`` (and its texture) were written from mesh arrays of digest
+    ``content`` (its JSON says so)."""
+    record = target.with_suffix(".json")
+    if not target.is_file() or not record.is_file():
+        return False
+    if textured and not target.with_suffix(".png").is_file():
+        return False
+    try:
+        return json.loads(record.read_text()).get("content_sha256") == content
+    except (OSError, ValueError):
+        return False
 
 
 def _refine_nicp(registration, scan, template, reference, landmark_vertices, points, valid):

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -84,7 +84,9 @@ class CorrespondenceEvaluation:
     ``surface`` and ``correspondence`` summarise all vertices of all scans;
     ``surface_covered`` only the vertices that had scan data (not filled);
     ``by_region`` / ``by_emotion`` split the correspondence error; ``per_scan`` holds
-    each scan's mean errors.
+    each scan's mean errors. ``vertex_error`` ((N,) mm) is each reference vertex's mean
+    correspondence error over the scans and ``vertex_region`` ((N,) str) its region, for
+    heat maps (not in :meth:`as_dict`).
     """
 
     surface: ErrorSummary
@@ -94,6 +96,8 @@ class CorrespondenceEvaluation:
     by_emotion: dict[str, ErrorSummary]
     per_scan: dict[str, dict]
     n_scans: int
+    vertex_error: np.ndarray | None = field(default=None, repr=False, compare=False)
+    vertex_region: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def as_dict(self) -> dict:
         return {
@@ -167,7 +171,7 @@ def evaluate_correspondence(
         ids.append(scan_id)
         per_scan[scan_id] = {"surface_distance_mean_mm": float(hit.distances.mean())}
         if progress is not None:
-            progress(done, 2 * len(registered))
+            progress(done, len(registered))
 
     reg = np.stack(canonical_reg)  # (k, N, 3)
     tru = np.stack(canonical_true)  # (k, n, 3)
@@ -197,6 +201,8 @@ def evaluate_correspondence(
         by_emotion=by_emotion,
         per_scan=per_scan,
         n_scans=len(ids),
+        vertex_error=errors.mean(axis=0),
+        vertex_region=region.astype(str),
     )
 
 

@@ -15,13 +15,22 @@ import json
 import os
 import zipfile
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from morphable.io.atomic import atomic_write
 
-__all__ = ["CACHE_VERSION", "NpzStore", "digest", "file_digest"]
+__all__ = [
+    "CACHE_VERSION",
+    "CacheCount",
+    "NpzStore",
+    "count_entries",
+    "digest",
+    "entry_times",
+    "file_digest",
+]
 
 #: Bump when a cached stage's computation changes: old entries stop matching.
 CACHE_VERSION = "morphable-cache/1"
@@ -92,13 +101,22 @@ class NpzStore:
         return self.folder / key[:2] / f"{key}.npz"
 
     def load(self, key: str) -> dict[str, np.ndarray] | None:
-        """The entry's arrays, or None when absent or unreadable (it is then recomputed)."""
+        """The entry's arrays, or None when absent or unreadable (it is then recomputed).
+
+        A hit touches the entry (its modification time becomes now), so a run's hits
+        can be counted afterwards (:func:`count_entries`).
+        """
         path = self.path(key)
         try:
             with path.open("rb") as handle, np.load(handle, allow_pickle=False) as data:
-                return {name: data[name] for name in data.files}
+                entry = {name: data[name] for name in data.files}
         except (OSError, ValueError, zipfile.BadZipFile, EOFError):  # absent or torn
             return None
+        try:
+            os.utime(path)
+        except OSError:  # a read-only cache still answers
+            pass
+        return entry
 
     def save(self, key: str, arrays: Mapping[str, np.ndarray]) -> None:
         """Write the entry atomically."""
@@ -106,3 +124,36 @@ class NpzStore:
         np.savez(buffer, **arrays)
         with atomic_write(self.path(key), "wb") as handle:
             handle.write(buffer.getvalue())
+
+
+@dataclass(frozen=True)
+class CacheCount:
+    """What a run did with a cache folder: entries it reused (hits) and wrote (misses)."""
+
+    hits: int
+    written: int
+
+
+def count_entries(folder: str | os.PathLike, before: Mapping[str, int]) -> CacheCount:
+    """Hits and new entries of ``folder`` since a run began.
+
+    Parameters
+    ----------
+    folder : path-like
+        An :class:`NpzStore` folder.
+    before : mapping of str to int
+        :func:`entry_times` of the folder when the run began: an entry whose time moved
+        on since was a hit (:meth:`NpzStore.load` touches it), one not listed is new.
+    """
+    now = entry_times(folder)
+    written = sum(1 for name in now if name not in before)
+    hits = sum(1 for name, t in now.items() if name in before and t > before[name])
+    return CacheCount(hits=hits, written=written)
+
+
+def entry_times(folder: str | os.PathLike) -> dict[str, int]:
+    """Entry file name -> modification time (ns) of every entry of an :class:`NpzStore`."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return {}
+    return {p.name: p.stat().st_mtime_ns for p in folder.glob("*/*.npz")}

@@ -11,6 +11,11 @@ state, no backend switch); :func:`figure_png` turns one into PNG bytes.
   maps (7.8-7.11).
 * :func:`quality_figure` — compactness, generalisation and specificity curves.
 * :func:`separation_figure` — per-component Fisher ratio and AUC of the emotion labels.
+* :func:`component_renders` — the renders of :func:`components_figure` as separate
+  images with captions, for an HTML grid (:mod:`morphable.viz.report`).
+* :func:`error_map_figure` — a per-vertex error heat map on the mean face in three views,
+  beside the face regions it is summarised by.
+* :func:`face_png` — one render as PNG bytes.
 """
 
 from __future__ import annotations
@@ -30,7 +35,11 @@ from morphable.model.model import MorphableModel
 from morphable.viz.render import framing_for, render_mesh
 
 __all__ = [
+    "FACE_SIZE",
+    "component_renders",
     "components_figure",
+    "error_map_figure",
+    "face_png",
     "error_colours",
     "figure_png",
     "projection_figure",
@@ -44,6 +53,70 @@ EXTREME_SIGMA = 3.0
 #: colour map of per-vertex error maps
 ERROR_CMAP = "inferno"
 _SHAPE_VIEWS = ("front", "three_quarter", "side")
+#: side of a face render in the report, pixels
+FACE_SIZE = 400
+#: colours of the face regions of :func:`error_map_figure` (matplotlib's tab10)
+REGION_CMAP = "tab10"
+
+
+def face_png(image: np.ndarray) -> bytes:
+    """PNG bytes of an ``(h, w, 3)`` uint8 image."""
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.fromarray(np.asarray(image, dtype=np.uint8), "RGB").save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def component_renders(
+    model: MorphableModel, *, n_components: int = 3, size: int = FACE_SIZE
+) -> list[tuple[str, list[tuple[str, np.ndarray | None]]]]:
+    """Renders of the mean and the ``±3 sigma`` faces (thesis figs. 7.1-7.4, eq. 7.1).
+
+    Returns
+    -------
+    list of (row label, [(caption, (size, size, 3) uint8 or None)])
+        Row ``mean``, then per component ``+3σ PC i`` and ``-3σ PC i``. Columns: the
+        texture (component, on the mean shape) frontally, then the shape (component,
+        untextured) front, three-quarter and side; None where the model has fewer
+        texture or shape components. One framing for all, so sizes compare.
+    """
+    mean = model.instance()
+    n_shape = min(n_components, model.shape.n_components)
+    n_colour = 0 if model.colour is None else min(n_components, model.colour.n_components)
+    plan = [
+        (
+            "mean",
+            [(mean, False, "front", "texture")]
+            + [(mean, True, v, f"shape, {v.replace('_', ' ')}") for v in _SHAPE_VIEWS],
+        )
+    ]
+    shape_faces = []
+    for i in range(max(n_shape, n_colour)):
+        for sign in (1.0, -1.0):
+            label = f"{'+' if sign > 0 else '-'}{EXTREME_SIGMA:g}σ PC{i + 1}"
+            c = np.zeros(i + 1)
+            c[i] = sign * EXTREME_SIGMA
+            colour_face = model.instance(None, c) if i < n_colour else None
+            shape_face = model.instance(c, None) if i < n_shape else None
+            if shape_face is not None:
+                shape_faces.append(shape_face)
+            row = [(colour_face, False, "front", "texture")]
+            row += [(shape_face, True, v, f"shape, {v.replace('_', ' ')}") for v in _SHAPE_VIEWS]
+            plan.append((label, row))
+    framing = framing_for(mean, *shape_faces)
+    rows = []
+    for label, row in plan:
+        images = []
+        for face, untextured, view, caption in row:
+            image = None
+            if face is not None:
+                image = render_mesh(
+                    face, view=view, size=size, untextured=untextured, framing=framing
+                )
+            images.append((caption, image))
+        rows.append((label, images))
+    return rows
 
 
 def figure_png(figure: Figure, *, dpi: int = 100) -> bytes:
@@ -104,9 +177,9 @@ def components_figure(
             image = render_mesh(face, view=view, size=size, untextured=untextured, framing=framing)
             axes[r, c].imshow(image)
             axes[r, c].set_title(label, fontsize=8)
+    figure.tight_layout(rect=(0, 0, 1, 1 - 0.35 / figure.get_figheight()) if title else None)
     if title:
-        figure.suptitle(title)
-    figure.tight_layout()
+        figure.text(0.5, 1 - 0.12 / figure.get_figheight(), title, ha="center", va="top")
     return figure
 
 
@@ -255,4 +328,59 @@ def separation_figure(table: Sequence[Mapping], *, title: str = "") -> Figure:
     if title:
         figure.suptitle(title)
     figure.tight_layout()
+    return figure
+
+
+def error_map_figure(
+    mesh: TexturedMesh,
+    errors: np.ndarray,
+    regions: np.ndarray | None = None,
+    *,
+    size: int = FACE_SIZE,
+    label: str = "mean correspondence error (mm)",
+) -> Figure:
+    """Per-vertex errors as a heat map on a face, front, three-quarter and side.
+
+    Parameters
+    ----------
+    mesh : TexturedMesh
+        The face (usually the model's mean, mm).
+    errors : (n,) float
+        Error per vertex, mm; the colour scale runs from 0 to the 99th percentile.
+    regions : (n,) str, optional
+        Region name per vertex: drawn as a fifth panel with a legend.
+    size : int
+        Side of each render, pixels (the figure is drawn at 100 dpi, one pixel each).
+
+    Returns
+    -------
+    Figure
+        Two rows of two ``size``-pixel panels and a colour bar in mm.
+    """
+    errors = np.asarray(errors, dtype=np.float64)
+    if errors.shape != (mesh.n_points,):
+        raise ValueError(f"errors must have shape ({mesh.n_points},), got {errors.shape}")
+    vmax = float(np.percentile(errors, 99)) if errors.size else 1.0
+    colours = error_colours(errors, vmax)
+    inch = size / 100
+    figure = Figure(figsize=(2 * inch + 1.6, 2 * inch + 0.7))
+    panels = [(colours, v, f"{label}, {v.replace('_', ' ')}") for v in _SHAPE_VIEWS]
+    if regions is not None:
+        names = list(dict.fromkeys(np.asarray(regions).tolist()))
+        palette = colormaps[REGION_CMAP]
+        index = {name: k for k, name in enumerate(names)}
+        region_colours = np.array([palette(index[r] % 10)[:3] for r in np.asarray(regions)])
+        panels.insert(0, (region_colours, "front", "regions"))
+    axes = _image_axes(figure, 2, 2).ravel()
+    framing = framing_for(mesh)
+    for ax, (col, view, title) in zip(axes, panels, strict=False):
+        ax.imshow(render_mesh(mesh, view=view, size=size, colours=col, framing=framing))
+        ax.set_title(title, fontsize=9)
+    if regions is not None:
+        from matplotlib.patches import Patch
+
+        handles = [Patch(color=palette(index[n] % 10), label=n) for n in names]
+        axes[0].legend(handles=handles, loc="lower left", fontsize=7, framealpha=0.8)
+    bar = ScalarMappable(Normalize(0.0, vmax), colormaps[ERROR_CMAP])
+    figure.colorbar(bar, ax=list(axes), fraction=0.04, label="mm (0 to the 99th percentile)")
     return figure

@@ -2,11 +2,16 @@
 
 Reads the artefacts of :func:`morphable.model.build.build_models` (``build.json``, the
 ``.h5`` models, ``quality.json``, ``experiments.json``, ``projection.npz``,
-``outliers.csv``, ``mean_texture.png``) and writes every figure (base64-embedded PNG) and
+``outliers.csv``, ``mean_texture.png``), of the correspondence run it was built from
+(``correspond.json``, ``registered/<id>.json`` and ``.ply``) and of the landmark stage
+(``landmarks_qa.csv`` beside the scans), and writes every figure (base64-embedded PNG) and
 table (HTML) into one file with no external assets. Sections, each with an ``id``:
-``dataset``, ``models``, ``components``, ``variance``, ``quality``, ``projection``,
-``separation``, ``outliers``. Artefacts a build did not produce (``evaluate=False``)
-are reported as absent.
+:data:`SECTIONS`. Artefacts a build did not produce (``evaluate=False``, no landmark QA,
+no ground truth) are reported as absent.
+
+Faces are rendered at :data:`~morphable.viz.figures.FACE_SIZE` pixels and laid out as an
+HTML grid with a caption under each. A model built from fewer than
+:data:`MIN_FACES` faces carries a warning wherever it is shown.
 """
 
 from __future__ import annotations
@@ -24,21 +29,28 @@ from morphable.errors import MorphableError
 from morphable.io.atomic import atomic_write
 from morphable.io.model_h5 import read_model_h5
 from morphable.viz.figures import (
-    components_figure,
+    FACE_SIZE,
+    component_renders,
+    error_map_figure,
+    face_png,
     figure_png,
     projection_figure,
     quality_figure,
     separation_figure,
     variance_figure,
 )
+from morphable.viz.render import render_mesh
 
-__all__ = ["SECTIONS", "write_report"]
+__all__ = ["MIN_FACES", "SECTIONS", "write_report"]
 
 #: section ids, in order
 SECTIONS = (
     "dataset",
     "models",
     "components",
+    "correspondence",
+    "accuracy",
+    "landmarks",
     "variance",
     "quality",
     "projection",
@@ -46,13 +58,29 @@ SECTIONS = (
     "outliers",
 )
 _STYLE = """
-body { font-family: sans-serif; margin: 2em; max-width: 1250px; color: #222; }
+body { font-family: sans-serif; margin: 2em; max-width: 1720px; color: #222; }
 table { border-collapse: collapse; margin: 0.6em 0 1.2em; font-size: 0.9em; }
 th, td { border: 1px solid #bbb; padding: 0.25em 0.6em; text-align: right; }
 th { background: #eee; } td.text { text-align: left; }
 img { max-width: 100%; } h2 { border-bottom: 1px solid #ccc; margin-top: 2em; }
 .note { color: #555; font-size: 0.9em; }
-"""
+.warn { background: #fff3cd; border-left: 4px solid #d39e00; padding: 0.4em 0.8em; }
+.faces { display: grid; gap: 0.6em;
+  grid-template-columns: repeat(auto-fill, minmax(FACEpx, 1fr)); }
+.faces figure { margin: 0; text-align: center; font-size: 0.85em; }
+.faces img { width: FACEpx; max-width: 100%; border: 1px solid #ddd; }
+.rowlabel { font-weight: bold; margin: 0.8em 0 0.2em; }
+""".replace("FACE", str(FACE_SIZE))
+#: fewer training faces than this and a model's ±3σ faces extrapolate far beyond its
+#: data (torn, implausible shapes): the report says so beside the model
+MIN_FACES = 10
+#: robust z-score (median, 1.4826 MAD) beyond which a scan's statistic is flagged
+FLAG_Z = 3.0
+#: vertex coverage below which a registration is flagged (share of reference vertices
+#: that had scan data under them)
+MIN_COVERAGE = 0.7
+#: flagged scans drawn as thumbnails, at most
+MAX_THUMBNAILS = 12
 #: rows of long tables shown in full; beyond this only the first rows are listed
 MAX_TABLE_ROWS = 200
 
@@ -134,6 +162,7 @@ def _models_section(build: Mapping) -> str:
         rows.append(
             [
                 name,
+                _few_faces_note(m["n_faces"]),
                 m["file"],
                 m["n_faces"],
                 m["n_subjects"],
@@ -147,6 +176,7 @@ def _models_section(build: Mapping) -> str:
         )
     header = [
         "model",
+        "note",
         "file",
         "faces",
         "subjects",
@@ -157,7 +187,56 @@ def _models_section(build: Mapping) -> str:
         "texture PCs",
         "shape variance (mm²)",
     ]
-    return _table(header, rows)
+    body = _table(header, rows)
+    few = [name for name, m in build.get("models", {}).items() if m["n_faces"] < MIN_FACES]
+    if few:
+        body += _warning(
+            f"{', '.join(few)}: built from fewer than {MIN_FACES} faces. Their components "
+            "rest on too few examples: the ±3σ faces extrapolate far beyond the training "
+            "set (expect torn, implausible shapes) and their quality figures are unreliable."
+        )
+    return body
+
+
+def _few_faces_note(n_faces: int) -> str:
+    return f"⚠ only {n_faces} faces" if n_faces < MIN_FACES else ""
+
+
+def _warning(text: str) -> str:
+    return f'<p class="warn">⚠ {_esc(text)}</p>'
+
+
+def _faces_grid(items: Sequence[tuple[str, np.ndarray | bytes | None]]) -> str:
+    """An HTML grid of face images (arrays or PNG bytes), a caption under each."""
+    cells = []
+    for caption, image in items:
+        if image is None:
+            continue
+        data = image if isinstance(image, bytes) else face_png(image)
+        cells.append(
+            f"<figure>{_png(data, caption)}<figcaption>{_esc(caption)}</figcaption></figure>"
+        )
+    return f'<div class="faces">{"".join(cells)}</div>'
+
+
+def _components_section(models: Mapping, build: Mapping, size: int) -> str:
+    body = (
+        '<p class="note">Per model: the mean, then each leading component at +3σ and −3σ '
+        "(thesis eq. 7.1): the texture component on the mean shape, and the shape component "
+        "untextured from the front, three-quarter and side; one framing per model.</p>"
+    )
+    for name, model in models.items():
+        n_faces = build.get("models", {}).get(name, {}).get("n_faces", model.n_samples)
+        body += f"<h3>{_esc(name)} model ({n_faces} faces)</h3>"
+        if n_faces < MIN_FACES:
+            body += _warning(
+                f"built from {n_faces} faces (fewer than {MIN_FACES}): the ±3σ faces below "
+                "lie far outside what the model has seen and can be torn or implausible."
+            )
+        for label, images in component_renders(model, size=size):
+            body += f'<p class="rowlabel">{_esc(label)}</p>'
+            body += _faces_grid([(f"{label}: {caption}", image) for caption, image in images])
+    return body
 
 
 def _quality_tables(quality: Mapping) -> str:
@@ -304,7 +383,261 @@ def _outliers_section(build_dir: Path, build: Mapping) -> str:
     return body + _table(rows[0], parsed)
 
 
-def write_report(build_dir: Path, out_html: Path | None = None) -> Path:
+def _robust_z(values: np.ndarray) -> np.ndarray:
+    """(v - median) / (1.4826 MAD), 0 where the spread is zero."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.size == 0:
+        return values
+    median = np.median(values)
+    spread = 1.4826 * np.median(np.abs(values - median))
+    if spread <= 0:
+        return np.zeros_like(values)
+    return (values - median) / spread
+
+
+def _unobserved_share(record: Mapping, n_points: int) -> float:
+    """Share of the face no scan data was observed under, from a registered JSON record.
+
+    Read from ``unobserved`` (a share, or a list of vertex indices), ``observed_fraction``
+    or ``unobserved_fraction`` where the correspondence stage recorded one; NaN when it
+    did not.
+    """
+    if "unobserved_fraction" in record:
+        return float(record["unobserved_fraction"])
+    if "observed_fraction" in record:
+        return 1.0 - float(record["observed_fraction"])
+    value = record.get("unobserved")
+    if isinstance(value, list):
+        return len(value) / max(n_points, 1)
+    if isinstance(value, int | float):
+        return float(value) if value <= 1 else float(value) / max(n_points, 1)
+    return float("nan")
+
+
+def _correspondence_records(build: Mapping) -> tuple[Path, list[dict]]:
+    folder = Path(build.get("correspond_dir", ""))
+    summary = _load_json(folder / "correspond.json") if folder.name else None
+    if not summary:
+        return folder, []
+    records = []
+    for entry in summary.get("registered", []):
+        detail = _load_json(folder / "registered" / f"{entry['scan']}.json") or {}
+        records.append({**detail, **entry})
+    return folder, records
+
+
+def _thumbnail(folder: Path, record: Mapping, size: int) -> np.ndarray | None:
+    """The registered face of a record, frontal in the aligned frame (None if unreadable)."""
+    from morphable.io import read_mesh
+    from morphable.transforms.similarity import Similarity
+
+    try:
+        mesh = read_mesh(folder / "registered" / f"{record['scan']}.ply")
+    except (MorphableError, OSError, ValueError):
+        return None
+    if "to_aligned" in record:
+        mesh = mesh.with_points(Similarity.from_dict(record["to_aligned"]).apply(mesh.points))
+    return render_mesh(mesh, size=size)
+
+
+def _correspondence_section(build_dir: Path, build: Mapping, n_points: int, size: int) -> str:
+    folder, records = _correspondence_records(build)
+    if not records:
+        return f"<p>No correspondence record found ({_esc(folder / 'correspond.json')}).</p>"
+    coverage = np.array([float(r.get("vertex_coverage", np.nan)) for r in records])
+    texture = np.array([float(r.get("texture_coverage", np.nan)) for r in records])
+    unobserved = np.array([_unobserved_share(r, n_points) for r in records])
+    distance = np.array([float(r.get("procrustes_distance_mm", np.nan)) for r in records])
+    missing = np.array([len(r.get("missing_landmarks", [])) for r in records])
+    scores = _outlier_scores(build_dir)
+    implausible = np.array([scores.get(r["scan"], np.nan) for r in records])
+    flags: dict[str, list[str]] = {r["scan"]: [] for r in records}
+    for k, r in enumerate(records):
+        if coverage[k] < MIN_COVERAGE:
+            flags[r["scan"]].append(f"vertex coverage {coverage[k]:.2f} < {MIN_COVERAGE}")
+    for values, what in (
+        (distance, "landmark Procrustes distance"),
+        (implausible, "face-space score"),
+    ):
+        finite = np.isfinite(values)
+        z = np.full(len(values), np.nan)
+        z[finite] = _robust_z(values[finite])
+        for k in np.flatnonzero(finite & (z > FLAG_Z)):
+            flags[records[k]["scan"]].append(f"{what} {values[k]:.3g} (robust z {z[k]:.1f})")
+    n_flagged = sum(1 for v in flags.values() if v)
+    body = (
+        '<p class="note">Per registered scan: vertex coverage (share of reference vertices '
+        "with scan data under them; the rest were filled from the template), texture coverage, "
+        "the unobserved share where the correspondence stage records it, the landmark "
+        "Procrustes distance to the mean, missing landmarks and the face-space score of the "
+        f"outlier screening (whitened shape coefficients, outliers.csv). Flagged: coverage "
+        f"below {MIN_COVERAGE}, or a distance or score more than {FLAG_Z:g} robust standard "
+        "deviations (1.4826 MAD) above the median: an implausible face.</p>"
+    )
+    body += _table(
+        [
+            "scans",
+            "coverage min",
+            "coverage mean",
+            "texture coverage mean",
+            "unobserved mean",
+            "flagged",
+        ],
+        [
+            [
+                len(records),
+                _finite_stat(np.min, coverage),
+                _finite_stat(np.mean, coverage),
+                _finite_stat(np.mean, texture),
+                _finite_stat(np.mean, unobserved),
+                n_flagged,
+            ]
+        ],
+    )
+    if not np.isfinite(unobserved).any():
+        body += '<p class="note">This correspondence run records no unobserved share.</p>'
+    order = sorted(range(len(records)), key=lambda k: (not flags[records[k]["scan"]], coverage[k]))
+    rows = [
+        [
+            records[k]["scan"],
+            float(coverage[k]),
+            float(texture[k]),
+            float(unobserved[k]),
+            float(distance[k]),
+            int(missing[k]),
+            float(implausible[k]),
+            "; ".join(flags[records[k]["scan"]]),
+        ]
+        for k in order
+    ]
+    body += _table(
+        [
+            "scan",
+            "vertex coverage",
+            "texture coverage",
+            "unobserved",
+            "Procrustes distance (mm)",
+            "missing landmarks",
+            "face-space score",
+            "flagged because",
+        ],
+        rows,
+    )
+    flagged = [records[k] for k in order if flags[records[k]["scan"]]][:MAX_THUMBNAILS]
+    if flagged:
+        body += f"<h3>Flagged scans ({n_flagged}), registered faces</h3>"
+        body += _faces_grid(
+            [
+                (f"{r['scan']}: {'; '.join(flags[r['scan']])}", _thumbnail(folder, r, size))
+                for r in flagged
+            ]
+        )
+    else:
+        body += "<p>No scan flagged.</p>"
+    return body
+
+
+def _finite_stat(statistic, values: np.ndarray) -> float:
+    """``statistic`` of the finite values, NaN when there is none."""
+    finite = values[np.isfinite(values)]
+    return float(statistic(finite)) if finite.size else float("nan")
+
+
+def _outlier_scores(build_dir: Path) -> dict[str, float]:
+    path = build_dir / "outliers.csv"
+    if not path.is_file():
+        return {}
+    with path.open(newline="") as handle:
+        return {
+            row["scan"]: float(row["shape_score"])
+            for row in csv.DictReader(handle)
+            if row.get("shape_score")
+        }
+
+
+def _accuracy_section(models: Mapping, accuracy, size: int) -> str:
+    if accuracy is None:
+        return (
+            "<p>No ground truth given (<code>morphable report BUILD --truth SCANS</code> "
+            "measures a synthetic dataset's correspondence).</p>"
+        )
+    rows = [
+        ["surface distance", accuracy.surface],
+        ["dense correspondence error", accuracy.correspondence],
+        *[[f"correspondence error, {name}", e] for name, e in accuracy.by_region.items()],
+        *[[f"correspondence error, {name} faces", e] for name, e in accuracy.by_emotion.items()],
+    ]
+    body = (
+        f'<p class="note">Against the synthetic ground truth, {accuracy.n_scans} scans, mm. '
+        "Regions: each reference vertex belongs to the nearest landmark group within "
+        "15 mm of it on the true mean face.</p>"
+    )
+    body += _table(
+        ["", "mean (mm)", "median (mm)", "95th percentile (mm)", "values"],
+        [[name, e.mean, e.median, e.p95, e.count] for name, e in rows],
+    )
+    if accuracy.vertex_error is not None and "mixed" in models:
+        mean = models["mixed"].instance()
+        if len(accuracy.vertex_error) == mean.n_points:
+            figure = error_map_figure(
+                mean, accuracy.vertex_error, accuracy.vertex_region, size=size
+            )
+            body += "<h3>Mean correspondence error per vertex, on the mean face</h3>"
+            body += _figure(figure, "correspondence error heat map")
+    return body
+
+
+def _find_landmark_qa(build: Mapping, records: Sequence[Mapping]) -> Path | None:
+    """``landmarks_qa.csv`` of the scans: in the landmark folder, else beside the scans
+    (the folders above every scan, nearest first)."""
+    import os
+
+    sources = [str(r["source"]) for r in records if r.get("source")]
+    candidates = []
+    landmarks_dir = build.get("options", {}).get("landmarks_dir")
+    if landmarks_dir:
+        candidates.append(Path(landmarks_dir))
+    if sources:
+        common = Path(os.path.commonpath([str(Path(s).parent) for s in sources]))
+        candidates += [common, *common.parents][:4]
+    for folder in candidates:
+        if (folder / "landmarks_qa.csv").is_file():
+            return folder / "landmarks_qa.csv"
+    return None
+
+
+def _landmarks_section(build: Mapping, records: Sequence[Mapping]) -> str:
+    path = _find_landmark_qa(build, records)
+    if path is None:
+        return "<p>No landmark QA report (landmarks_qa.csv) found beside the scans.</p>"
+    with path.open(newline="") as handle:
+        reader = csv.DictReader(handle)
+        header, rows = list(reader.fieldnames or []), list(reader)
+    flagged = [r for r in rows if str(r.get("flagged", "")).lower() in ("true", "1", "yes")]
+    body = (
+        f'<p class="note">{_esc(path)}: the landmark stage\'s ranking, worst first, as '
+        "written (what is flagged and why is the landmark stage's; review flagged scans "
+        "with <code>morphable serve</code>).</p>"
+    )
+    body += _table(["scans", "flagged"], [[len(rows), len(flagged)]])
+    body += _table(header, [[_number(r.get(h, "")) for h in header] for r in rows])
+    return body
+
+
+def _number(text: str):
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def write_report(
+    build_dir: Path, out_html: Path | None = None, *, accuracy=None, face_size: int = FACE_SIZE
+) -> Path:
     """Write the HTML report of a build folder (module docstring).
 
     Parameters
@@ -313,6 +646,12 @@ def write_report(build_dir: Path, out_html: Path | None = None) -> Path:
         Output folder of :func:`morphable.model.build.build_models`.
     out_html : Path, optional
         Destination; default ``build_dir / "report.html"``.
+    accuracy : CorrespondenceEvaluation, optional
+        The build's correspondence measured against ground truth
+        (:func:`morphable.evaluate.correspondence.evaluate_correspondence`): its
+        summaries by region and a heat map of the per-vertex error on the mean face.
+    face_size : int
+        Side of every face render, pixels (:data:`~morphable.viz.figures.FACE_SIZE`).
 
     Returns
     -------
@@ -340,12 +679,29 @@ def write_report(build_dir: Path, out_html: Path | None = None) -> Path:
         models_body += "<h3>Mean texture (reference UV layout)</h3>"
         models_body += _png(texture.read_bytes(), "mean texture")
     parts.append(_section("models", "Models", models_body))
-    components = "".join(
-        f"<h3>{_esc(name)} model</h3>"
-        + _figure(components_figure(model, title=f"{name} model"), f"components {name}")
-        for name, model in models.items()
+    parts.append(
+        _section(
+            "components",
+            "Mean and principal components (±3σ, eq. 7.1)",
+            _components_section(models, build, face_size),
+        )
     )
-    parts.append(_section("components", "Mean and principal components (±3σ, eq. 7.1)", components))
+    _, records = _correspondence_records(build)
+    parts.append(
+        _section(
+            "correspondence",
+            "Correspondence quality",
+            _correspondence_section(build_dir, build, int(build.get("n_points", 0)), face_size),
+        )
+    )
+    parts.append(
+        _section(
+            "accuracy",
+            "Accuracy against ground truth",
+            _accuracy_section(models, accuracy, face_size),
+        )
+    )
+    parts.append(_section("landmarks", "Landmark quality", _landmarks_section(build, records)))
     parts.append(
         _section(
             "variance",
