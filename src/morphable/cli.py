@@ -894,13 +894,12 @@ def demo(
         _err.print(f"skipped {scan_id}: {reason}", markup=False, highlight=False)
 
 
-#: What the demo's mean dense correspondence error should be, mm: the default demo (4
-#: subjects, seed 0, dlib landmarks on the procedural head) measured DEMO_MEASURED_MM;
-#: with ground-truth landmarks the same pipeline reaches 1.6 mm
-#: (benchmarks/bench_correspondence.py), so dlib's landmarks account for the rest.
-DEMO_MEASURED_MM = 0.0
-#: above this the demo says its correspondence is worse than expected
-DEMO_EXPECTED_MM = 0.0
+#: What the demo's mean dense correspondence error should stay under, mm. The default demo
+#: (4 subjects, seed 0) measured 5.24 mm (p95 14.8 mm, surface distance 0.55 mm): with
+#: dlib's landmarks on the procedural head (NME 0.053 of the outer-eye-corner distance,
+#: benchmarks/bench_landmarks.py) the landmarks are the limit, as the same pipeline with
+#: ground-truth landmarks reaches 1.6 mm (benchmarks/bench_correspondence.py).
+DEMO_EXPECTED_MM = 6.0
 
 
 def _demo_verdict(mean_mm: float) -> str:
@@ -909,9 +908,9 @@ def _demo_verdict(mean_mm: float) -> str:
         return "correspondence error: not measured (no scan with ground truth was registered)"
     if mean_mm <= DEMO_EXPECTED_MM:
         return (
-            f"good: mean correspondence error {mean_mm:.2f} mm is within what this demo "
-            f"should reach (<= {DEMO_EXPECTED_MM:.1f} mm with dlib's landmarks; 1.6 mm with "
-            "true landmarks, benchmarks/bench_correspondence.py)"
+            f"good: mean correspondence error {mean_mm:.2f} mm, within the "
+            f"{DEMO_EXPECTED_MM:.1f} mm expected of this demo (dlib's landmarks on synthetic "
+            "heads are the limit: with true landmarks the pipeline reaches 1.6 mm)"
         )
     return (
         f"worse than expected: mean correspondence error {mean_mm:.2f} mm is above the "

@@ -70,9 +70,16 @@ def _fake_correspond(folder: Path, subjects: int = 6) -> None:
                 "scan": scan_id,
                 "subject": f"S{s:02d}",
                 "emotion": emotion,
+                "source": str(folder.parent / "scans" / f"{scan_id}.obj"),
                 "to_aligned": to_aligned.to_dict(),
+                # one scan barely covered: the correspondence QA must flag it
+                "vertex_coverage": 0.4 if (s, emotion) == (1, "sad") else 0.95,
+                "texture_coverage": 0.9,
+                "procrustes_distance_mm": 1.0 + 0.01 * s,
+                "missing_landmarks": [],
             }
-            target.with_suffix(".json").write_text(json.dumps({**record, "filled_vertices": []}))
+            detail = {**record, "filled_vertices": [], "unobserved": [0, 1, 2]}
+            target.with_suffix(".json").write_text(json.dumps(detail))
             records.append(record)
     write_mesh(folder / "reference.ply", TexturedMesh(base, tris, uv=uv))
     (folder / "reference.json").write_text(json.dumps({"landmark_vertices": [0, 7, 100]}))
@@ -80,10 +87,21 @@ def _fake_correspond(folder: Path, subjects: int = 6) -> None:
     (folder / "correspond.json").write_text(json.dumps({"registered": records, "failed": failed}))
 
 
+#: small renders keep the tests fast; the default size is checked on its own
+SIZE = 48
+
+
 @pytest.fixture(scope="module")
 def build_dir(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("report")
     _fake_correspond(root / "corr")
+    qa = root / "scans" / "landmarks_qa.csv"
+    qa.parent.mkdir()
+    qa.write_text(
+        "scan_id,flagged,source,residual,robust_z,n_off_surface,reasons\n"
+        "S03/Sad/000,True,texture,0.9,4.2,3,eye points off the surface\n"
+        "S00/Happy/000,False,texture,0.1,0.1,0,\n"
+    )
     build_models(root / "corr", root / "build", outlier_fraction=0.1)
     return root / "build"
 
@@ -94,15 +112,15 @@ def _images(document: str) -> list[bytes]:
 
 
 def test_report_has_every_section_and_embedded_images(build_dir):
-    target = write_report(build_dir)
+    target = write_report(build_dir, face_size=SIZE)
     assert target == build_dir / "report.html"
     assert not list(build_dir.glob("*.tmp*"))  # written atomically, nothing left over
     document = target.read_text(encoding="utf-8")
     for section in SECTIONS:
         assert f'<section id="{section}">' in document
     images = _images(document)
-    # mean texture, 4 component figures, variance, quality, 4 projection figures, 2 separation
-    assert len(images) >= 12
+    # mean texture, 4 x 28 component faces, thumbnails, variance, quality, projections...
+    assert len(images) >= 4 * 28 + 12
     assert all(image.startswith(b"\x89PNG\r\n\x1a\n") for image in images)
     assert "http://" not in document and "https://" not in document  # no external assets
     assert "<link" not in document and "<script" not in document
@@ -127,7 +145,7 @@ def test_missing_build_and_explicit_destination(tmp_path):
 def test_report_without_evaluation(tmp_path):
     _fake_correspond(tmp_path / "corr", subjects=2)
     build_models(tmp_path / "corr", tmp_path / "b", evaluate=False)
-    target = write_report(tmp_path / "b", tmp_path / "elsewhere" / "r.html")
+    target = write_report(tmp_path / "b", tmp_path / "elsewhere" / "r.html", face_size=SIZE)
     assert target == tmp_path / "elsewhere" / "r.html"
     document = target.read_text(encoding="utf-8")
     assert "No projection experiment" in document and "No quality metrics" in document
@@ -145,3 +163,93 @@ def test_figures_are_png_and_error_colours_span_the_map(build_dir):
     colours = error_colours(np.array([0.0, 1.0, 5.0]), 1.0)
     assert colours.shape == (3, 3) and np.allclose(colours[1], colours[2])  # clipped at vmax
     assert colours[0].sum() < colours[1].sum()
+
+
+def test_faces_are_at_least_400_px_with_captions_not_a_suptitle(build_dir):
+    from morphable.io.model_h5 import read_model_h5
+    from morphable.viz.figures import FACE_SIZE, component_renders
+
+    assert FACE_SIZE >= 400
+    model = read_model_h5(build_dir / "model.h5")
+    rows = component_renders(model, n_components=1)
+    assert [label for label, _ in rows] == ["mean", "+3σ PC1", "-3σ PC1"]
+    for _, images in rows:
+        assert [caption for caption, _ in images] == [
+            "texture",
+            "shape, front",
+            "shape, three quarter",
+            "shape, side",
+        ]
+        assert all(image.shape == (FACE_SIZE, FACE_SIZE, 3) for _, image in images)
+    document = write_report(build_dir, face_size=SIZE).read_text(encoding="utf-8")
+    assert "<figcaption>+3σ PC1: shape, front</figcaption>" in document
+    assert f"minmax({FACE_SIZE}px" in document and f"width: {FACE_SIZE}px" in document
+
+
+def test_models_from_fewer_than_10_faces_carry_a_warning(build_dir):
+    from morphable.viz.report import MIN_FACES
+
+    document = write_report(build_dir, face_size=SIZE).read_text(encoding="utf-8")
+    build = json.loads((build_dir / "build.json").read_text())
+    small = [n for n, m in build["models"].items() if m["n_faces"] < MIN_FACES]
+    assert small == ["neutral", "happy", "sad"] or sorted(small) == ["happy", "neutral", "sad"]
+    for name in small:
+        n = build["models"][name]["n_faces"]
+        assert f"⚠ only {n} faces" in document
+        assert f'{name} model ({n} faces)</h3><p class="warn">' in document
+    mixed = build["models"]["mixed"]["n_faces"]
+    assert f'mixed model ({mixed} faces)</h3><p class="rowlabel">' in document  # no warning
+
+
+def _section_text(document: str, section: str) -> str:
+    start = document.index(f'<section id="{section}">')
+    return document[start : document.index("</section>", start)]
+
+
+def test_correspondence_section_flags_scans_with_thumbnails(build_dir):
+    document = write_report(build_dir, face_size=SIZE).read_text(encoding="utf-8")
+    section = _section_text(document, "correspondence")
+    assert "vertex coverage 0.40 &lt; 0.7" in section  # the barely covered scan, and why
+    assert "S01/Sad/000: vertex coverage" in section  # its thumbnail's caption
+    assert len(_images(section)) >= 1
+    # unobserved share read from the registered JSON ("unobserved": 3 vertices)
+    n_points = json.loads((build_dir / "build.json").read_text())["n_points"]
+    assert f"{3 / n_points:.4g}" in section
+
+
+def test_landmark_section_reads_the_qa_report_beside_the_scans(build_dir):
+    document = write_report(build_dir, face_size=SIZE).read_text(encoding="utf-8")
+    section = _section_text(document, "landmarks")
+    assert "landmarks_qa.csv" in section and "eye points off the surface" in section
+    assert "<td>2</td><td>1</td>" in section  # 2 scans, 1 flagged
+
+
+def test_accuracy_section_draws_a_heat_map_when_truth_is_given(build_dir, tmp_path):
+    from morphable.evaluate.correspondence import (
+        OTHER_REGION,
+        CorrespondenceEvaluation,
+        ErrorSummary,
+    )
+
+    document = write_report(build_dir, face_size=SIZE).read_text(encoding="utf-8")
+    assert "No ground truth given" in _section_text(document, "accuracy")
+    n = json.loads((build_dir / "build.json").read_text())["n_points"]
+    errors = np.linspace(0.0, 3.0, n)
+    regions = np.where(np.arange(n) < n // 2, "nose", OTHER_REGION)
+    summary = ErrorSummary.of(errors)
+    accuracy = CorrespondenceEvaluation(
+        surface=ErrorSummary.of(errors / 10),
+        surface_covered=ErrorSummary.of(errors / 10),
+        correspondence=summary,
+        by_region={"nose": ErrorSummary.of(errors[: n // 2]), OTHER_REGION: summary},
+        by_emotion={"happy": summary},
+        per_scan={},
+        n_scans=18,
+        vertex_error=errors,
+        vertex_region=regions,
+    )
+    target = write_report(build_dir, tmp_path / "r.html", accuracy=accuracy, face_size=SIZE)
+    section = _section_text(target.read_text(encoding="utf-8"), "accuracy")
+    assert "correspondence error, nose" in section
+    assert f"{summary.mean:.4g}" in section
+    assert len(_images(section)) == 1  # the heat map
