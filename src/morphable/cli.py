@@ -732,7 +732,7 @@ def report(
     epilog=_examples(
         "morphable export build/model.h5 --format eos          # build/model.bin",
         "morphable export build/model.h5 --format lsfm -o m.mat  # m.mat, m_colour.mat",
-        "morphable export build/models/happy.h5 --format ply   # mean and +-3 sigma faces",
+        "morphable export build/models/happy.h5 --format ply   # mean, ±3σ faces",
     )
 )
 def export(

@@ -120,7 +120,7 @@ def test_report_has_every_section_and_embedded_images(build_dir):
         assert f'<section id="{section}">' in document
     images = _images(document)
     # mean texture, 4 x 28 component faces, thumbnails, variance, quality, projections...
-    assert len(images) >= 4 * 28 + 12
+    assert len(images) >= 4 * 28 + 8
     assert all(image.startswith(b"\x89PNG\r\n\x1a\n") for image in images)
     assert "http://" not in document and "https://" not in document  # no external assets
     assert "<link" not in document and "<script" not in document

@@ -363,7 +363,7 @@ def error_map_figure(
     vmax = float(np.percentile(errors, 99)) if errors.size else 1.0
     colours = error_colours(errors, vmax)
     inch = size / 100
-    figure = Figure(figsize=(2 * inch + 1.6, 2 * inch + 0.7))
+    figure = Figure(figsize=(2 * inch + 1.4, 2 * inch + 1.0), layout="constrained")
     panels = [(colours, v, f"{label}, {v.replace('_', ' ')}") for v in _SHAPE_VIEWS]
     if regions is not None:
         names = list(dict.fromkeys(np.asarray(regions).tolist()))
@@ -380,7 +380,7 @@ def error_map_figure(
         from matplotlib.patches import Patch
 
         handles = [Patch(color=palette(index[n] % 10), label=n) for n in names]
-        axes[0].legend(handles=handles, loc="lower left", fontsize=7, framealpha=0.8)
+        figure.legend(handles=handles, loc="outside lower center", ncols=len(names), fontsize=8)
     bar = ScalarMappable(Normalize(0.0, vmax), colormaps[ERROR_CMAP])
     figure.colorbar(bar, ax=list(axes), fraction=0.04, label="mm (0 to the 99th percentile)")
     return figure
