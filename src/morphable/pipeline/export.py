@@ -124,9 +124,7 @@ def export_model(
         raise MorphableError(f"--components must be >= 0, got {n_components}")
     kind = EXPORT_FORMATS[format]
     model_path = Path(model_path)
-    target = (
-        Path(out) if out is not None else model_path.with_name(model_path.stem + kind.suffix)
-    )
+    target = Path(out) if out is not None else model_path.with_name(model_path.stem + kind.suffix)
     if not kind.folder and target.is_dir():
         raise MorphableError(f"{target}: is a folder; give the file to write (-o FILE)")
     if kind.folder and target.exists() and not target.is_dir():
