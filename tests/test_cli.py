@@ -363,3 +363,30 @@ def test_make_demo_installs_the_package_alone_and_make_test_the_extras():
     assert "-e '.[test" in test and "pytest" in test
     # `make test` first then `make demo`: the demo's stamp is made on the way
     assert "touch .venv/.installed\n" in test
+
+
+def test_build_shows_one_bar_per_stage_counting_scans(tmp_path, monkeypatch, capsys):
+    """The bar read "building 4/4" at the end (models, after scans); now each stage has its
+    own row and unit."""
+    from types import SimpleNamespace
+
+    import morphable.model.build as build_module
+
+    def fake_build(dataset, out, *, progress, **kwargs):
+        for done in range(1, 10):
+            progress("registration", done, 9)
+        for done in range(1, 5):
+            progress("models", done, 4)
+        return SimpleNamespace(n_faces=9, models={"mixed": out / "model.h5"}, groups={}, skipped={})
+
+    monkeypatch.setattr(build_module, "build_dataset", fake_build)
+    code, out, err = _main(capsys, "build", str(tmp_path), "-o", str(tmp_path / "o"), "--no-cache")
+    assert code == 0, err
+    assert "registering" in err and "9/9 scans" in err
+    assert "building models" in err and "4/4 models" in err
+    assert "model from 9 faces" in out
+
+
+def test_report_with_truth_needs_a_build(tmp_path, capsys):
+    code, _, err = _main(capsys, "report", str(tmp_path), "--truth", str(tmp_path))
+    assert code == 1 and "build.json: not found" in err and "Traceback" not in err
