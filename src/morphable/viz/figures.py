@@ -32,7 +32,7 @@ from matplotlib.figure import Figure
 
 from morphable.geometry import TexturedMesh
 from morphable.model.model import MorphableModel
-from morphable.viz.render import framing_for, render_mesh
+from morphable.viz.render import Framing, framing_for, render_mesh
 
 __all__ = [
     "FACE_SIZE",
@@ -40,6 +40,7 @@ __all__ = [
     "components_figure",
     "error_map_figure",
     "face_png",
+    "robust_framing",
     "error_colours",
     "figure_png",
     "projection_figure",
@@ -55,6 +56,9 @@ ERROR_CMAP = "inferno"
 _SHAPE_VIEWS = ("front", "three_quarter", "side")
 #: side of a face render in the report, pixels
 FACE_SIZE = 400
+#: share of the points a face render's framing keeps in view: registrations carry a
+#: few long spikes at their torn edge, which would otherwise shrink every face
+FRAMING_QUANTILE = 0.99
 #: colours of the face regions of :func:`error_map_figure` (matplotlib's tab10)
 REGION_CMAP = "tab10"
 
@@ -68,6 +72,20 @@ def face_png(image: np.ndarray) -> bytes:
     return buffer.getvalue()
 
 
+def robust_framing(*meshes: TexturedMesh, quantile: float = FRAMING_QUANTILE) -> Framing:
+    """A framing around the central ``quantile`` of the meshes' points.
+
+    Centre: the middle of the per-axis ``(1 - quantile, quantile)`` quantile box; radius:
+    the ``quantile`` of the points' distances from it. With ``quantile`` 1 this is
+    :func:`~morphable.viz.render.framing_for`'s bounding box and sphere.
+    """
+    points = np.concatenate([m.points for m in meshes])
+    lo, hi = np.quantile(points, [1 - quantile, quantile], axis=0)
+    centre = (lo + hi) / 2
+    radius = float(np.quantile(np.linalg.norm(points - centre, axis=1), quantile))
+    return Framing(tuple(float(c) for c in centre), max(radius, 1e-9))
+
+
 def component_renders(
     model: MorphableModel, *, n_components: int = 3, size: int = FACE_SIZE
 ) -> list[tuple[str, list[tuple[str, np.ndarray | None]]]]:
@@ -79,7 +97,8 @@ def component_renders(
         Row ``mean``, then per component ``+3σ PC i`` and ``-3σ PC i``. Columns: the
         texture (component, on the mean shape) frontally, then the shape (component,
         untextured) front, three-quarter and side; None where the model has fewer
-        texture or shape components. One framing for all, so sizes compare.
+        texture or shape components. One framing for all (:func:`robust_framing`), so
+        sizes compare.
     """
     mean = model.instance()
     n_shape = min(n_components, model.shape.n_components)
@@ -104,7 +123,7 @@ def component_renders(
             row = [(colour_face, False, "front", "texture")]
             row += [(shape_face, True, v, f"shape, {v.replace('_', ' ')}") for v in _SHAPE_VIEWS]
             plan.append((label, row))
-    framing = framing_for(mean, *shape_faces)
+    framing = robust_framing(mean, *shape_faces)
     rows = []
     for label, row in plan:
         images = []
@@ -372,7 +391,7 @@ def error_map_figure(
         region_colours = np.array([palette(index[r] % 10)[:3] for r in np.asarray(regions)])
         panels.insert(0, (region_colours, "front", "regions"))
     axes = _image_axes(figure, 2, 2).ravel()
-    framing = framing_for(mesh)
+    framing = robust_framing(mesh)
     for ax, (col, view, title) in zip(axes, panels, strict=False):
         ax.imshow(render_mesh(mesh, view=view, size=size, colours=col, framing=framing))
         ax.set_title(title, fontsize=9)

@@ -36,6 +36,7 @@ from morphable.viz.figures import (
     figure_png,
     projection_figure,
     quality_figure,
+    robust_framing,
     separation_figure,
     variance_figure,
 )
@@ -437,7 +438,7 @@ def _thumbnail(folder: Path, record: Mapping, size: int) -> np.ndarray | None:
         return None
     if "to_aligned" in record:
         mesh = mesh.with_points(Similarity.from_dict(record["to_aligned"]).apply(mesh.points))
-    return render_mesh(mesh, size=size)
+    return render_mesh(mesh, size=size, framing=robust_framing(mesh))
 
 
 def _correspondence_section(build_dir: Path, build: Mapping, n_points: int, size: int) -> str:
