@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -157,6 +157,9 @@ class CorrespondenceEvaluation:
     each scan's mean errors and its fold and spike shares. ``plausibility`` counts folds
     and spikes on the registered faces, ``truth_plausibility`` on the true surfaces of
     the same scans sampled at the reference vertices' true locations (the floor).
+    ``vertex_error`` ((N,) mm) is each reference vertex's mean correspondence error over
+    the scans and ``vertex_region`` ((N,) str) its region, for heat maps (not in
+    :meth:`as_dict`).
     """
 
     surface: ErrorSummary
@@ -168,6 +171,8 @@ class CorrespondenceEvaluation:
     n_scans: int
     plausibility: PlausibilitySummary | None = None
     truth_plausibility: PlausibilitySummary | None = None
+    vertex_error: np.ndarray | None = field(default=None, repr=False, compare=False)
+    vertex_region: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def as_dict(self) -> dict:
         return {
@@ -253,7 +258,7 @@ def evaluate_correspondence(
             "spike_share": faces[scan_id].spike_share,
         }
         if progress is not None:
-            progress(done, 2 * len(registered))
+            progress(done, len(registered))
 
     reg = np.stack(canonical_reg)  # (k, N, 3)
     tru = np.stack(canonical_true)  # (k, n, 3)
@@ -289,6 +294,8 @@ def evaluate_correspondence(
         n_scans=len(ids),
         plausibility=PlausibilitySummary.of(faces),
         truth_plausibility=PlausibilitySummary.of(true_faces),
+        vertex_error=errors.mean(axis=0),
+        vertex_region=region.astype(str),
     )
 
 
