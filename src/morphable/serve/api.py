@@ -13,6 +13,10 @@ the server goes on:
 500  anything else (a bug): the message, and the server keeps serving    server
 ===  ===================================================================  ==========
 
+Meshes and model bases are sent as typed arrays (:mod:`morphable.serve.binary`,
+:func:`mesh_arrays`, :meth:`Api.model_data`): the pages draw and morph them with WebGL2.
+The PNG render routes stay for scripts and the benchmark.
+
 Messages name files relative to the served folder, and files of the landmark folder
 (``landmarks``, the ``--landmarks DIR`` of ``morphable serve``) as
 ``<landmarks>/<scan id>.pts`` (:data:`morphable.serve.paths.LANDMARKS_LABEL`): that

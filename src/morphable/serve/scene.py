@@ -1,8 +1,10 @@
-"""Server-rendered views for the web app: orbit camera, wireframe and landmark overlays.
+"""Server-rendered views: orbit camera, wireframe and landmark overlays, as PNG.
 
-The browser never gets the geometry: every 3D view is a PNG made by the project's own
-rasteriser (:func:`morphable.viz.render.render_mesh`), which works the same in any
-browser, headless ones included.
+The pages draw their 3D views in the browser (WebGL2, ``static/gl.js``) from the typed
+arrays of :mod:`morphable.serve.binary`, with the same orbit camera. The render routes
+(``/api/scan/render``, ``/api/mesh/render``, ``/api/model/face``) still answer with a PNG
+made here by the project's own rasteriser (:func:`morphable.viz.render.render_mesh`),
+for scripts and for ``benchmarks/bench_viewer.py``, which compares the two paths.
 
 Camera
     An orbit around the centre of the mesh's bounding box: ``yaw`` (degrees, about the
