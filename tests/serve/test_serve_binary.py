@@ -147,6 +147,13 @@ def test_a_face_morphed_from_the_sent_basis_is_the_model_s_face(served, server_f
     status, info, _ = call(url, "/api/model?path=build/model.h5")
     d_s, _ = _directions(info)
     assert len(d_s) == k
+    # the two parts a page asks for hold the whole answer's arrays between them
+    mean, _ = unpack_arrays(call(url, "/api/model/data?path=build/model.h5&part=mean")[1])
+    basis, _ = unpack_arrays(call(url, "/api/model/data?path=build/model.h5&part=basis")[1])
+    assert set(basis) == {"shape_basis", "colour_basis"} and not set(mean) & set(basis)
+    assert set(mean) | set(basis) == set(arrays)
+    np.testing.assert_array_equal(basis["shape_basis"], arrays["shape_basis"])
+    assert call(url, "/api/model/data?path=build/model.h5&part=x")[0] == 400
 
 
 def _directions(info):

@@ -262,8 +262,8 @@ def test_explorer_slider_changes_the_face_without_traffic(page, served, server_f
     page.goto(f"{url}/explorer?path=build/model.h5")
     wait_frames(page, "#face", 1)
     page.wait_for_function("() => explorer.state.renders >= 1")
-    loaded = [u for u in traffic.requests if "/api/model/data" in u]
-    assert len(loaded) == 1, traffic.requests  # the basis, once
+    loaded = sorted(u.split("part=")[-1] for u in traffic.requests if "/api/model/data" in u)
+    assert loaded == ["basis", "mean"], traffic.requests  # the mean and the basis, once
     mean = pixels(page, "explorer")
     assert "distance 0.00" in page.inner_text("#stats")
     assert page.is_visible("#emotion-happy")  # the model has labels and per-emotion models

@@ -106,6 +106,7 @@ QA_CSV = "landmarks_qa.csv"
 #: components that fit are sent (all of them for models of ordinary size: at 25k vertices
 #: 32 MiB holds 111 components).
 MAX_BASIS_BYTES = 32 * 1024 * 1024
+_MODEL_PARTS = ("all", "mean", "basis")
 
 
 class ApiError(Exception):
@@ -1043,11 +1044,18 @@ class Api:
         component, or the leading ones whose basis fits :data:`MAX_BASIS_BYTES`
         (``meta.shape_components`` / ``colour_components`` against the model's
         ``shape_total`` / ``colour_total``).
+
+        ``part=mean`` sends all but the two bases, ``part=basis`` only the bases (same
+        meta), so that a page draws the mean face before the larger basis has arrived;
+        default both.
         """
         from morphable.viz.render import framing_for
 
         path, loaded = self._model(data)
         model = loaded.model
+        part = _field(data, "part", str, "all")
+        if part not in _MODEL_PARTS:
+            raise ApiError(400, f"part must be one of {', '.join(_MODEL_PARTS)}, got {part!r}")
 
         def sub_arrays(sub):
             n = model.n_points
@@ -1065,6 +1073,9 @@ class Api:
             if model.landmark_indices is not None and len(model.landmark_indices):
                 arrays["landmark_indices"] = model.landmark_indices.astype(np.uint32)
             framing = framing_for(model.mean_mesh())
+            if part != "all":
+                bases = ("shape_basis", "colour_basis")
+                arrays = {k: v for k, v in arrays.items() if (k in bases) == (part == "basis")}
             meta = {
                 "path": self._name(path),
                 "n_points": model.n_points,
@@ -1077,7 +1088,7 @@ class Api:
             }
             return pack_arrays(arrays, _clean(meta))
 
-        body = self._bodies.get(path, pack, ("model",))
+        body = self._bodies.get(path, pack, ("model", part))
         return Response(200, CONTENT_TYPE, body, {"Cache-Control": "no-cache"})
 
     def _face(self, data: dict) -> tuple[Path, object, np.ndarray, np.ndarray | None]:

@@ -37,67 +37,6 @@ export function fail(error) {
   say(error.message || String(error), "error");
 }
 
-/** Runs an async job at most once at a time; requests made meanwhile coalesce into one. */
-export class Latest {
-  constructor(job) {
-    this.job = job;
-    this.busy = false;
-    this.again = false;
-  }
-  request() {
-    if (this.busy) {
-      this.again = true;
-      return;
-    }
-    this.busy = true;
-    Promise.resolve()
-      .then(() => this.job())
-      .catch(fail)
-      .finally(() => {
-        this.busy = false;
-        if (this.again) {
-          this.again = false;
-          this.request();
-        }
-      });
-  }
-}
-
-/** Orbit camera on an element: drag to turn, wheel to zoom; calls onChange(camera). */
-export class Orbit {
-  constructor(element, onChange, { yaw = 0, pitch = 0, zoom = 1 } = {}) {
-    this.camera = { yaw, pitch, zoom };
-    this.home = { yaw, pitch, zoom };
-    this.onChange = onChange;
-    let start = null;
-    element.addEventListener("pointerdown", (event) => {
-      start = { x: event.clientX, y: event.clientY, yaw: this.camera.yaw, pitch: this.camera.pitch };
-      element.setPointerCapture(event.pointerId);
-      event.preventDefault();
-    });
-    element.addEventListener("pointermove", (event) => {
-      if (!start) return;
-      this.camera.yaw = start.yaw - 0.5 * (event.clientX - start.x);
-      this.camera.pitch = Math.max(-85, Math.min(85, start.pitch + 0.5 * (event.clientY - start.y)));
-      this.onChange(this.camera);
-    });
-    const end = () => { start = null; };
-    element.addEventListener("pointerup", end);
-    element.addEventListener("pointercancel", end);
-    element.addEventListener("wheel", (event) => {
-      event.preventDefault();
-      const factor = Math.exp(-event.deltaY / 500);
-      this.camera.zoom = Math.max(0.25, Math.min(10, this.camera.zoom * factor));
-      this.onChange(this.camera);
-    }, { passive: false });
-    element.addEventListener("dblclick", () => this.reset());
-  }
-  reset() {
-    Object.assign(this.camera, this.home);
-    this.onChange(this.camera);
-  }
-}
-
 /** A checkbox's state by id. */
 export function checked(id) {
   const box = document.getElementById(id);

@@ -9,7 +9,10 @@ import { mahalanobis } from "/static/stats.js";
 const list = document.getElementById("model-list");
 const face = document.getElementById("face");
 const view = new MeshView(face);
-const state = { info: null, model: null, shape: [], colour: [], emotions: {}, renders: 0, dirty: {} };
+const state = {
+  info: null, model: null, mean: null, shape: [], colour: [], emotions: {}, renders: 0, dirty: {},
+  opening: 0,
+};
 
 function body() {
   return {
@@ -54,7 +57,10 @@ function morph(mean, basis, k, c, out) {
 
 function update() {
   const m = state.model;
-  if (!m) return;
+  if (!m) { // the basis is on its way: the mean is drawn, the figures wait
+    if (state.mean) face.dataset.renders = String(state.renders);
+    return;
+  }
   if (state.dirty.shape) {
     view.setPositions(morph(m.arrays.shape_mean, m.arrays.shape_basis, m.meta.shape_components,
       effective("shape"), m.positions));
@@ -156,30 +162,47 @@ async function openModel() {
   say(`loading ${list.value} …`, "info");
   try {
     const query = `path=${encodeURIComponent(list.value)}`;
+    // the mean face first (drawn at once), the basis (most of the bytes) beside it
+    const basis = readArrays(`/api/model/data?${query}&part=basis`);
+    basis.catch(() => {}); // its failure is reported below, or the mean's is
     const [info_, model] = await Promise.all([api(`/api/model?${query}`),
-      readArrays(`/api/model/data?${query}`)]);
+      readArrays(`/api/model/data?${query}&part=mean`)]);
     state.info = info_;
     const info = state.info;
     const { arrays, meta } = model;
     model.positions = new Float32Array(arrays.shape_mean.length);
     model.colours = arrays.colour_mean ? new Float32Array(arrays.colour_mean.length) : null;
-    state.model = model;
     view.setMesh({ positions: arrays.shape_mean.slice(), triangles: arrays.triangles,
       colours: arrays.colour_mean ? arrays.colour_mean.slice() : null, centre: meta.centre, radius: meta.radius });
     if (arrays.landmark_indices) view.setLandmarkVertices(arrays.landmark_indices);
     else view.setLandmarks(null);
     const partial = meta.shape_components < meta.shape_total || meta.colour_components < meta.colour_total
       ? ` (drawn with the first ${meta.shape_components} + ${meta.colour_components})` : "";
-    document.getElementById("model-info").textContent =
-      `${info.n_points} vertices, ${info.shape_components} shape and ${info.colour_components} ` +
-      `texture components${partial}, ${info.n_samples} training faces; ` +
-      `${(model.bytes / 1048576).toFixed(1)} MB loaded once`;
+    const describe = (bytes) => {
+      document.getElementById("model-info").textContent =
+        `${info.n_points} vertices, ${info.shape_components} shape and ${info.colour_components} ` +
+        `texture components${partial}, ${info.n_samples} training faces; ` +
+        (bytes ? `${(bytes / 1048576).toFixed(1)} MB loaded once` : "loading the basis …");
+    };
+    describe(0);
+    const ticket = ++state.opening;
+    basis.then((b) => {
+      if (ticket !== state.opening) return;
+      Object.assign(model.arrays, b.arrays);
+      state.model = model; // sliders morph from now on
+      describe(model.bytes + b.bytes);
+      request();
+    }).catch((error) => { if (ticket === state.opening) fail(error); });
+    state.model = null;
+    state.mean = model;
     buildSliders();
     reset();
     say("", "info");
   } catch (error) {
+    state.opening += 1;
     state.info = null;
     state.model = null;
+    state.mean = null;
     view.mesh = null;
     view.requestDraw();
     document.getElementById("shape-sliders").replaceChildren();
