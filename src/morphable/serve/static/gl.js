@@ -167,7 +167,7 @@ function uniqueEdges(triangles, nPoints, corners) {
 export class MeshView {
   constructor(canvas, { onCamera } = {}) {
     this.canvas = canvas;
-    // multisampling is cheap on a GPU and costs a software renderer (SwiftShader) ~4x
+    // multisampling is cheap on a GPU and made SwiftShader ~3x slower (docs/serve.md)
     const gl = canvas.getContext("webgl2", { antialias: !softwareRenderer(), preserveDrawingBuffer: false });
     if (!gl) throw new Error("this browser has no WebGL2: the 3D view cannot be drawn");
     this.gl = gl;
