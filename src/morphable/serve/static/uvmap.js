@@ -23,14 +23,15 @@ export class UvMap {
         px[6 * t + 2 * k + 1] = (1 - v) * height - 0.5;
       }
     }
-    // orientation of each UV triangle; the layout's dominant one wins an overlap
+    // orientation of each UV triangle; the layout's dominant one (the more triangles,
+    // as texture_to_mesh counts them) wins an overlap
     const sign = new Int8Array(m);
     let total = 0;
     for (let t = 0; t < m; t++) {
       const o = 6 * t;
       const area = (px[o + 2] - px[o]) * (px[o + 5] - px[o + 1]) - (px[o + 4] - px[o]) * (px[o + 3] - px[o + 1]);
       sign[t] = Math.sign(area);
-      total += area;
+      total += sign[t];
     }
     this.dominant = Math.sign(total) || 1;
     this.cols = Math.ceil(width / CELL) + 1;
