@@ -173,3 +173,28 @@ def test_a_basis_over_the_byte_budget_is_cut_to_its_leading_components(
     arrays, meta = unpack_arrays(call(url, "/api/model/data?path=plain.h5")[1])
     assert meta["shape_components"] == 3 < meta["shape_total"]
     assert arrays["shape_basis"].shape[0] == 3 and arrays["colour_basis"].shape[0] == 3
+
+
+def test_requests_for_one_file_at_once_load_it_once(tmp_path):
+    import threading
+    import time
+
+    from morphable.serve.api import _Cache
+
+    source = tmp_path / "mesh.obj"
+    source.write_text("v 0 0 0\n")
+    cache, calls, results = _Cache(2), [], []
+
+    def load():
+        calls.append(1)
+        time.sleep(0.2)  # a slow reader: the other request arrives meanwhile
+        return object()
+
+    threads = [threading.Thread(target=lambda: results.append(cache.get(source, load)))
+               for _ in range(3)]  # fmt: skip
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert len(calls) == 1 and len({id(r) for r in results}) == 1
+    assert cache.get(source, load, ("other",)) is not results[0] and len(calls) == 2
