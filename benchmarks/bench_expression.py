@@ -25,8 +25,8 @@ Figures
   across subjects. In-sample: the full model's coefficients of every scan
   (``coefficients.csv``'s). Held out: each left-out scan's neutral, estimated by its
   joint projection on the model without its subject, projected on the full model's
-  identity part (one common basis). Reference: the same ratio for the mixed model's
-  coefficients. Target: <= 0.1.
+  leading 10 identity components (one common basis). Reference: the same ratio for the
+  mixed model's leading 10 coefficients. Target: <= 0.1.
 * **Subspace**: principal angles between the leading ``d`` expression components (full
   model) and the true expression subspace (the span of the prior's expression modes that
   the happy and sad recipes use; ``d`` = their number); the same for the mixed model's
@@ -69,6 +69,10 @@ BUDGETS = (10, 20, 40)
 #: an expression component is signal when its variance exceeds this many times the
 #: median expression variance (the noise floor: most components of the offsets are noise)
 SIGNAL_OVER_NOISE = 3.0
+#: leading identity (or mixed) components the consistency ratio is computed on: with all
+#: components of a full-rank PCA the ratio of the training faces' whitened scores is a
+#: constant of the design (3 scans per subject), whatever the data
+CONSISTENCY_COMPONENTS = 10
 TARGET_RECONSTRUCTION = 0.85
 TARGET_CONSISTENCY = 0.1
 TARGET_ACCURACY = 0.95
@@ -216,16 +220,17 @@ def main(argv=None) -> int:
     table = training_coefficients(full, noisy, ids, subjects, emotions)
     in_sample = identity_consistency(table.identity, subjects)
     print(f"  ours, in-sample (full model, coefficients.csv):   {in_sample:.4f}")
+    kc = CONSISTENCY_COMPONENTS
     for t in BUDGETS:
-        common = full.shape.project(held_neutrals[t].reshape(n_faces, -1))
+        common = full.shape.project(held_neutrals[t].reshape(n_faces, -1), n_components=kc)
         held = identity_consistency(common, subjects)
-        print(f"  ours, held out (T = {t:3d} split, full identity basis): {held:.4f}")
+        print(f"  ours, held out (T = {t:3d} split; full identity model, {kc} comp.): {held:.4f}")
         if t == max(BUDGETS) and held > TARGET_CONSISTENCY:
             failed.append(f"held-out identity consistency {held:.4f}")
     mixed_coefficients = mixed_full.shape.project(noisy.reshape(n_faces, -1))
     print(
-        "  mixed model coefficients, in-sample (reference):   "
-        f"{identity_consistency(mixed_coefficients, subjects):.4f}"
+        f"  mixed model's leading {kc} coefficients, in-sample (reference): "
+        f"{identity_consistency(mixed_coefficients[:, :kc], subjects):.4f}"
     )
     if in_sample > TARGET_CONSISTENCY:
         failed.append(f"in-sample identity consistency {in_sample:.4f}")
