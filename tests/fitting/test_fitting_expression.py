@@ -66,3 +66,20 @@ def test_landmark_fit_estimates_identity_and_expression(model, tmp_path):
     files = write_fit(result, tmp_path)
     saved = json.loads(files["json"].read_text())
     assert len(saved["expression"]) == model.expression.n_components
+
+
+def test_expressive_photos_are_scored_in_3d_and_identity_only(model, tmp_path):
+    from morphable.fitting.evaluate import evaluate_fits
+    from morphable.fitting.photos import read_truth, synthesise_photos
+
+    paths = synthesise_photos(model, tmp_path, n=1, seed=2, size=(320, 240))
+    truth = read_truth(paths[0])
+    assert truth.expression.shape == (model.expression.n_components,)
+    true_face = model.instance(truth.alpha, expression=truth.expression).points
+    # the true landmarks are the expressive face's
+    assert np.abs(true_face - model.instance(truth.alpha).points).max() > 0.5
+    evaluation = evaluate_fits(tmp_path, model, stages=(1, 2))
+    (score,) = evaluation.scores
+    assert np.isfinite(score.error_full_mm) and np.isfinite(score.error_identity_mm)
+    assert score.error_full_mm < score.error_mean_mm
+    assert evaluation.summary()["identity_only_mm"] == score.error_identity_mm

@@ -21,13 +21,18 @@ from morphable.fitting.photos import read_truth
 from morphable.io.images import read_image
 from morphable.model.model import MorphableModel
 
-__all__ = ["PhotoScore", "FitEvaluation", "evaluate_fits", "shape_error"]
+__all__ = ["PhotoScore", "FitEvaluation", "evaluate_fits", "points_error", "shape_error"]
 
 
 def shape_error(model: MorphableModel, fitted_alpha: np.ndarray, true_alpha: np.ndarray) -> float:
     """Mean vertex distance (mm) between two model shapes after similarity alignment."""
     fitted = model.shape.vector(fitted_alpha).reshape(-1, 3)
     true = model.shape.vector(true_alpha).reshape(-1, 3)
+    return points_error(fitted, true)
+
+
+def points_error(fitted: np.ndarray, true: np.ndarray) -> float:
+    """Mean vertex distance (mm) between two ``(N, 3)`` faces after similarity alignment."""
     aligned = procrustes(fitted, true).transform.apply(fitted)
     return float(np.linalg.norm(aligned - true, axis=1).mean())
 
@@ -53,6 +58,9 @@ class PhotoScore:
         Fit wall time.
     energies_decrease : bool
         Every stage's energies decreased monotonically.
+    error_identity_mm : float
+        For a model with an expression part: 3D error of the fitted face's identity part
+        alone (the neutralised face) against the true neutral face; NaN otherwise.
     """
 
     name: str
@@ -63,6 +71,7 @@ class PhotoScore:
     landmark_error_px: float
     seconds: float
     energies_decrease: bool
+    error_identity_mm: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -89,6 +98,7 @@ class FitEvaluation:
             if np.all(np.isfinite(lm))
             else float("nan"),
             "landmark_error_px": float(np.mean([x.landmark_error_px for x in s])),
+            "identity_only_mm": float(np.mean([x.error_identity_mm for x in s])),
             "seconds_mean": float(np.mean([x.seconds for x in s])),
             "seconds_max": float(np.max([x.seconds for x in s])),
             "all_energies_decrease": bool(all(x.energies_decrease for x in s)),
@@ -168,22 +178,41 @@ def evaluate_fits(
             found = detect_landmarks(image)
             if found.found:
                 sources.append(("dlib", found.landmarks.points))
-        mean_err = shape_error(model, np.zeros(0), truth.alpha)
+        if model.expression is None:
+            mean_err = shape_error(model, np.zeros(0), truth.alpha)
+        else:  # the true face carries its expression; the fit is of the joint model
+            true_points = model.instance(truth.alpha, expression=truth.expression).points
+            true_neutral = model.instance(truth.alpha).points
+            mean_err = points_error(model.mean_mesh().points, true_points)
         for source, lm in sources:
             result = fit_image(model, image, landmarks=lm, stages=stages, camera=kind, config=cfg)
             lm_alpha = result.stage(2).state.alpha if 2 in stages else None
             fitted_lm = result.fitted_landmarks
+            identity_err = float("nan")
+            if model.expression is None:
+                lm_err = (
+                    float("nan") if lm_alpha is None else shape_error(model, lm_alpha, truth.alpha)
+                )
+                full_err = shape_error(model, result.alpha, truth.alpha)
+            else:
+                joint = result.model.shape
+                lm_err = (
+                    float("nan")
+                    if lm_alpha is None
+                    else points_error(joint.vector(lm_alpha).reshape(-1, 3), true_points)
+                )
+                full_err = points_error(result.mesh_model.points, true_points)
+                identity_err = points_error(result.extra["neutral"], true_neutral)
             score = PhotoScore(
                 name=png.stem,
                 landmark_source=source,
-                error_landmarks_mm=float("nan")
-                if lm_alpha is None
-                else shape_error(model, lm_alpha, truth.alpha),
-                error_full_mm=shape_error(model, result.alpha, truth.alpha),
+                error_landmarks_mm=lm_err,
+                error_full_mm=full_err,
                 error_mean_mm=mean_err,
                 landmark_error_px=float(np.linalg.norm(fitted_lm - truth.landmarks, axis=1).mean()),
                 seconds=result.seconds,
                 energies_decrease=all(bool(np.all(np.diff(e) < 0)) for e in result.energies),
+                error_identity_mm=identity_err,
             )
             scores.append(score)
             if progress is not None:

@@ -19,7 +19,7 @@ from typing import Literal
 import numpy as np
 
 from morphable.fitting.camera import OrthographicCamera, PerspectiveCamera, camera_from_dict
-from morphable.fitting.fit import FitState, render_state
+from morphable.fitting.fit import FitState, _joint_model, render_state
 from morphable.fitting.lighting import SHLighting, sh_from_directional
 from morphable.io.atomic import atomic_write
 from morphable.io.images import write_image
@@ -104,6 +104,9 @@ class PhotoTruth:
         True 2D landmarks (projected landmark vertices), pixels.
     landmarks_visible : (68,) bool
     size : (width, height)
+    expression : (M,) float64 or None
+        Expression coefficients, sigma units, for photographs of a model with an
+        expression part (the face is ``instance(alpha, expression=expression)``).
     """
 
     alpha: np.ndarray
@@ -113,6 +116,7 @@ class PhotoTruth:
     landmarks: np.ndarray
     landmarks_visible: np.ndarray
     size: tuple[int, int]
+    expression: np.ndarray | None = None
 
 
 def _background(width: int, height: int, rng: np.random.Generator) -> np.ndarray:
@@ -221,14 +225,20 @@ def synthesise_photos(
         rng = np.random.default_rng([seed, i])
         alpha = BoxRegion(3.0).clip(rng.standard_normal(model.shape.n_components))
         beta = BoxRegion(3.0).clip(rng.standard_normal(model.colour.n_components))
-        cam = _random_view(model, width, height, rng, camera, alpha)
+        shown, shown_alpha, gamma = model, alpha, None
+        if model.expression is not None:  # a random expression too, rendered as the sum
+            gamma = BoxRegion(3.0).clip(rng.standard_normal(model.expression.n_components))
+            shown = _joint_model(model)
+            face = model.shape.vector(alpha) + model.expression.vector(gamma)
+            shown_alpha = shown.shape.project(face)  # exact: the face is in the joint span
+        cam = _random_view(shown, width, height, rng, camera, shown_alpha)
         light = _random_light(rng)
-        state = FitState(cam, alpha, beta, light)
+        state = FitState(cam, shown_alpha, beta, light)
         background = _background(width, height, rng)
-        rendering = render_state(model, state, width, height, background=background)
+        rendering = render_state(shown, state, width, height, background=background)
         image = rendering.image + rng.normal(0.0, _NOISE, rendering.image.shape)
         photo = np.round(np.clip(image, 0, 1) * 255).astype(np.uint8)
-        points = model.shape.vector(alpha).reshape(-1, 3)
+        points = shown.shape.vector(shown_alpha).reshape(-1, 3)
         lm = cam.project(points[model.landmark_indices])
         visible = visible_vertices(
             cam.screen(points), model.triangles, width, height, perspective=cam.perspective
@@ -243,6 +253,7 @@ def synthesise_photos(
                 "sh": light.coefficients,
                 "landmarks": lm,
                 "landmarks_visible": visible,
+                **({} if gamma is None else {"expression": gamma}),
             },
         )
         with atomic_write(out / f"{stem}.truth.json", "w", encoding="utf-8") as handle:
@@ -286,4 +297,5 @@ def read_truth(png: Path) -> PhotoTruth:
         landmarks=arrays["landmarks"],
         landmarks_visible=arrays["landmarks_visible"].astype(bool),
         size=tuple(meta["size"]),
+        expression=arrays.get("expression"),
     )
