@@ -37,9 +37,18 @@ Figures
   thesis-style best-component Fisher ratio and AUC (:func:`~morphable.model.experiments.
   emotion_separation`) of the in-sample expression and mixed coefficients. Target: >= 95 %.
 
+* **Fitting** (``--fit N``, N > 0): an identity + expression colour model of the same
+  subjects (face region and the 68 landmark vertices, albedo colours, no noise) renders N
+  synthetic photographs with a random identity *and expression*
+  (:func:`~morphable.fitting.photos.synthesise_photos`, true 2D landmarks); each is fitted
+  (five stages) with the model (identity + expression, ``joint_shape``) and with its
+  identity part alone. 3D error (mm, after similarity alignment) of the fitted face
+  against the true expressive face, of the fitted face's identity part against the true
+  neutral, and seconds per fit. Target: with expression >= 20 % lower 3D error, <= 10 s.
+
 Usage: ``python benchmarks/bench_expression.py [--prior ict|procedural] [--subjects 30]
-[--noise 0.3] [--seed 0]``; exits 1 when a target is missed, 0 (skipping) where the ICT
-file is absent.
+[--noise 0.3] [--seed 0] [--fit 0]``; exits 1 when a target is missed, 0 (skipping) where
+the ICT file is absent.
 """
 
 from __future__ import annotations
@@ -133,12 +142,91 @@ def truncated(model, k: int, m: int):
     )
 
 
+def fitting(prior, n_subjects: int, n_photos: int, seed: int) -> list[str]:
+    """Fit synthetic expressive photographs with and without the expression part."""
+    import tempfile
+
+    from morphable.fitting.evaluate import points_error
+    from morphable.fitting.fit import fit_image
+    from morphable.fitting.photos import read_truth, synthesise_photos
+    from morphable.model.model import MorphableModel
+
+    rng = np.random.default_rng(seed + 1)
+    topo = prior.topology
+    keep = np.asarray(topo.face_mask).copy()
+    keep[topo.landmarks] = True
+    kept = np.flatnonzero(keep)
+    remap = np.full(topo.n_points, -1, dtype=np.int64)
+    remap[kept] = np.arange(len(kept))
+    tri = remap[topo.triangles[keep[topo.triangles].all(axis=1)]]
+    shapes, colours, subjects, emotions = [], [], [], []
+    for s in range(n_subjects):
+        identity = prior.sample_identity(rng)
+        albedo = prior.albedo(rng).vertex_colours(topo.points[kept]) / 255.0
+        for emotion in EMOTIONS:
+            shapes.append(prior.shape(identity, prior.expression(emotion, rng))[kept])
+            colours.append(albedo)
+            subjects.append(f"S{s:03d}")
+            emotions.append(emotion)
+    model = build_expression_model(
+        np.array(shapes),
+        np.array(colours),
+        tri,
+        subjects,
+        emotions,
+        tangent=False,
+        landmark_indices=remap[topo.landmarks],
+    ).model
+    identity_only = MorphableModel(
+        model.shape, model.colour, model.triangles, model.landmark_indices
+    )
+    print(
+        f"\nfitting {n_photos} synthetic expressive photographs (640x480, true landmarks): "
+        f"{model.n_points} vertices, {model.shape.n_components} identity + "
+        f"{model.expression.n_components} expression components"
+    )
+    rows = {"with expression": [], "identity only": []}
+    with tempfile.TemporaryDirectory(prefix="bench-expression-") as scratch:
+        for png in synthesise_photos(model, Path(scratch), n=n_photos, seed=seed + 2):
+            truth = read_truth(png)
+            from morphable.io.images import read_image
+
+            image = read_image(png)
+            face = model.instance(truth.alpha, expression=truth.expression).points
+            neutral = model.instance(truth.alpha).points
+            for name, m in (("with expression", model), ("identity only", identity_only)):
+                result = fit_image(m, image, landmarks=truth.landmarks)
+                fitted_neutral = result.extra.get("neutral", result.mesh_model.points)
+                rows[name].append(
+                    (
+                        points_error(result.mesh_model.points, face),
+                        points_error(fitted_neutral, neutral),
+                        result.seconds,
+                    )
+                )
+    means = {k: np.mean(v, axis=0) for k, v in rows.items()}
+    for name, (full, ident, seconds) in means.items():
+        print(
+            f"  {name:16s}: 3D error {full:.3f} mm, identity part vs true neutral "
+            f"{ident:.3f} mm, {seconds:.1f} s per photograph"
+        )
+    gain = 1.0 - means["with expression"][0] / means["identity only"][0]
+    print(f"  3D error with expression is {100 * gain:.1f} % lower (target >= 20 %)")
+    failed = []
+    if gain < 0.2:
+        failed.append(f"fitting gain {gain:.3f}")
+    if means["with expression"][2] > 10.0:
+        failed.append(f"fitting time {means['with expression'][2]:.1f} s")
+    return failed
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--prior", choices=("ict", "procedural"), default="ict")
     parser.add_argument("--subjects", type=int, default=30)
     parser.add_argument("--noise", type=float, default=0.3, help="mm per coordinate")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--fit", type=int, default=0, help="synthetic photographs to fit")
     args = parser.parse_args(argv)
     from morphable.synth.priors import load_prior
 
@@ -220,7 +308,7 @@ def main(argv=None) -> int:
     table = training_coefficients(full, noisy, ids, subjects, emotions)
     in_sample = identity_consistency(table.identity, subjects)
     print(f"  ours, in-sample (full model, coefficients.csv):   {in_sample:.4f}")
-    kc = CONSISTENCY_COMPONENTS
+    kc = min(CONSISTENCY_COMPONENTS, full.shape.n_components)
     for t in BUDGETS:
         common = full.shape.project(held_neutrals[t].reshape(n_faces, -1), n_components=kc)
         held = identity_consistency(common, subjects)
@@ -276,13 +364,13 @@ def main(argv=None) -> int:
     ):
         sep = emotion_separation(c, emotions)
         best = int(np.argmax(sep.fisher))
-        aucs = ", ".join(
-            f"{e} {max(sep.separation[:, j]):.3f}" for j, e in enumerate(sep.emotions)
-        )
+        aucs = ", ".join(f"{e} {max(sep.separation[:, j]):.3f}" for j, e in enumerate(sep.emotions))
         print(
             f"  thesis-style, in-sample {name}: best Fisher ratio {sep.fisher[best]:.2f} "
             f"(component {best + 1}); best one-vs-rest AUC per emotion: {aucs}"
         )
+    if args.fit > 0:
+        failed += fitting(prior, args.subjects, args.fit, args.seed)
     print(f"\ntime {time.perf_counter() - start:.1f} s")
     if failed:
         print("targets missed: " + "; ".join(failed))
