@@ -181,7 +181,11 @@ def synth(
     emotions: Annotated[str, typer.Option(help="Comma-separated emotions.")] = "neutral,happy,sad",
     seed: Annotated[int, typer.Option(help="Random seed: same seed, same files.")] = 0,
     prior: Annotated[
-        str, typer.Option(help="'procedural' (built in) or an ICT-FaceKit .npz file.")
+        str,
+        typer.Option(
+            help="'procedural' (built in), 'varied' (deformed procedural heads), an"
+            " ICT-FaceKit .npz file, or varied:FILE.npz (deformed ICT heads)."
+        ),
     ] = "procedural",
     format: Annotated[str, typer.Option("--format", help="obj, wrl or mixed.")] = "obj",
     photos: Annotated[

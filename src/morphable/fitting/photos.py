@@ -53,7 +53,7 @@ def model_from_prior(
     Parameters
     ----------
     prior : FacePrior or str or path
-        Anything :func:`morphable.synth.priors.load_prior` accepts.
+        Anything :func:`morphable.synth.registry.load_prior` accepts.
     n_faces : int
         Training faces (>= 2).
     rng : numpy.random.Generator
@@ -62,7 +62,7 @@ def model_from_prior(
     n_components : int, optional
         Truncation.
     """
-    from morphable.synth.priors import load_prior
+    from morphable.synth.registry import load_prior
 
     prior = load_prior(prior)
     topo = prior.topology

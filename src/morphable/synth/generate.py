@@ -87,8 +87,8 @@ from morphable.synth.priors import (
     FacePrior,
     check_emotions,
     emotion_code,
-    load_prior,
 )
+from morphable.synth.registry import PRIOR_NAMES, load_prior
 from morphable.synth.scanner import ScannerConfig, scan
 
 __all__ = [
@@ -147,6 +147,16 @@ def _suffix(fmt: str, subject: int, emotion: str) -> str:
     return fmt
 
 
+def _prior_spec(prior: str | os.PathLike) -> str:
+    """A prior name as workers can load it: built-in names as they are, paths resolved."""
+    text = str(prior)
+    if text in PRIOR_NAMES:
+        return text
+    if text.startswith("varied:"):
+        return "varied:" + str(Path(text[len("varied:") :]).resolve())
+    return str(Path(prior).resolve())
+
+
 @lru_cache(maxsize=2)
 def _prior(spec: str) -> FacePrior:
     return load_prior(spec)
@@ -180,7 +190,7 @@ def synthesise_scan(
     subject: int,
     emotion: str,
     scanner: ScannerConfig | None = None,
-    conditions: ScanConditions | None = None,
+    conditions: ScanConditions | str | None = None,
 ):
     """One synthetic scan (in memory): ``(SyntheticScan, FaceInstance)``.
 
@@ -196,6 +206,8 @@ def synthesise_scan(
     rng = np.random.default_rng([seed, subject, 1 + code])
     expression = prior.expression(emotion, rng)
     hard = None
+    if isinstance(conditions, str):
+        conditions = ScanConditions.preset(conditions)
     if conditions is not None and conditions.active:
         condition_rng = np.random.default_rng([seed, subject, 1 + code, CONDITIONS_STREAM])
         names = tuple(getattr(prior, "expression_names", ()))
@@ -379,7 +391,10 @@ def synthesise_dataset(
     seed : int
         Same seed, same files.
     prior : str or path-like
-        ``"procedural"`` (built in) or the path of an ICT-FaceKit ``.npz``.
+        ``"procedural"`` (built in), ``"varied"`` (smooth random deformations of it, a
+        population outside the procedural and ICT range), the path of an ICT-FaceKit
+        ``.npz``, or ``"varied:<path>"`` (the varied population over that model); see
+        :func:`~morphable.synth.registry.load_prior`.
     format : {"obj", "wrl", "mixed"}
         Mesh format; ``"mixed"`` alternates per scan (deterministically).
     progress : callable, optional
@@ -428,7 +443,7 @@ def synthesise_dataset(
     names = check_emotions(emotions)
     if not names:
         raise ValueError("no emotions given")
-    spec = "procedural" if str(prior) == "procedural" else str(Path(prior).resolve())
+    spec = _prior_spec(prior)
     face_prior = _prior(spec)
     known = getattr(face_prior, "emotions", names)
     for e in names:

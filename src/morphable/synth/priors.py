@@ -17,7 +17,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import MappingProxyType
 from typing import Protocol, runtime_checkable
 
@@ -33,7 +32,6 @@ __all__ = [
     "FacePrior",
     "FaceTopology",
     "LinearFacePrior",
-    "load_prior",
 ]
 
 #: Emotions the priors can make, in a fixed order (the order seeds per-scan randomness,
@@ -299,23 +297,6 @@ class LinearFacePrior:
             points=self.shape(identity, expression),
             albedo=albedo,
         )
-
-
-def load_prior(prior: str | Path | FacePrior, **options) -> FacePrior:
-    """The prior named by ``prior``: ``"procedural"``, a path to an ICT-FaceKit ``.npz``.
-
-    A :class:`FacePrior` object is returned unchanged. ``options`` go to the prior's
-    constructor.
-    """
-    if isinstance(prior, FacePrior):
-        return prior
-    if isinstance(prior, str) and prior == "procedural":
-        from morphable.synth.procedural import procedural_prior
-
-        return procedural_prior(**options)
-    from morphable.synth.ict import ict_prior
-
-    return ict_prior(Path(prior), **options)
 
 
 def emotion_code(emotion: str) -> int:
