@@ -19,10 +19,9 @@ from morphable.synth import (
 )
 from morphable.synth import priors as priors_module
 from morphable.synth.scanner import SOURCE_FACE
-from morphable.synth.varied import DEFORMATIONS
+from morphable.synth.varied import DEFORMATIONS, face_proportions
 
 SMALL = ScannerConfig(width=320, height=400, focal=650.0)
-PAIRS = ((0, 16), (36, 45), (48, 54), (3, 13), (31, 35))  # left-right landmark pairs
 
 
 def _measures(prior, n: int = 40) -> np.ndarray:
@@ -32,14 +31,7 @@ def _measures(prior, n: int = 40) -> np.ndarray:
     rows = []
     for _ in range(n):
         points = prior.shape(prior.sample_identity(rng), np.zeros(len(prior.expression_names)))
-        p = points[lm]
-        ratio = np.linalg.norm(p[0] - p[16]) / np.linalg.norm(p[27] - p[8])
-        mid = 0.5 * (p[27, 0] + p[8, 0])
-        asymmetry = np.mean(
-            [abs(abs(p[a, 0] - mid) - abs(p[b, 0] - mid)) + abs(p[a, 1] - p[b, 1])
-             for a, b in PAIRS]
-        )  # fmt: skip
-        rows.append((ratio, asymmetry))
+        rows.append(face_proportions(points[lm]))
     return np.array(rows)
 
 

@@ -72,7 +72,7 @@ MOUTH_OPENING: dict[str, tuple[float, float]] = {
 GAP_STRETCH = 1.6
 #: mm the eye holes reach beyond the lid polygon (lashes and wet lid margins).
 EYE_MARGIN = 0.5
-_GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+_GOLDEN = (5.0**0.5 - 1.0) / 2.0  # the golden ratio, less 1
 _MOUTH_MARGIN = 4.0  # mm around the inner lip line within which lip gap may form
 _HAIR_MIN = 0.2  # hair density above which the hair shell covers the scalp
 _HAIR_THICKNESS = (4.0, 18.0)  # mm, range of a subject's hair thickness
@@ -160,7 +160,7 @@ def mouth_opens(subject: int, emotion_code: int, share: float) -> bool:
     if emotion_code == 0 or share <= 0.0:
         return False
     index = 5 * subject + emotion_code
-    return (index * _GOLDEN) % 1.0 < share
+    return bool((index * _GOLDEN) % 1.0 < share)
 
 
 def open_mouth(

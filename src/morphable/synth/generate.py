@@ -54,6 +54,25 @@ frame, albedo as vertex colours), and ``.gt.npz`` arrays:
 ``image_size``          (2,) int64       width, height of the photograph
 ``emotion``, ``subject``, ``prior``  str
 ======================  ===============  ==============================================
+
+With hard ``conditions`` (:mod:`~morphable.synth.conditions`), also ``<stem>.annot.pts``
+(the annotator's 68 clicks, texture pixels, if ``annotator``) and in ``.gt.npz``:
+
+==========================  ===========  ==============================================
+``source``                  (p,) int8    0 face (``triangle``, ``barycentric`` exact),
+                                         1 hair / shoulders, 2 flying pixel; for 1 and
+                                         2 ``triangle`` is -1, ``barycentric`` and
+                                         ``noise`` 0
+``absent_triangles``        (m,) bool    prior triangles of the lip gap: no surface
+``unscanned_triangles``     (m,) bool    prior triangles of the eye holes: surface the
+                                         scanner did not return
+``annotator_2d``            (68, 2)      the clicks, texture pixels
+``annotator_on_surface``    (68,) bool   the click's pixel is in a scan triangle
+``annotator_offset_px``     (68,)        its distance to the textured surface, pixels
+==========================  ===========  ==============================================
+
+and ``synth.json`` and each ``.gt.json`` record the conditions (``.gt.json`` also counts
+the vertices by source, the gap and eye-hole triangles and the clicks off the surface).
 """
 
 from __future__ import annotations

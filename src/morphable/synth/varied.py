@@ -52,13 +52,16 @@ from morphable.geometry.ops import vertex_normals
 from morphable.synth.albedo import SkinAlbedo
 from morphable.synth.priors import EMOTIONS, FaceTopology, LinearFacePrior
 
-__all__ = ["DEFORMATIONS", "VariedFacePrior", "varied_prior"]
+__all__ = ["DEFORMATIONS", "VariedFacePrior", "face_proportions", "varied_prior"]
 
 #: Names of the deformation coefficients appended to the base identity, in order.
 DEFORMATIONS: tuple[str, ...] = (
     "width", "height", "depth", "lower_face", "jaw_width", "side_size", "tilt",
     "jaw_deviation", "nose_deviation", "age", "forehead",
 )  # fmt: skip
+#: Left-right iBUG pairs whose mismatch :func:`face_proportions` calls asymmetry: jaw
+#: ends, outer eye corners, mouth corners, lower jaw, nostrils.
+SYMMETRIC_PAIRS = ((0, 16), (36, 45), (48, 54), (3, 13), (31, 35))
 _N_BUMPS = 6
 # per bump: amplitude, radius, centre (a vertex index drawn from the front of the face)
 _N_COEFFICIENTS = len(DEFORMATIONS) + 3 * _N_BUMPS
@@ -209,6 +212,37 @@ class VariedFacePrior:
             r = 18.0 + 12.0 * radius
             p[:, 2] += 3.0 * amplitude * np.exp(-0.5 * np.sum((q - c) ** 2, axis=1) / r**2)
         return p
+
+
+def face_proportions(landmarks: np.ndarray) -> tuple[float, float]:
+    """Width / height ratio and left-right asymmetry (mm) of a face from its landmarks.
+
+    Width is the distance between iBUG 0 and 16, height between 27 and 8. Asymmetry is
+    the mean over :data:`SYMMETRIC_PAIRS` of the difference of the two points' distances
+    from the midline (the mean x of 27 and 8) plus their height difference, canonical
+    frame.
+
+    Parameters
+    ----------
+    landmarks : (68, 3) float
+        iBUG landmarks, canonical frame, mm.
+
+    Examples
+    --------
+    >>> from morphable.synth.procedural import procedural_prior
+    >>> prior = procedural_prior(n_lon=120, n_rows=80)
+    >>> ratio, asymmetry = face_proportions(prior.topology.points[prior.topology.landmarks])
+    >>> 1.0 < ratio < 1.6, asymmetry < 1.0
+    (True, True)
+    """
+    p = np.asarray(landmarks, dtype=np.float64)
+    ratio = float(np.linalg.norm(p[0] - p[16]) / np.linalg.norm(p[27] - p[8]))
+    mid = 0.5 * (p[27, 0] + p[8, 0])
+    asymmetry = np.mean(
+        [abs(abs(p[a, 0] - mid) - abs(p[b, 0] - mid)) + abs(p[a, 1] - p[b, 1])
+         for a, b in SYMMETRIC_PAIRS]
+    )  # fmt: skip
+    return ratio, float(asymmetry)
 
 
 def varied_prior(base: LinearFacePrior) -> VariedFacePrior:
