@@ -199,3 +199,24 @@ def test_dataset_files_and_determinism(tmp_path):
     plain = synthesise_dataset(tmp_path / "c", **{**kwargs, "subjects": 1})
     assert not plain[0].with_name("000.annot.pts").exists()
     assert "conditions" not in json.loads((tmp_path / "c" / "synth.json").read_text())
+
+
+def test_cli_options_choose_the_conditions(tmp_path):
+    from typer.testing import CliRunner
+
+    from morphable.cli import app
+
+    out = tmp_path / "cli"
+    args = ["synth", str(out), "--subjects", "1", "--emotions", "happy"]
+    options = ["--conditions", "hard", "--no-rim-triangles", "--no-beyond-face"]
+    result = CliRunner().invoke(app, [*args, *options, "--open-mouths", "1"])
+    assert result.exit_code == 0, result.output
+    conditions = json.loads((out / "synth.json").read_text())["conditions"]
+    assert conditions["open_mouths"] == 1.0 and conditions["eye_holes"] is True
+    assert conditions["rim_triangles"] is False and conditions["beyond_face"] is False
+    assert (out / "F001" / "Happy" / "000.annot.pts").is_file()
+    with np.load(out / "F001" / "Happy" / "000.gt.npz") as gt:
+        assert set(np.unique(gt["source"])) == {SOURCE_FACE}  # no hair, shoulders, fins
+        assert gt["absent_triangles"].any()  # every expressive scan opens its mouth
+    bad = CliRunner().invoke(app, [*args, "--conditions", "brutal"])
+    assert bad.exit_code != 0 and "--conditions" in str(bad.exception)
