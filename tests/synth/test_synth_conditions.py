@@ -36,7 +36,7 @@ def prior():
 @pytest.fixture(scope="module")
 def hard_scan(prior):
     # subject 1's sad scan opens its mouth under the hard mix's share
-    assert mouth_opens(1, emotion_code("sad"), HARD.open_mouths)
+    assert mouth_opens(1, emotion_code("sad"), HARD.open_mouths, seed=0)
     return synthesise_scan(prior, seed=0, subject=1, emotion="sad", scanner=SMALL, conditions=HARD)
 
 
@@ -65,8 +65,12 @@ def test_presets_and_validation():
 
 def test_open_mouth_share_holds_on_a_benchmark_set():
     codes = [emotion_code(e) for e in ("happy", "sad")]
-    opens = [mouth_opens(s, c, HARD.open_mouths) for s in range(30) for c in codes]
-    assert 0.4 <= np.mean(opens) <= 0.6  # at least 30 % of the expressive scans
+    for seed in (0, 1, 11):
+        opens = [mouth_opens(s, c, HARD.open_mouths, seed=seed) for s in range(30) for c in codes]
+        assert 0.4 <= np.mean(opens) <= 0.6  # at least 30 % of the expressive scans
+        assert sum(opens[:20]) >= 6  # ... on a set of 10 subjects too
+    other = [mouth_opens(s, c, 0.5, seed=1) for s in range(30) for c in codes]
+    assert other != opens  # the seed picks which scans
     assert not any(mouth_opens(s, 0, 1.0) for s in range(30))  # neutral never
 
 

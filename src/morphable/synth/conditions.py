@@ -5,9 +5,9 @@ mixes: ``"none"`` (the plain scanner: files byte-identical to a run without cond
 and ``"hard"`` (all of them, the benchmark mix). Each condition, for one scan:
 
 open mouths (``open_mouths``: the share of expressive scans)
-    Expressive (non-neutral) scan number ``i = 5 * subject + emotion code`` opens its
-    mouth when ``frac(i * golden ratio) < open_mouths`` (a low-discrepancy choice: the
-    share holds on any run of subjects, not only on average). Its mouth-opening
+    Expressive (non-neutral) scans open their mouths by a low-discrepancy rule
+    (:func:`mouth_opens`: the share holds on any run of subjects, not only on average,
+    and the seed picks which). Its mouth-opening
     expression mode (:data:`MOUTH_OPENING`: the procedural prior's ``lipsPart``,
     ICT-FaceKit's ``jawOpen``) is raised to a uniform intensity in that mode's range, so
     the lips part by several millimetres. With ``open_mouths > 0`` every scan's *lip gap*
@@ -73,6 +73,7 @@ GAP_STRETCH = 1.6
 #: mm the eye holes reach beyond the lid polygon (lashes and wet lid margins).
 EYE_MARGIN = 0.5
 _GOLDEN = (5.0**0.5 - 1.0) / 2.0  # the golden ratio, less 1
+_SQRT2 = 2.0**0.5
 _MOUTH_MARGIN = 4.0  # mm around the inner lip line within which lip gap may form
 _HAIR_MIN = 0.2  # hair density above which the hair shell covers the scalp
 _HAIR_THICKNESS = (4.0, 18.0)  # mm, range of a subject's hair thickness
@@ -148,8 +149,13 @@ PRESETS: dict[str, ScanConditions] = {
 }
 
 
-def mouth_opens(subject: int, emotion_code: int, share: float) -> bool:
+def mouth_opens(subject: int, emotion_code: int, share: float, *, seed: int = 0) -> bool:
     """Whether this scan gets an open mouth (``emotion_code`` 0, neutral, never does).
+
+    Scan ``i = 5 * subject + emotion_code`` opens when ``frac(i * g + seed * sqrt 2) <
+    share`` (``g`` the golden ratio less 1): a low-discrepancy sequence, so the share
+    holds on any run of subjects, and other subjects open their mouths under another
+    seed.
 
     Examples
     --------
@@ -160,7 +166,7 @@ def mouth_opens(subject: int, emotion_code: int, share: float) -> bool:
     if emotion_code == 0 or share <= 0.0:
         return False
     index = 5 * subject + emotion_code
-    return bool((index * _GOLDEN) % 1.0 < share)
+    return bool((index * _GOLDEN + seed * _SQRT2) % 1.0 < share)
 
 
 def open_mouth(

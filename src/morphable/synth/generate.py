@@ -230,7 +230,7 @@ def synthesise_scan(
     if conditions is not None and conditions.active:
         condition_rng = np.random.default_rng([seed, subject, 1 + code, CONDITIONS_STREAM])
         names = tuple(getattr(prior, "expression_names", ()))
-        if mouth_opens(subject, code, conditions.open_mouths):
+        if mouth_opens(subject, code, conditions.open_mouths, seed=seed):
             expression = open_mouth(expression, names, condition_rng)
         points = prior.shape(identity, expression)
         closed = prior.shape(identity, np.zeros_like(expression))
