@@ -136,6 +136,22 @@ def test_truth_is_exact_where_the_face_is_observed(prior, hard_scan):
     assert (truth.triangle[~face] == -1).all() and (truth.noise[~face] == 0).all()
 
 
+def test_observed_truth_vertices_lie_on_the_scan(prior, hard_scan):
+    result, _ = hard_scan
+    truth, mesh = result.truth, result.mesh
+    topology = prior.topology
+    face = truth.source == SOURCE_FACE
+    seen = np.unique(topology.triangles[np.unique(truth.triangle[face])])
+    seen = seen[topology.face_mask[seen]]
+    distance = closest_points_on_mesh(mesh.points, mesh.triangles, truth.points[seen]).distances
+    assert np.median(distance) < 0.2 and np.percentile(distance, 95) < 0.8
+    # the eye and inner-lip landmarks on the rims of the holes: within a grid spacing
+    # (2 mm at this scanner's resolution) of the scan's edge
+    rims = topology.landmarks[np.r_[36:48, 60:68]]
+    rim = closest_points_on_mesh(mesh.points, mesh.triangles, truth.points[rims]).distances
+    assert rim.max() < 2.5
+
+
 def test_flying_pixels_make_long_thin_rim_triangles(prior, hard_scan):
     result, _ = hard_scan
     truth, mesh = result.truth, result.mesh
