@@ -36,7 +36,7 @@ def prior():
 @pytest.fixture(scope="module")
 def hard_scan(prior):
     # subject 1's sad scan opens its mouth under the hard mix's share
-    assert mouth_opens(1, emotion_code("sad"), HARD.open_mouths)
+    assert mouth_opens(1, emotion_code("sad"), HARD.open_mouths, seed=0)
     return synthesise_scan(prior, seed=0, subject=1, emotion="sad", scanner=SMALL, conditions=HARD)
 
 
@@ -65,8 +65,12 @@ def test_presets_and_validation():
 
 def test_open_mouth_share_holds_on_a_benchmark_set():
     codes = [emotion_code(e) for e in ("happy", "sad")]
-    opens = [mouth_opens(s, c, HARD.open_mouths) for s in range(30) for c in codes]
-    assert 0.4 <= np.mean(opens) <= 0.6  # at least 30 % of the expressive scans
+    for seed in (0, 1, 11):
+        opens = [mouth_opens(s, c, HARD.open_mouths, seed=seed) for s in range(30) for c in codes]
+        assert 0.4 <= np.mean(opens) <= 0.6  # at least 30 % of the expressive scans
+        assert sum(opens[:20]) >= 6  # ... on a set of 10 subjects too
+    other = [mouth_opens(s, c, 0.5, seed=1) for s in range(30) for c in codes]
+    assert other != opens  # the seed picks which scans
     assert not any(mouth_opens(s, 0, 1.0) for s in range(30))  # neutral never
 
 
@@ -130,6 +134,22 @@ def test_truth_is_exact_where_the_face_is_observed(prior, hard_scan):
     np.testing.assert_allclose(SMALL.project(surface)[:, :2], truth.pixel[face], atol=1e-6)
     # vertices beyond the face carry no truth
     assert (truth.triangle[~face] == -1).all() and (truth.noise[~face] == 0).all()
+
+
+def test_observed_truth_vertices_lie_on_the_scan(prior, hard_scan):
+    result, _ = hard_scan
+    truth, mesh = result.truth, result.mesh
+    topology = prior.topology
+    face = truth.source == SOURCE_FACE
+    seen = np.unique(topology.triangles[np.unique(truth.triangle[face])])
+    seen = seen[topology.face_mask[seen]]
+    distance = closest_points_on_mesh(mesh.points, mesh.triangles, truth.points[seen]).distances
+    assert np.median(distance) < 0.2 and np.percentile(distance, 95) < 0.8
+    # the eye and inner-lip landmarks on the rims of the holes: within a grid spacing
+    # (2 mm at this scanner's resolution) of the scan's edge
+    rims = topology.landmarks[np.r_[36:48, 60:68]]
+    rim = closest_points_on_mesh(mesh.points, mesh.triangles, truth.points[rims]).distances
+    assert rim.max() < 2.5
 
 
 def test_flying_pixels_make_long_thin_rim_triangles(prior, hard_scan):
@@ -199,3 +219,24 @@ def test_dataset_files_and_determinism(tmp_path):
     plain = synthesise_dataset(tmp_path / "c", **{**kwargs, "subjects": 1})
     assert not plain[0].with_name("000.annot.pts").exists()
     assert "conditions" not in json.loads((tmp_path / "c" / "synth.json").read_text())
+
+
+def test_cli_options_choose_the_conditions(tmp_path):
+    from typer.testing import CliRunner
+
+    from morphable.cli import app
+
+    out = tmp_path / "cli"
+    args = ["synth", str(out), "--subjects", "1", "--emotions", "happy"]
+    options = ["--conditions", "hard", "--no-rim-triangles", "--no-beyond-face"]
+    result = CliRunner().invoke(app, [*args, *options, "--open-mouths", "1"])
+    assert result.exit_code == 0, result.output
+    conditions = json.loads((out / "synth.json").read_text())["conditions"]
+    assert conditions["open_mouths"] == 1.0 and conditions["eye_holes"] is True
+    assert conditions["rim_triangles"] is False and conditions["beyond_face"] is False
+    assert (out / "F001" / "Happy" / "000.annot.pts").is_file()
+    with np.load(out / "F001" / "Happy" / "000.gt.npz") as gt:
+        assert set(np.unique(gt["source"])) == {SOURCE_FACE}  # no hair, shoulders, fins
+        assert gt["absent_triangles"].any()  # every expressive scan opens its mouth
+    bad = CliRunner().invoke(app, [*args, "--conditions", "brutal"])
+    assert bad.exit_code != 0 and "--conditions" in str(bad.exception)
