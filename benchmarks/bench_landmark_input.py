@@ -16,9 +16,10 @@ Then it prints:
    no tolerance (always snapped), and its 3D error against the true 3D landmark is
    binned by its texture distance from the textured surface (0: on the surface), for
    annotation noise of 2, 4 and 6 px (the larger noises only populate the far bins).
-2. **Correspondence** (``--run``): ``correspond`` with the true 3D landmarks and with the
-   annotations at snapping tolerances 0 and the default; scans registered and the
-   correspondence error (mean, p95) of each, and the ratio to the 3D-landmark run.
+2. **Correspondence** (``--run``): ``correspond`` with the true 3D landmarks, with the
+   noise-free true texture points (``.gt.pts``) and with the annotations at the default
+   snapping tolerance and at 0; scans registered and the correspondence error (mean,
+   p95) of each, and the ratio to the 3D-landmark run.
 
 Usage::
 
@@ -196,6 +197,7 @@ def correspondence(dataset, scans: Path, out: Path, grid_step: float) -> None:
     base = CorrespondConfig(grid_step=grid_step, texture_width=128, refine="none")
     runs = {
         "3D true landmarks": replace(base, landmarks_dir=out / "truth", landmark_suffix=".csv"),
+        "2D true points (.gt.pts)": replace(base, landmark_suffix=".gt.pts"),
         f"2D annotations, snap {SNAP_TOLERANCE_PX:g} px": replace(
             base, landmark_suffix=".annot.pts"
         ),

@@ -231,3 +231,22 @@ def test_a_batch_fails_only_when_fewer_than_two_scans_remain(small_synthetic, tm
     config = CorrespondConfig(landmarks_dir=tmp_path / "lm", grid_step=3.0, texture_width=64)
     with pytest.raises(MorphableError, match="need at least 2 landmarked scans, have 1"):
         correspond_dataset(dataset, tmp_path / "out", config)
+
+
+def test_a_landmark_far_from_the_mean_is_an_outlier_even_when_many_scans_share_it(rng):
+    from morphable.alignment.incomplete import gpa_incomplete
+    from morphable.correspond.run import MAX_LANDMARK_DEVIATION_MM, landmark_outliers
+
+    base = surface(*face_pixels().T) * 2.0  # a ~100 mm face
+    shapes = base[None] + rng.normal(scale=1.0, size=(20, 68, 3))
+    hidden = np.arange(20) < 8  # a hidden jaw point clicked on the cheek: 8 of 20 scans
+    shapes[hidden, 15] += [-30.0, 0.0, 5.0]
+    completion = gpa_incomplete(
+        shapes, np.ones((20, 68), bool), post_align=True, rescale_to_input=True
+    )
+    assert MAX_LANDMARK_DEVIATION_MM < 30.0
+    outliers = landmark_outliers(completion)
+    np.testing.assert_array_equal(outliers[:, 15], hidden)
+    assert not outliers[:, :15].any() and not outliers[:, 16:].any()
+    # the robust z-score alone lets a corruption this common through
+    assert not landmark_outliers(completion, max_mm=None)[:, 15].all()

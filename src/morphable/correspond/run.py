@@ -78,6 +78,11 @@ REQUIRED_LANDMARKS = MappingProxyType(
         "lips": (("outer_lips", "inner_lips", "outer_lips_extra", "inner_lips_extra"), 6),
     }
 )
+#: A present landmark farther than this (mm) from its median position after alignment is
+#: missing (:func:`landmark_outliers`). The true landmarks of 30 synthetic scans (10
+#: subjects x 3 expressions) stay within 10.6 mm of their mean; a hidden jaw point
+#: clicked in the photograph lands 20-60 mm off (docs/landmark-input.md).
+MAX_LANDMARK_DEVIATION_MM = 20.0
 #: Landmark schemes other than 68 / 112 (3D files are taken as given) need at least this
 #: fraction of their landmarks present.
 MIN_VALID_FRACTION = 0.75
@@ -537,13 +542,21 @@ def _refine_nicp(registration, scan, template, reference, landmark_vertices, poi
 
 
 def landmark_outliers(
-    completion: IncompleteGPAResult, *, z: float = 3.5, floor_mm: float = 1.0
+    completion: IncompleteGPAResult,
+    *,
+    z: float = 3.5,
+    floor_mm: float = 1.0,
+    max_mm: float | None = MAX_LANDMARK_DEVIATION_MM,
 ) -> np.ndarray:
     """(k, l) bool: present landmarks implausibly far from the mean after alignment.
 
     For each landmark, the distances of the shapes' aligned positions from the mean
     (mm, aligned frame) are compared to their median plus ``z`` robust standard
-    deviations (1.4826 x MAD, at least ``floor_mm``).
+    deviations (1.4826 x MAD, at least ``floor_mm``); and any farther than ``max_mm``
+    from the landmark's median aligned position (coordinate-wise) is an outlier
+    whatever the others do (a jaw point hidden by a turned head, clicked in the
+    photograph, lands on the cheek in front of it on a good share of the scans, which
+    the robust spread then absorbs).
     """
     result, valid = completion.result, completion.valid
     distance = np.linalg.norm(result.aligned - result.mean[None], axis=2)  # (k, l)
@@ -556,6 +569,13 @@ def landmark_outliers(
         median = np.median(d)
         spread = max(1.4826 * np.median(np.abs(d - median)), floor_mm)
         outliers[present, j] = d > median + z * spread
+    if max_mm is not None:
+        # from the landmark's median aligned position: the mean moves towards a corruption
+        # that many scans share, the median does not
+        aligned = np.where(valid[..., None], result.aligned, np.nan)
+        median_shape = np.nanmedian(aligned, axis=0)  # (l, 3); every landmark is present
+        far = np.linalg.norm(result.aligned - median_shape[None], axis=2) > max_mm
+        outliers |= valid & far
     return outliers
 
 
