@@ -125,8 +125,10 @@ def test_the_refusal_rule_per_group():
     valid[60:68] = False  # the inner lips in the gap of an open mouth: fine
     valid[[36, 39, 42, 45]] = False  # four eye corners
     assert landmark_shortfall(valid) == ""
-    valid[:15] = False
-    assert landmark_shortfall(valid) == "too few landmarks for the warp: jaw 2 of 17 (needs 3)"
+    valid[:16] = False  # a scanner that missed both sides of the outline: one point left
+    assert landmark_shortfall(valid) == ""
+    valid[16] = False
+    assert landmark_shortfall(valid) == "too few landmarks for the warp: jaw 0 of 17 (needs 1)"
     dense = np.ones(112, bool)
     dense[36:48] = False  # the 68 eye points missing, the 12 extra eye points present
     assert landmark_shortfall(dense) == ""

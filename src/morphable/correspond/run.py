@@ -65,12 +65,14 @@ from morphable.landmarks.texture_to_mesh import (
 #: The landmarks a 68- or 112-point scan needs for its warp: each group's member iBUG
 #: groups (a 112-point scheme's extra eye and lip points count with their eye or the
 #: lips) and the fewest of them that must be present. Eye and lip points on the rim of a
-#: hole are snapped or missing, and a turned head hides half the jaw outline, so the
-#: minimums ask for the structure (both eyes, the nose, the mouth, some outline and the
-#: brows), not for every point; a scan short in any group is refused, naming the groups.
+#: hole are snapped or missing, a turned head hides half the jaw outline and a scanner
+#: misses the grazing surface of the other half (a clean synthetic scan had 2 of its 17
+#: jaw points on the surface), so the minimums ask for the structure (both eyes, the
+#: nose, the mouth, the brows, one outline point), not for every point; a scan short in
+#: any group is refused, naming the groups.
 REQUIRED_LANDMARKS = MappingProxyType(
     {
-        "jaw": (("jaw",), 3),
+        "jaw": (("jaw",), 1),
         "brows": (("right_eyebrow", "left_eyebrow"), 3),
         "nose": (("nose_bridge", "nose_base"), 4),
         "right eye": (("right_eye", "right_eye_extra"), 2),
@@ -103,13 +105,16 @@ MAX_DEGENERATE_FRACTION = 0.1
 _SPILL_PREFIX = ".registrations-"
 
 __all__ = [
+    "MAX_LANDMARK_DEVIATION_MM",
     "REQUIRED_LANDMARKS",
     "CorrespondConfig",
     "CorrespondResult",
     "ScanLandmarks",
     "check_landmarks",
     "correspond_dataset",
+    "landmark_outliers",
     "landmark_shortfall",
+    "mesh_landmark_path",
     "scan_landmarks",
 ]
 
