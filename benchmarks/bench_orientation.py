@@ -14,7 +14,7 @@ the axis by the head's own pitch and roll), renders scored per case, and seconds
 Usage::
 
     .venv/bin/python benchmarks/bench_orientation.py [--scans 10] [--data DIR]
-        [--seed 0] [--work /tmp/bench_orientation]
+        [--start 0] [--seed 0] [--work /tmp/bench_orientation]
 """
 
 from __future__ import annotations
@@ -64,6 +64,7 @@ def stats(values) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scans", type=int, default=10)
+    parser.add_argument("--start", type=int, default=0, help="skip the first N scans")
     parser.add_argument("--data", type=Path, help="a `morphable synth` folder (default: made)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--work", type=Path, default=Path("/tmp/bench_orientation"))
@@ -78,7 +79,7 @@ def main() -> None:
             subjects = max(1, -(-args.scans // 3))
             synthesise_dataset(data, subjects=subjects, emotions=("neutral", "happy", "sad"),
                                seed=args.seed)
-    scans = list(find_scans(data))[: args.scans]
+    scans = list(find_scans(data))[args.start : args.start + args.scans]
     rotations = axis_rotations()
     correct = {u: 0 for u in UNITS}
     total = {u: 0 for u in UNITS}
@@ -100,7 +101,10 @@ def main() -> None:
             tried.append(search.n_tried)
             if not ok and args.verbose:
                 print(f"  wrong: {scan.id} {unit} up {frame.up_label} ({e_up:.0f} deg) forward"
-                      f" {e_fwd:.0f} deg, unit {frame.unit} ({frame.unit_source})")
+                      f" {e_fwd:.0f} deg, unit {frame.unit} ({frame.unit_source})", flush=True)
+        if args.verbose:
+            done = sum(total.values())
+            print(f"  {scan.id}: {sum(correct.values())}/{done} correct so far", flush=True)
     n = sum(total.values())
     print(f"{len(scans)} scans x 24 orientations x {len(UNITS)} units = {n} cases")
     for unit in UNITS:
