@@ -20,7 +20,8 @@ Severity 1, gross (listed before every other flag)
       size differs from the batch median by more than :data:`SIZE_RATIO`;
     * a gross point: a point more than :data:`GROSS_ERROR_MM` from the position the
       batch's landmark model predicts for it (below; :data:`JAW_GROSS_ERROR_MM` for
-      the jaw contour, whose marked position moves with the head's yaw);
+      the jaw contour, whose marked position moves with the head's yaw, and
+      :data:`JAW_END_GROSS_ERROR_MM` for its ends by the ears);
     * mesh landmarks off the scan's surface (when the surface distances are known):
       median distance above :data:`SURFACE_TOLERANCE_MM`.
 Severity 2, flagged
@@ -98,6 +99,11 @@ GROSS_ERROR_MM = 15.0
 #: outline moves over the cheek with the head's yaw (true annotations of synthetic scans
 #: at |yaw| <= 25 deg lie up to ~35 mm from a leave-one-out model's prediction).
 JAW_GROSS_ERROR_MM = 40.0
+#: The same for the contour's two ends on each side (0, 1, 15, 16), mm: they start at
+#: the ear and hardly slide with yaw (true annotations: up to ~14 mm from the prediction
+#: in a batch of 28 synthetic scans), and a point on the ear is just beyond them.
+JAW_END_GROSS_ERROR_MM = 20.0
+_JAW_ENDS = (0, 1, 15, 16)
 #: Texture-space distance from the textured surface within which a point is snapped
 #: onto it rather than flagged, pixels.
 SURFACE_TOLERANCE_PX = 3.0
@@ -477,9 +483,11 @@ def _point_errors(
 
 
 def _gross_thresholds(n_points: int) -> np.ndarray:
-    """(l,) mm: :data:`JAW_GROSS_ERROR_MM` on the jaw contour, :data:`GROSS_ERROR_MM` else."""
+    """(l,) mm: :data:`JAW_END_GROSS_ERROR_MM` at the jaw's ends, :data:`JAW_GROSS_ERROR_MM`
+    on the rest of the contour, :data:`GROSS_ERROR_MM` elsewhere."""
     limit = np.full(n_points, GROSS_ERROR_MM)
     limit[: min(17, n_points)] = JAW_GROSS_ERROR_MM
+    limit[[i for i in _JAW_ENDS if i < n_points]] = JAW_END_GROSS_ERROR_MM
     return limit
 
 
@@ -659,7 +667,8 @@ def qa_report(
                         gross[sid].append(
                             f"gross error: point {worst} {e[worst]:.0f} mm from its"
                             f" model-predicted position ({n_bad} point(s) over"
-                            f" {GROSS_ERROR_MM:.0f} mm, {JAW_GROSS_ERROR_MM:.0f} on the jaw)"
+                            f" the gross-error limit: {GROSS_ERROR_MM:.0f} mm, on the jaw"
+                            f" {JAW_END_GROSS_ERROR_MM:.0f}-{JAW_GROSS_ERROR_MM:.0f})"
                         )
     entries = []
     for r in results:
