@@ -11,11 +11,19 @@ For one scan with its 3D landmarks:
    buffer whose pixel centres are exactly the reference grid's vertices (shape), once at
    the reference texture's resolution (texture). Depth is ``-rho``: where the warped
    mesh folds over itself, the outermost surface wins;
-4. reference vertices that no warped triangle covers (holes in the scan, or the mask edge
-   beyond the scan) are filled by harmonic interpolation over the reference mesh from
-   the covered ones, and texels by the nearest covered texel, so no registered vertex or
-   texel lacks data (the black-sample artefact of thesis 7.1.1); the fraction that had
-   real data is reported as coverage.
+4. a reference vertex is **observed** only when the warped triangle it samples is
+   trustworthy scan surface (:func:`observed_vertices`); it is *unobserved* when no
+   triangle covers it (a hole, the far cheek of a turned head, the mask edge beyond the
+   scan), or the triangle is a grazing rim triangle (its normal nearly perpendicular to
+   the cylinder's radial direction, or it has a corner on the scan's boundary and faces
+   the cylinder at a steep angle), spans a hole (an edge far longer than the scan's
+   median edge), is stretched by the warp far beyond the scan's own size, or lies in an
+   open mouth's lip gap (inside the scan's inner-lip landmark polygon). Unobserved
+   vertices are filled here by harmonic interpolation over the reference mesh from the
+   observed ones (a placeholder: :mod:`morphable.correspond.completion` predicts them
+   from the other registrations), and texels by the nearest covered texel, so no
+   registered vertex or texel lacks data (the black-sample artefact of thesis 7.1.1);
+   the fraction observed is reported as coverage.
 
 The registered points are in the scan's **own** coordinates, so the registered mesh
 overlays the raw scan.
@@ -38,7 +46,16 @@ from morphable.transforms.piecewise_affine import PiecewiseAffine
 from morphable.transforms.similarity import Similarity
 from morphable.transforms.tps import ThinPlateSpline
 
-__all__ = ["Registration", "fill_from_template", "fit_warp", "harmonic_fill", "register_scan"]
+__all__ = [
+    "ObservationConfig",
+    "Registration",
+    "fill_from_template",
+    "fit_warp",
+    "harmonic_fill",
+    "observed_vertices",
+    "register_scan",
+    "suspect_triangles",
+]
 
 Warp = Literal["tps", "pwa"]
 
@@ -49,6 +66,169 @@ CUT_FRACTION = 0.5
 #: Scan triangles further than this fraction of the landmarks' extent outside the
 #: landmarks' bounding box (flattened space) are not resampled.
 CROP_PADDING = 0.3
+
+#: iBUG indices of the inner lip contour in order (60 left corner, upper lip, 64 right
+#: corner, lower lip): the polygon of an open mouth's lip gap.
+IBUG_INNER_LIPS = np.arange(60, 68)
+
+
+@dataclass(frozen=True)
+class ObservationConfig:
+    """When a resampled reference vertex counts as observed (:func:`suspect_triangles`).
+
+    Attributes
+    ----------
+    rim_cos : float
+        A triangle whose unit normal (aligned frame) has a dot product below this with
+        the cylinder's outward radial direction at its centroid is seen edge-on or from
+        behind by the flattening: a grazing rim triangle. 0.1 is about 84 degrees.
+    boundary_rim_cos : float
+        The same, for triangles with a corner on the scan's boundary (where scanners
+        leave their flyaway triangles): 0.35 is about 70 degrees.
+    edge_factor : float
+        A triangle whose longest edge exceeds this many times the scan's median edge
+        spans a hole (or connects a foreground to a background surface).
+    stretch_factor : float
+        A triangle whose warped longest edge (flattened ``(u, v)``, mm) exceeds this many
+        times the scan's median edge has been stretched across a gap by the warp.
+    lip_gap_mm : float
+        The mouth is open when the inner lips' upper and lower landmarks are on average
+        further apart than this (mm); then triangles inside the inner-lip polygon
+        (flattened space) are the lip gap (teeth, tongue, or a membrane), not the face.
+    """
+
+    rim_cos: float = 0.1
+    boundary_rim_cos: float = 0.35
+    edge_factor: float = 4.0
+    stretch_factor: float = 6.0
+    lip_gap_mm: float = 2.0
+
+
+def _boundary_vertices(triangles: np.ndarray, n_points: int) -> np.ndarray:
+    """(n,) bool: vertices on an edge used by exactly one triangle."""
+    edges = np.sort(
+        np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1
+    )
+    codes = edges[:, 0].astype(np.int64) * n_points + edges[:, 1]
+    unique, counts = np.unique(codes, return_counts=True)
+    single = unique[counts == 1]
+    boundary = np.zeros(n_points, dtype=bool)
+    boundary[single // n_points] = True
+    boundary[single % n_points] = True
+    return boundary
+
+
+def _lip_gap(
+    flat_landmarks: np.ndarray, landmarks_3d: np.ndarray, use: np.ndarray, gap_mm: float
+) -> np.ndarray | None:
+    """The inner-lip polygon (8, 2) in the flattened space when the mouth is open, else None."""
+    if len(flat_landmarks) < 68 or not use[IBUG_INNER_LIPS].all():
+        return None
+    upper, lower = landmarks_3d[[61, 62, 63]], landmarks_3d[[67, 66, 65]]
+    if np.linalg.norm(upper - lower, axis=1).mean() <= gap_mm:
+        return None
+    return flat_landmarks[IBUG_INNER_LIPS]
+
+
+def suspect_triangles(
+    aligned: np.ndarray,
+    triangles: np.ndarray,
+    warped: np.ndarray,
+    unwrap: CylindricalUnwrap,
+    config: ObservationConfig,
+    *,
+    flat: np.ndarray | None = None,
+    lip_polygon: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
+    """Which scan triangles are no trustworthy face surface, by reason.
+
+    Parameters
+    ----------
+    aligned : (n, 3) float64
+        Scan vertices in the aligned frame, mm.
+    triangles : (m, 3) int64
+        The scan's triangles (counter-clockwise, outward).
+    warped : (n, 2) float64
+        Vertices' warped flattened ``(u, v)``, mm.
+    unwrap : CylindricalUnwrap
+    config : ObservationConfig
+    flat : (n, 2) float64, optional
+        Vertices' flattened ``(u, v)`` before the warp (for the lip gap).
+    lip_polygon : (q, 2) float64, optional
+        The scan's open lip gap in the flattened space (:func:`_lip_gap`).
+
+    Returns
+    -------
+    dict of str to (m,) bool
+        ``"rim"``, ``"hole"``, ``"stretched"``, ``"lip_gap"``.
+    """
+    from morphable.correspond.reference import points_in_polygon
+
+    corners = aligned[triangles]  # (m, 3, 3)
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    centroid = corners.mean(axis=1)
+    radial = np.column_stack(
+        [
+            centroid[:, 0] - unwrap.centre_xz[0],
+            np.zeros(len(centroid)),
+            centroid[:, 2] - unwrap.centre_xz[1],
+        ]
+    )
+    radial /= np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-300)
+    facing = np.einsum("md,md->m", normal, radial)
+    on_boundary = _boundary_vertices(triangles, len(aligned))[triangles].any(axis=1)
+    rim = (facing < config.rim_cos) | (on_boundary & (facing < config.boundary_rim_cos))
+
+    edges = np.stack(
+        [
+            corners[:, 1] - corners[:, 0],
+            corners[:, 2] - corners[:, 1],
+            corners[:, 0] - corners[:, 2],
+        ],
+        1,
+    )
+    longest = np.linalg.norm(edges, axis=2).max(axis=1)
+    median = float(np.median(longest)) if len(longest) else 0.0
+    hole = longest > config.edge_factor * median
+    w = warped[triangles]
+    warped_longest = np.linalg.norm(w - np.roll(w, -1, axis=1), axis=2).max(axis=1)
+    stretched = warped_longest > config.stretch_factor * median
+    lip_gap = np.zeros(len(triangles), dtype=bool)
+    if lip_polygon is not None and flat is not None:
+        lip_gap = points_in_polygon(flat[triangles].mean(axis=1), lip_polygon)
+    return {"rim": rim, "hole": hole, "stretched": stretched, "lip_gap": lip_gap}
+
+
+def observed_vertices(
+    triangle_at_vertex: np.ndarray, suspect: dict[str, np.ndarray]
+) -> tuple[np.ndarray, dict[str, int]]:
+    """Reference vertices observed: covered by a triangle that no reason suspects.
+
+    Parameters
+    ----------
+    triangle_at_vertex : (N,) int64
+        Index of the (kept) scan triangle each reference vertex samples, -1 for none.
+    suspect : dict of str to (m,) bool
+        :func:`suspect_triangles` of the kept triangles.
+
+    Returns
+    -------
+    observed : (N,) bool
+    counts : dict of str to int
+        Unobserved vertices by reason: ``"no_surface"`` and each of ``suspect``'s (a
+        vertex counts under the first reason that applies, in that order).
+    """
+    hit = triangle_at_vertex >= 0
+    observed = hit.copy()
+    counts = {"no_surface": int((~hit).sum())}
+    index = triangle_at_vertex[hit]
+    for name, bad in suspect.items():
+        flagged = np.zeros_like(hit)
+        flagged[hit] = bad[index]
+        counts[name] = int((flagged & observed).sum())
+        observed &= ~flagged
+    return observed, counts
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,7 +244,8 @@ class Registration:
     texture : (H, W, 3) uint8 or None
         The scan's texture resampled into the reference texture layout.
     covered : (N,) bool
-        Vertices that had scan data (the rest were filled).
+        Vertices *observed*: they sample trustworthy scan surface (module docstring).
+        The rest are unobserved, and hold a fill or a prediction.
     texture_coverage : float
         Fraction of reference texels inside the face mask that had scan data.
     to_aligned : Similarity
@@ -77,6 +258,11 @@ class Registration:
     covered: np.ndarray
     texture_coverage: float
     to_aligned: Similarity
+
+    @property
+    def unobserved(self) -> np.ndarray:
+        """(N,) bool: the vertices that are not observed."""
+        return ~np.asarray(self.covered, dtype=bool)
 
     @property
     def coverage(self) -> float:
@@ -195,6 +381,7 @@ def register_scan(
     reference: ReferenceGrid,
     warp: Warp = "tps",
     texture_width: int | None = 512,
+    observation: ObservationConfig = ObservationConfig(),
 ) -> Registration:
     """Bring one scan into dense correspondence with the reference (module docstring).
 
@@ -217,6 +404,8 @@ def register_scan(
     warp : {"tps", "pwa"}
     texture_width : int or None
         Width in pixels of the resampled texture; None skips the texture.
+    observation : ObservationConfig
+        When a resampled vertex counts as observed (:func:`suspect_triangles`).
 
     Returns
     -------
@@ -225,10 +414,13 @@ def register_scan(
     landmarks = np.asarray(landmarks, dtype=np.float64)
     if landmarks.shape != mean_landmarks_uv.shape[:1] + (3,):
         raise ValueError(f"scan has {len(landmarks)} landmarks, the mean {len(mean_landmarks_uv)}")
-    flat = unwrap.apply(to_aligned.apply(mesh.points))  # (n, 3): u, v mm; rho mm
+    aligned = to_aligned.apply(mesh.points)
+    flat = unwrap.apply(aligned)  # (n, 3): u, v mm; rho mm
     use = np.ones(len(landmarks), bool) if valid is None else np.array(valid, dtype=bool)
-    use &= ~_coincident(unwrap.apply(to_aligned.apply(landmarks))[:, :2], use)
-    flat_landmarks = unwrap.apply(to_aligned.apply(landmarks[use]))[:, :2]
+    all_flat_landmarks = unwrap.apply(to_aligned.apply(landmarks))[:, :2]
+    use &= ~_coincident(all_flat_landmarks, use)
+    lip_polygon = _lip_gap(all_flat_landmarks, landmarks, use, observation.lip_gap_mm)
+    flat_landmarks = all_flat_landmarks[use]
     warped = fit_warp(flat_landmarks, mean_landmarks_uv[use], warp).apply(flat[:, :2])
 
     triangles = mesh.triangles
@@ -250,7 +442,11 @@ def register_scan(
     grid_px = reference.to_grid_pixels(warped)
     buffers = rasterise(_screen(grid_px, flat[:, 2]), triangles, cols, rows)
     col, row = reference.grid_index.T
-    covered = buffers.triangle[row, col] >= 0
+    sampled = buffers.triangle[row, col]
+    suspect = suspect_triangles(
+        aligned, triangles, warped, unwrap, observation, flat=flat[:, :2], lip_polygon=lip_polygon
+    )
+    covered, _ = observed_vertices(sampled, suspect)
     xyz = interpolate(buffers, mesh.points, triangles)[row, col]
     points = np.where(covered[:, None], xyz, 0.0)
 

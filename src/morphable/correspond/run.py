@@ -88,10 +88,14 @@ class CorrespondConfig:
         Folder holding ``<scan id><landmark_suffix>`` files; None: beside each scan.
     landmark_suffix : str
         ``.pts`` (the landmark stage's output) or e.g. ``.gt.pts`` for synthetic truth.
-    fill : {"template", "harmonic"}
-        How vertices without scan data are filled: from the mean registered face
-        (:func:`~morphable.correspond.dense.fill_from_template`) or by a harmonic
-        membrane from the surrounding data.
+    fill : {"predict", "template", "harmonic"}
+        How unobserved vertices (:func:`~morphable.correspond.dense.observed_vertices`)
+        get their position and colour: predicted from the observed part of the same face
+        by the other registrations' statistics
+        (:mod:`morphable.correspond.completion`; with too few registrations, the
+        template fill), from the mean registered face
+        (:func:`~morphable.correspond.dense.fill_from_template`), or by a harmonic
+        membrane from the surrounding data. Each scan's JSON records the method.
     outlier_z : float or None
         Landmarks whose aligned distance from the mean exceeds the landmark's median by
         this many robust standard deviations are treated as missing
@@ -118,7 +122,7 @@ class CorrespondConfig:
     mask_margin: float = 0.0
     landmarks_dir: Path | None = None
     landmark_suffix: str = ".pts"
-    fill: Literal["template", "harmonic"] = "template"
+    fill: Literal["predict", "template", "harmonic"] = "predict"
     outlier_z: float | None = 3.5
     refine: Literal["none", "nicp"] = "none"
     subject_flow: bool = True
@@ -347,12 +351,28 @@ def _write_registered(
         "vertex_coverage": registration.coverage,
         "texture_coverage": registration.texture_coverage,
         "missing_landmarks": record["missing_landmarks"],
+        "unobserved": {
+            "count": int(np.count_nonzero(~registration.covered)),
+            "method": record["unobserved_method"],
+            "vertices": "filled_vertices",
+        },
         "subject_flow": record["subject_flow"],
         "landmark_prior": record["landmark_prior"],
     }
     holes = np.flatnonzero(~registration.covered).tolist()
     _write_json(target.with_suffix(".json"), {**summary, "filled_vertices": holes})
     return summary
+
+
+def _fit_completion(registered, spill, transforms, template, reference):
+    """The population model predicting unobserved vertices (correspond.completion), from
+    at most ``max_training`` of the spilled registrations, read one at a time."""
+    from morphable.correspond.completion import CompletionConfig, _training_rows, fit_completion
+
+    config = CompletionConfig()
+    chosen = [registered[i] for i in _training_rows(len(registered), config.max_training)]
+    registrations = [spill.load(k, transforms[k]) for k in chosen]
+    return fit_completion(chosen, registrations, template, reference, config)
 
 
 def _refine_nicp(registration, scan, template, reference, landmark_vertices, points, valid):
@@ -624,10 +644,12 @@ def _cached_refine_task(item: tuple, *, cache_dir: str, stage_key: str, **shared
 
 def _registration_stage_key(unwrap, mean_uv, reference, config: CorrespondConfig) -> str:
     """Hash of what every registration of this run shares (see :func:`_cached_register_task`)."""
+    from morphable.correspond.dense import ObservationConfig
     from morphable.pipeline.cache import digest
 
     return digest(
         "register_scan",
+        repr(ObservationConfig()),
         unwrap.to_dict(),
         np.asarray(mean_uv, dtype=np.float64),
         reference.to_dict(),
@@ -860,14 +882,24 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
         if not registered:
             raise MorphableError("no scan could be registered")
 
-        # Holes take the mean registered face's shape (see fill_from_template).
+        # Holes take the mean registered face's shape (see fill_from_template), or the
+        # prediction of the other registrations (correspond.completion).
         template = sums.template(reference)
         mean_shape = sums.mean()
+        completion = None
+        if config.fill == "predict":
+            completion = _fit_completion(registered, spill, transforms, template, reference)
+        methods: dict[str, str] = {}  # how each scan's unobserved vertices were filled
 
         def filled(scan_id: str) -> Registration:
             registration = spill.load(scan_id, transforms[scan_id])
-            if config.fill == "template":
+            if completion is not None:
+                registration, methods[scan_id] = completion.complete(
+                    scan_id, registration, template, reference
+                )
+            elif config.fill == "template":
                 registration = fill_from_template(registration, template, reference)
+            methods.setdefault(scan_id, config.fill if not registration.covered.all() else "none")
             return registration
 
         flowed: set[str] = set()  # scans the subject flow moved
@@ -882,6 +914,7 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
                 "source": str(scan.path),
                 "procrustes_distance_mm": float(distances[scan_id]),
                 "missing_landmarks": np.flatnonzero(~valid[scan_id]).tolist(),
+                "unobserved_method": methods.get(scan_id, config.fill),
                 "subject_flow": scan_id in flowed,
                 "landmark_prior": scan_id in pulled,
             }
