@@ -134,9 +134,7 @@ def test_a_grazing_rim_fan_is_unobserved_and_not_resampled():
     # every vertex it filled lies well inside the fin's height (a membrane, not a spike)
     assert UNWRAP.apply(registration.points)[:, 2].max() < R + 5.0
 
-    suspect = suspect_triangles(
-        points, triangles, flat, UNWRAP, ObservationConfig(), flat=flat
-    )
+    suspect = suspect_triangles(points, triangles, flat, UNWRAP, ObservationConfig(), flat=flat)
     fin_triangles = fin[triangles].any(axis=1)
     assert (suspect["rim"] | suspect["hole"])[fin_triangles].mean() > 0.9
     assert not (suspect["rim"] | suspect["hole"])[~fin_triangles].any()

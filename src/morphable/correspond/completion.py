@@ -45,7 +45,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import scipy.linalg
 
-from morphable.correspond.dense import Registration, fill_from_template
+from morphable.correspond.dense import Registration, fill_from_template, harmonic_fill
 from morphable.correspond.reference import ReferenceGrid
 from morphable.transforms.similarity import Similarity
 
@@ -269,13 +269,32 @@ def _predict(
     ).reshape(n, 3)
     # observed residual carried harmonically across the unobserved part
     shape_done = fill_from_template(registration, shape_hat, reference)
+    return shape_done.points, _fill_colours(registration, colour_hat, reference)
+
+
+def _fill_colours(
+    registration: Registration, template: np.ndarray, reference: ReferenceGrid
+) -> np.ndarray:
+    """(N, 3) colours: observed ones kept, the rest ``template`` plus the harmonic
+    interpolation of the observed difference from it, clipped to [0, 1]."""
     colour_reg = replace(
         registration,
         points=np.asarray(registration.colours, dtype=np.float64),
         to_aligned=Similarity.identity(),
     )
-    colour_done = fill_from_template(colour_reg, colour_hat, reference).points
-    return shape_done.points, np.clip(colour_done, 0.0, 1.0)
+    return np.clip(fill_from_template(colour_reg, template, reference).points, 0.0, 1.0)
+
+
+def _mean_observed(values: Sequence[np.ndarray], observed: Sequence[np.ndarray]) -> np.ndarray:
+    """(N, 3) mean of ``values`` over the faces observing each vertex; NaN where none."""
+    total = np.zeros_like(np.asarray(values[0], dtype=np.float64))
+    count = np.zeros(len(total))
+    for value, seen in zip(values, observed, strict=True):
+        seen = np.asarray(seen, dtype=bool)
+        total[seen] += np.asarray(value, dtype=np.float64)[seen]
+        count += seen
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return total / count[:, None]
 
 
 def _centred_gram(faces: np.ndarray) -> np.ndarray:
@@ -330,7 +349,12 @@ def fit_completion(
     train_ids = tuple(ids[i] for i in rows)
     filled = [fill_from_template(r, template, reference) for r in chosen]
     shapes = np.stack([r.to_aligned.apply(r.points).ravel() for r in filled])
-    colours = np.stack([np.asarray(r.colours, dtype=np.float64).ravel() for r in filled])
+    # colours start from the mean observed colour of each vertex (the same fill)
+    colour_template = _mean_observed([r.colours for r in chosen], [r.covered for r in chosen])
+    colour_template = harmonic_fill(
+        reference.laplacian, colour_template, np.isfinite(colour_template).all(axis=1)
+    )
+    colours = np.stack([_fill_colours(r, colour_template, reference).ravel() for r in chosen])
     k = len(chosen)
     rounds = config.iterations if k - 1 >= config.min_training else 0
     for _ in range(rounds):

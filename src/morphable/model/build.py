@@ -94,6 +94,10 @@ SPECIFICITY_COMPONENTS = (1, 2, 3, 5, 10, 20, 50, 100, 200)
 #: Components shown in the mean/±3 sigma previews (thesis figs. 7.1-7.4).
 PREVIEW_COMPONENTS = 3
 _GROUP_KEYS = ("emotion", "subject")
+#: sigma^2 per coordinate (mm^2) and per colour channel of the missing-data estimate of
+#: unobserved vertices (:mod:`morphable.model.missing`): registration error and noise.
+MISSING_SHAPE_NOISE_MM2 = 1.0
+MISSING_COLOUR_NOISE = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,6 +120,9 @@ class TrainingSet:
         Reference texture coordinates (from ``reference.ply``).
     texture_paths : tuple of (Path or None)
         Each face's texture image in the reference layout.
+    observed : (k, N) bool or None
+        Vertices each face observed (the rest were predicted by correspondence:
+        ``filled_vertices`` of ``registered/<id>.json``); None when all were observed.
     """
 
     ids: tuple[str, ...]
@@ -127,6 +134,7 @@ class TrainingSet:
     landmark_indices: np.ndarray
     texture_uv: np.ndarray | None
     texture_paths: tuple[Path | None, ...]
+    observed: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -145,6 +153,7 @@ class TrainingSet:
             self.landmark_indices,
             self.texture_uv,
             tuple(self.texture_paths[i] for i in pick),
+            None if self.observed is None else self.observed[idx],
         )
 
 
@@ -212,7 +221,14 @@ def _load_face(folder: Path, scan_id: str, n_points: int):
     if not np.isfinite(aligned).all():
         raise MorphableError(f"{ply}: non-finite aligned points")
     texture = ply.with_suffix(".png")
-    return aligned, mesh.colours.astype(np.float64) / 255.0, texture if texture.is_file() else None
+    try:
+        unobserved = np.asarray(record.get("filled_vertices", []), dtype=np.int64)
+    except (TypeError, ValueError) as error:
+        raise MorphableError(f"{ply.with_suffix('.json')}: bad filled_vertices ({error})") from None
+    if unobserved.size and (unobserved.min() < 0 or unobserved.max() >= n_points):
+        raise MorphableError(f"{ply.with_suffix('.json')}: filled_vertices out of range")
+    colours = mesh.colours.astype(np.float64) / 255.0
+    return aligned, colours, texture if texture.is_file() else None, unobserved
 
 
 def load_training_set(
@@ -251,13 +267,13 @@ def load_training_set(
         raise MorphableError(f"{folder}: bad correspond.json / reference.json ({error})") from None
     n = ref_mesh.n_points
     skipped = {k: f"{_CORRESPONDENCE_FAILED}{v}" for k, v in failed.items()}
-    ids, subjects, emotions, textures = [], [], [], []
+    ids, subjects, emotions, textures, unobserved = [], [], [], [], []
     shapes = np.empty((len(records), n, 3), dtype=_check_dtype(dtype))
     colours = np.empty_like(shapes)
     for done, record in enumerate(records, start=1):
         scan_id = str(record["scan"])
         try:
-            points, rgb, texture = _load_face(folder, scan_id, n)
+            points, rgb, texture, holes = _load_face(folder, scan_id, n)
         except (MorphableError, ValueError) as error:  # FormatError is both
             skipped[scan_id] = str(error)
         else:
@@ -267,6 +283,7 @@ def load_training_set(
             subjects.append(str(record.get("subject", "unknown")))
             emotions.append(str(record.get("emotion", "unknown")))
             textures.append(texture)
+            unobserved.append(holes)
         if progress is not None:
             progress("read", done, len(records))
     if len(ids) < 2:
@@ -274,6 +291,11 @@ def load_training_set(
             f"{folder}: need at least 2 readable registered faces, have {len(ids)}"
         )
     uv = ref_mesh.per_vertex_uv() if ref_mesh.uv is not None else None
+    observed = None
+    if any(len(h) for h in unobserved):
+        observed = np.ones((len(ids), n), dtype=bool)
+        for row, holes in enumerate(unobserved):
+            observed[row, holes] = False
     training = TrainingSet(
         tuple(ids),
         tuple(subjects),
@@ -284,6 +306,7 @@ def load_training_set(
         landmarks,
         uv,
         tuple(textures),
+        observed,
     )
     return training, dict(sorted(skipped.items()))
 
@@ -514,6 +537,7 @@ def build_models(
     # correspond.json lists every scan once, registered or failed
     n_scans = len(data) + len(skipped)
     rng = np.random.default_rng(seed)
+    missing_data = _complete_missing(data)
 
     # outlier screening on shape (LSFM), colour ranked on the same subspace size for reference
     dropped: tuple[str, ...] = ()
@@ -632,6 +656,7 @@ def build_models(
             "dropped_outliers": list(dropped),
             "groups_skipped": group_skipped,
             "models": summaries,
+            **({} if missing_data is None else {"missing_data": missing_data}),
             "evaluated": evaluate,
         },
     )
@@ -647,6 +672,35 @@ def build_models(
         n_scans=n_scans,
         failures=failures,
     )
+
+
+def _complete_missing(data: TrainingSet) -> dict | None:
+    """Re-estimate the faces' unobserved vertices by missing-data PCA, in place (shape and
+    colour; :mod:`morphable.model.missing`), and say what was done; None when every vertex
+    was observed (the build is then the plain one, byte for byte)."""
+    from morphable.model.missing import METHOD, complete_missing
+
+    if data.observed is None:
+        return None
+    k = len(data)
+    observed = np.repeat(data.observed, 3, axis=1)  # (k, 3N), vertex-interleaved
+    record = {"method": METHOD, "unobserved_vertex_fraction": float(1.0 - data.observed.mean())}
+    for name, faces, noise in (
+        ("shape", data.shapes, MISSING_SHAPE_NOISE_MM2),
+        ("colour", data.colours, MISSING_COLOUR_NOISE),
+    ):
+        result = complete_missing(
+            faces.reshape(k, -1), observed, noise=noise, triangles=data.triangles
+        )
+        faces[...] = result.faces.reshape(faces.shape)
+        record[name] = {
+            "noise": noise,
+            "n_iter": result.n_iter,
+            "converged": result.converged,
+            "last_change": result.change,
+        }
+    np.clip(data.colours, 0.0, 1.0, out=data.colours)
+    return record
 
 
 def _failures(
