@@ -9,6 +9,7 @@ from morphable.correspond.completion import (
     CompletionConfig,
     fit_completion,
     posterior_mean,
+    smooth_unobserved,
 )
 from morphable.correspond.dense import Registration, fill_from_template
 from morphable.correspond.reference import build_reference
@@ -121,6 +122,23 @@ def test_few_registrations_fall_back_to_the_template_and_complete_ones_are_left_
     done, method = completion.complete("a", regs[0], template, reference)
     assert method == METHOD_TEMPLATE
     expected = fill_from_template(regs[0], template, reference)
-    np.testing.assert_array_equal(done.points, expected.points)
+    expected = smooth_unobserved(
+        expected.points, covered, reference, CompletionConfig().smoothing, base=template
+    )
+    np.testing.assert_allclose(done.points, expected, atol=1e-9)
     same, method = completion.complete("z", full, template, reference)
     assert method == METHOD_NONE and same is full
+
+
+def test_smoothing_removes_noise_of_the_unobserved_part_only():
+    rng = np.random.default_rng(4)
+    reference = build_reference(_landmarks_uv(), step=2.0)
+    u, v = reference.uv_mm.T
+    surface = np.column_stack([u, v, 60 - (u**2 + v**2) / 80])
+    noisy = surface + rng.normal(0, 0.5, surface.shape)
+    covered = u < 0
+    smoothed = smooth_unobserved(noisy, covered, reference, 10, base=surface + 3.0)
+    np.testing.assert_array_equal(smoothed[covered], noisy[covered])
+    before = np.abs(noisy - surface)[~covered].mean()
+    after = np.abs(smoothed - surface)[~covered].mean()
+    assert after < 0.5 * before

@@ -23,7 +23,9 @@ Process Morphable Models", 2018, posterior shape models):
    harmonic interpolation of the observed residual ``x - x_hat``
    (:func:`~morphable.correspond.dense.fill_from_template` with ``x_hat`` as the
    template), so the face is continuous at the edge of what the scanner saw and equals
-   the scan wherever it was observed.
+   the scan wherever it was observed. A few rounds of umbrella smoothing of the
+   unobserved vertices (observed ones fixed) then remove the scanner noise the
+   prediction inherits from the training faces (on a 1 mm grid it folds the surface).
 4. The training faces' own unobserved vertices start from the mean-template fill and are
    replaced by their predictions; this is repeated ``iterations`` times (an EM-like
    missing-data estimate of the population).
@@ -56,6 +58,7 @@ __all__ = [
     "CompletionConfig",
     "fit_completion",
     "posterior_mean",
+    "smooth_unobserved",
 ]
 
 #: The unobserved vertices were predicted by the posterior of the population model.
@@ -84,6 +87,11 @@ class CompletionConfig:
     iterations : int
         Rounds of predicting the training faces' own unobserved vertices (0: they keep
         the mean-template fill).
+    smoothing : int
+        Rounds of umbrella smoothing of the unobserved vertices' offsets from the
+        population mean (:func:`smooth_unobserved`), observed ones fixed: the prediction
+        combines the training faces' scanner noise, which on a 1 mm grid folds the
+        surface.
     max_training : int
         At most this many registrations (evenly spaced in the given order) form the
         population model; memory is ``2 x max_training x 3N`` floats.
@@ -94,13 +102,14 @@ class CompletionConfig:
     colour_noise: float = 1e-3
     iterations: int = 2
     max_training: int = 200
+    smoothing: int = 10
 
     def __post_init__(self) -> None:
         if self.min_training < 2:
             raise ValueError(f"min_training must be at least 2, got {self.min_training}")
         if not (self.shape_noise_mm2 > 0 and self.colour_noise > 0):
             raise ValueError("shape_noise_mm2 and colour_noise must be positive")
-        if self.iterations < 0 or self.max_training < 2:
+        if self.iterations < 0 or self.max_training < 2 or self.smoothing < 0:
             raise ValueError("iterations must be >= 0 and max_training >= 2")
 
 
@@ -222,7 +231,15 @@ class Completion:
         if method == METHOD_NONE:
             return registration, method
         if method == METHOD_TEMPLATE:
-            return fill_from_template(registration, template, reference), method
+            filled = fill_from_template(registration, template, reference)
+            points = smooth_unobserved(
+                filled.points,
+                registration.covered,
+                reference,
+                self.config.smoothing,
+                base=registration.to_aligned.inverse().apply(template),
+            )
+            return replace(filled, points=points), method
         keep = np.array([i != scan_id for i in self.ids])
         points, colours = _predict(
             registration,
@@ -269,7 +286,64 @@ def _predict(
     ).reshape(n, 3)
     # observed residual carried harmonically across the unobserved part
     shape_done = fill_from_template(registration, shape_hat, reference)
-    return shape_done.points, _fill_colours(registration, colour_hat, reference)
+    points = smooth_unobserved(
+        shape_done.points,
+        covered,
+        reference,
+        config.smoothing,
+        base=registration.to_aligned.inverse().apply(shapes.mean(axis=0).reshape(n, 3)),
+    )
+    return points, _fill_colours(registration, colour_hat, reference)
+
+
+def smooth_unobserved(
+    points: np.ndarray,
+    covered: np.ndarray,
+    reference: ReferenceGrid,
+    iterations: int,
+    *,
+    base: np.ndarray | None = None,
+) -> np.ndarray:
+    """Umbrella smoothing of the unobserved vertices' offsets from ``base``, observed ones
+    fixed.
+
+    Each round moves the offset ``points - base`` of every unobserved vertex half-way to
+    the mean of its neighbours' offsets on the reference mesh. Smoothing the offsets from
+    a smooth face (the population mean) rather than the points themselves keeps the
+    face's curvature and its border (umbrella smoothing of the points would shrink both).
+    Linear in the points, so the same in any similar frame.
+
+    Parameters
+    ----------
+    points : (N, 3) float64
+    covered : (N,) bool
+        Observed vertices (never moved).
+    reference : ReferenceGrid
+    iterations : int
+    base : (N, 3) float64, optional
+        A smooth face in the frame of ``points`` (default: zero, the points themselves).
+
+    Returns
+    -------
+    (N, 3) float64
+    """
+    unobserved = ~np.asarray(covered, dtype=bool)
+    if iterations == 0 or not unobserved.any():
+        return points
+    laplacian = reference.laplacian
+    degree = np.maximum(laplacian.diagonal(), 1.0)[:, None]
+    offset = np.array(points, dtype=np.float64, copy=True)
+    if base is not None:
+        offset -= base
+    for _ in range(iterations):
+        # (D - L) x / deg is the neighbours' mean
+        mean = offset - (laplacian @ offset) / degree
+        offset[unobserved] += 0.5 * (mean[unobserved] - offset[unobserved])
+    if base is None:
+        return offset
+    smoothed = np.array(points, dtype=np.float64, copy=True)
+    smoothed[unobserved] = offset[unobserved] + base[unobserved]
+    return smoothed
 
 
 def _fill_colours(
