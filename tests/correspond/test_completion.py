@@ -1,6 +1,7 @@
 """Unobserved vertices predicted from the other registrations (issue 17)."""
 
 import numpy as np
+import pytest
 
 from morphable.correspond.completion import (
     METHOD_NONE,
@@ -142,3 +143,38 @@ def test_smoothing_removes_noise_of_the_unobserved_part_only():
     before = np.abs(noisy - surface)[~covered].mean()
     after = np.abs(smoothed - surface)[~covered].mean()
     assert after < 0.5 * before
+
+
+def test_each_scans_json_records_its_unobserved_vertices_and_method(tmp_path):
+    import json
+
+    from morphable.correspond.run import CorrespondConfig, correspond_dataset
+    from morphable.dataset import find_scans
+    from morphable.synth import synthesise_dataset, write_truth_landmarks
+    from morphable.synth.scanner import ScannerConfig
+
+    small = ScannerConfig(width=240, height=300, focal=490.0)
+    synthesise_dataset(
+        tmp_path / "scans",
+        subjects=2,
+        emotions=("neutral", "happy"),
+        seed=3,
+        workers=1,
+        scanner=small,
+    )
+    dataset = find_scans(tmp_path / "scans")
+    write_truth_landmarks(dataset, tmp_path / "lm")
+    config = CorrespondConfig(
+        landmarks_dir=tmp_path / "lm", landmark_suffix=".csv", grid_step=4.0, texture_width=64
+    )
+    result = correspond_dataset(dataset, tmp_path / "out", config)
+    assert len(result.registered) == 4
+    for scan_id in result.registered:
+        record = json.loads((tmp_path / "out" / "registered" / f"{scan_id}.json").read_text())
+        unobserved = record["unobserved"]
+        assert unobserved["count"] == len(record["filled_vertices"]) > 0
+        # 3 other registrations are too few for the population model: the template fill
+        assert unobserved["method"] == "template"
+        assert record["vertex_coverage"] == pytest.approx(
+            1 - unobserved["count"] / result.reference.n_points
+        )
