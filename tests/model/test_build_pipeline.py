@@ -60,14 +60,16 @@ def test_models_are_written_in_the_aligned_frame(built, correspond_dir):
     reference = json.loads((correspond_dir / "reference.json").read_text())
     assert mixed.landmark_indices.tolist() == reference["landmark_vertices"]
     # the mean shape is the mean of the registered faces mapped with to_aligned (float32 file)
-    aligned = []
+    aligned, seen = [], np.ones(mixed.n_points, dtype=bool)
     for scan_id in mixed.sample_ids:
         ply = correspond_dir / "registered" / f"{scan_id}.ply"
         record = json.loads(ply.with_suffix(".json").read_text())
         aligned.append(Similarity.from_dict(record["to_aligned"]).apply(read_mesh(ply).points))
+        seen[record["filled_vertices"]] = False
     plain = np.mean(aligned, axis=0)
-    # tangent-space mean differs from the plain mean only by per-face scale (< 1 mm here)
-    assert np.abs(mixed.mean_mesh().points - plain).max() < 1.0
+    # tangent-space mean differs from the plain mean only by per-face scale (< 1 mm here);
+    # vertices some face did not observe the builder re-estimates (model.missing)
+    assert np.abs(mixed.mean_mesh().points - plain)[seen].max() < 1.0
     happy = read_model_h5(out / "models" / "happy.h5")
     assert set(happy.sample_emotions) == {"happy"} and happy.n_samples == 3
 

@@ -106,12 +106,12 @@ class ObservationConfig:
 
 def _boundary_vertices(triangles: np.ndarray, n_points: int) -> np.ndarray:
     """(n,) bool: vertices on an edge used by exactly one triangle."""
-    edges = np.sort(
-        np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1
-    )
-    codes = edges[:, 0].astype(np.int64) * n_points + edges[:, 1]
-    unique, counts = np.unique(codes, return_counts=True)
-    single = unique[counts == 1]
+    t = np.asarray(triangles, dtype=np.int64)
+    a, b = np.concatenate([t[:, 0], t[:, 1], t[:, 2]]), np.concatenate([t[:, 1], t[:, 2], t[:, 0]])
+    codes = np.sort(np.minimum(a, b) * n_points + np.maximum(a, b))
+    differs = codes[1:] != codes[:-1]
+    alone = np.r_[True, differs] & np.r_[differs, True]  # unlike both neighbours: once
+    single = codes[alone]
     boundary = np.zeros(n_points, dtype=bool)
     boundary[single // n_points] = True
     boundary[single % n_points] = True
@@ -139,6 +139,7 @@ def suspect_triangles(
     *,
     flat: np.ndarray | None = None,
     lip_polygon: np.ndarray | None = None,
+    subset: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Which scan triangles are no trustworthy face surface, by reason.
 
@@ -156,12 +157,34 @@ def suspect_triangles(
         Vertices' flattened ``(u, v)`` before the warp (for the lip gap).
     lip_polygon : (q, 2) float64, optional
         The scan's open lip gap in the flattened space (:func:`_lip_gap`).
+    subset : (s,) int64, optional
+        Only judge these triangles (e.g. those some reference vertex samples; the others
+        come back False); the median edge is then theirs. Default: all.
 
     Returns
     -------
     dict of str to (m,) bool
         ``"rim"``, ``"hole"``, ``"stretched"``, ``"lip_gap"``.
     """
+
+    on_boundary = _boundary_vertices(triangles, len(aligned))
+    if subset is not None:
+        judged = {
+            name: np.zeros(len(triangles), dtype=bool)
+            for name in ("rim", "hole", "stretched", "lip_gap")
+        }
+        if len(subset):
+            part = _suspect(
+                aligned, triangles[subset], warped, unwrap, config, flat, lip_polygon, on_boundary
+            )
+            for name, value in part.items():
+                judged[name][subset] = value
+        return judged
+    return _suspect(aligned, triangles, warped, unwrap, config, flat, lip_polygon, on_boundary)
+
+
+def _suspect(aligned, triangles, warped, unwrap, config, flat, lip_polygon, on_boundary):
+    """:func:`suspect_triangles` of ``triangles``, boundary vertices given."""
     from morphable.correspond.reference import points_in_polygon
 
     corners = aligned[triangles]  # (m, 3, 3)
@@ -177,7 +200,7 @@ def suspect_triangles(
     )
     radial /= np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-300)
     facing = np.einsum("md,md->m", normal, radial)
-    on_boundary = _boundary_vertices(triangles, len(aligned))[triangles].any(axis=1)
+    on_boundary = on_boundary[triangles].any(axis=1)
     rim = (facing < config.rim_cos) | (on_boundary & (facing < config.boundary_rim_cos))
 
     edges = np.stack(
@@ -444,7 +467,14 @@ def register_scan(
     col, row = reference.grid_index.T
     sampled = buffers.triangle[row, col]
     suspect = suspect_triangles(
-        aligned, triangles, warped, unwrap, observation, flat=flat[:, :2], lip_polygon=lip_polygon
+        aligned,
+        triangles,
+        warped,
+        unwrap,
+        observation,
+        flat=flat[:, :2],
+        lip_polygon=lip_polygon,
+        subset=np.unique(sampled[sampled >= 0]),  # only the triangles sampled
     )
     covered, _ = observed_vertices(sampled, suspect)
     xyz = interpolate(buffers, mesh.points, triangles)[row, col]
