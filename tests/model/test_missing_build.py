@@ -75,7 +75,8 @@ def test_unobserved_vertices_are_re_estimated_and_the_method_recorded(tmp_path):
     assert record["shape"]["n_iter"] >= 1
     model = read_model_h5(tmp_path / "out" / "model.h5")
     # the model's mean is the faces' mean: the garbage (+40 mm) did not reach it
-    # (float32 on disk, and the 3-mode population is re-estimated from a +40 mm first guess to within 0.25 mm in 10 rounds)
+    # (float32 on disk; the 3-mode population is re-estimated from a +40 mm first guess
+    # to within 0.25 mm in 10 rounds)
     mean = model.shape.mean.reshape(-1, 3)
     assert np.abs(mean - faces.mean(0)).max() < 0.25
 
