@@ -564,6 +564,8 @@ def correspond(
         f" ({len(result.reference.triangles):,} triangles) under {out}; vertex coverage "
         f"min {min(coverage):.3f}, mean {np.mean(coverage):.3f}"
     )
+    for scan_id, reason in sorted(result.implausible.items()):
+        _err.print(f"implausible {scan_id}: {reason}", markup=False, highlight=False)
 
 
 def _error_table(title: str, rows: dict) -> Table:

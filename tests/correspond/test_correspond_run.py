@@ -85,6 +85,24 @@ def test_accuracy_against_truth(synthetic, corresponded):
     assert evaluation.surface.mean < 0.5
     assert evaluation.correspondence.mean < 3.0
     assert set(evaluation.by_emotion) == {"neutral", "happy"}
+    # plausibility beside its floor, and the tail of the error
+    assert evaluation.plausibility.count == evaluation.truth_plausibility.count == 6
+    assert evaluation.plausibility.worst_fold_share <= 0.01
+    c = evaluation.correspondence
+    assert c.p95 <= c.p99 <= c.max and 0.0 <= c.over_10mm <= c.over_5mm <= 1.0
+
+
+def test_each_registration_records_its_plausibility(synthetic, corresponded):
+    """Folds and spikes per registered face in its JSON; the implausible ones listed."""
+    out, result = corresponded
+    summary = json.loads((out / "correspond.json").read_text())
+    listed = {entry["scan"] for entry in summary["implausible"]}
+    assert listed == set(result.implausible)
+    for scan_id in result.registered:
+        meta = json.loads((out / "registered" / f"{scan_id}.json").read_text())
+        record = meta["plausibility"]
+        assert record["interior_edges"] > 0 and 0.0 <= record["fold_share"] <= 1.0
+        assert record["plausible"] == (scan_id not in listed)
 
 
 def test_bad_landmark_file_fails_one_scan_not_the_batch(synthetic, tmp_path):

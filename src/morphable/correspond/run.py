@@ -52,6 +52,7 @@ from morphable.dataset import Dataset, Scan
 from morphable.errors import MorphableError
 from morphable.flatten.unwrap import fit_cylindrical_unwrap
 from morphable.geometry import IBUG_68_GROUPS, TexturedMesh
+from morphable.geometry.plausibility import PlausibilityCheck
 from morphable.io import write_mesh
 from morphable.io.atomic import atomic_write
 from morphable.landmarks.schemes import SCHEME_112_GROUPS
@@ -191,6 +192,8 @@ class CorrespondResult:
     reference: ReferenceGrid
     registered: dict[str, dict] = field(default_factory=dict)  # scan id -> summary
     failed: dict[str, str] = field(default_factory=dict)  # scan id -> reason
+    # registered faces with too many folds or spikes (geometry.plausibility) -> reason
+    implausible: dict[str, str] = field(default_factory=dict)
 
 
 def landmark_path(scan: Scan, config: CorrespondConfig) -> Path:
@@ -545,6 +548,7 @@ def _write_registered(
         },
         "subject_flow": record["subject_flow"],
         "landmark_prior": record["landmark_prior"],
+        "plausibility": record["plausibility"],
     }
     holes = np.flatnonzero(~registration.covered).tolist()
     _write_json(
@@ -1061,6 +1065,7 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
     mean_uv = unwrap.apply(alignment.mean)[:, :2]
     reference = build_reference(mean_uv, step=config.grid_step, margin=config.mask_margin)
     result = CorrespondResult(reference, failed=failed)
+    implausible = result.implausible
 
     shared = {
         "unwrap": unwrap,
@@ -1141,9 +1146,17 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
                 "landmark_prior": scan_id in pulled,
             }
 
+        check = PlausibilityCheck(reference.triangles)
+
         def write(scan_id: str, registration: Registration) -> None:
+            plausibility = check.of(registration.points)
+            if not plausibility.plausible:
+                implausible[scan_id] = plausibility.reason()
             result.registered[scan_id] = _write_registered(
-                out, registration, reference, record(scan_id)
+                out,
+                registration,
+                reference,
+                {**record(scan_id), "plausibility": plausibility.as_dict()},
             )
 
         if config.refine != "nicp":
@@ -1245,6 +1258,7 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
         {
             "registered": [result.registered[k] for k in sorted(result.registered)],
             "failed": [{"scan": k, "reason": v} for k, v in sorted(failed.items())],
+            "implausible": [{"scan": k, "reason": v} for k, v in sorted(implausible.items())],
         },
     )
     return result
