@@ -377,7 +377,13 @@ def test_build_shows_one_bar_per_stage_counting_scans(tmp_path, monkeypatch, cap
             progress("registration", done, 9)
         for done in range(1, 5):
             progress("models", done, 4)
-        return SimpleNamespace(n_faces=9, models={"mixed": out / "model.h5"}, groups={}, skipped={})
+        return SimpleNamespace(
+            n_faces=9,
+            models={"mixed": out / "model.h5"},
+            groups={},
+            skipped={},
+            expression_model=None,
+        )
 
     monkeypatch.setattr(build_module, "build_dataset", fake_build)
     code, out, err = _main(capsys, "build", str(tmp_path), "-o", str(tmp_path / "o"), "--no-cache")

@@ -43,8 +43,11 @@ RECORD = {
     "source": "S1/Neutral/000.obj",
     "procrustes_distance_mm": 1.0,
     "missing_landmarks": [],
+    "landmarks": {"file": "S1/Neutral/000.pts"},
+    "unobserved_method": "none",
     "subject_flow": False,
     "landmark_prior": False,
+    "plausibility": {"folds": 0, "spikes": 0, "plausible": True},
 }
 
 

@@ -164,7 +164,15 @@ def test_review_3d_shows_the_server_s_mapping_of_the_texture_points(page, served
     open_review(page, url)
     api = Api(served)
     mesh = api._load_scan_mesh(api._find_dataset()[SCAN])
-    expected = api._texture_to_mesh(mesh, read_landmarks(served / f"{SCAN}.pts").points)
+    # the page maps by the barycentric rule alone: it does not snap points just off the
+    # textured surface onto it, as the server's mapping for correspondence now does
+    from morphable.geometry import Landmarks
+    from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE, texture_to_mesh
+
+    points = read_landmarks(served / f"{SCAN}.pts").points
+    mapped = texture_to_mesh(mesh, Landmarks(points, "image"), snap_tolerance_px=0.0)
+    expected = np.array(mapped.landmarks.points, dtype=np.float64)
+    expected[[s == STATUS_OFF_SURFACE for s in mapped.status]] = np.nan
     got = np.array(page.evaluate("Array.from(review.state.mapped)"), float).reshape(-1, 3)
     np.testing.assert_array_equal(np.isnan(got[:, 0]), np.isnan(expected[:, 0]))
     on = ~np.isnan(expected[:, 0])
