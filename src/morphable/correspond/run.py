@@ -30,7 +30,7 @@ import json
 import shutil
 import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Literal
@@ -450,6 +450,15 @@ class _Spill:
             )
 
 
+#: A reference vertex that fewer than this share of the registrations observed (or fewer
+#: than two) is unobserved in every one of them. Where the face mask reaches beyond what
+#: the population saw (landmarks that put the jaw on the ear widen it into hair and rim),
+#: the one or two scans that "saw" a vertex there saw the wrong surface; taken as data,
+#: their points became the template and the population model's prediction there, and
+#: every face of the demo grew the same fin.
+MIN_SUPPORT_FRACTION = 0.25
+
+
 class _OrderedSums:
     """Per-vertex sums over the registrations in scan order, fed in any order.
 
@@ -485,9 +494,15 @@ class _OrderedSums:
             self.shape_sum = aligned.copy() if self.shape_sum is None else self.shape_sum + aligned
             self.n += 1
 
-    def template(self, reference: ReferenceGrid) -> np.ndarray:
-        """(N, 3) template: mean covered aligned shape, harmonically filled elsewhere."""
-        seen = self.count > 0
+    def supported(self) -> np.ndarray:
+        """(N,) bool: vertices observed by enough of the registrations added to be trusted
+        (:data:`MIN_SUPPORT_FRACTION` of them, and at least two)."""
+        return self.count >= max(2.0, MIN_SUPPORT_FRACTION * self.n)
+
+    def template(self, reference: ReferenceGrid, supported: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3) template: mean covered aligned shape where ``supported`` (default: where
+        any registration had data), harmonically filled elsewhere."""
+        seen = self.count > 0 if supported is None else supported & (self.count > 0)
         mean = np.zeros_like(self.total)
         mean[seen] = self.total[seen] / self.count[seen, None]
         return harmonic_fill(reference.laplacian, mean, seen)
@@ -570,14 +585,17 @@ def _holds(target: Path, content: str, textured: bool) -> bool:
         return json.loads(record.read_text()).get("content_sha256") == content
     except (OSError, ValueError):
         return False
-def _fit_completion(registered, spill, transforms, template, reference):
+
+
+def _fit_completion(registered, load, template, reference):
     """The population model predicting unobserved vertices (correspond.completion), from
-    at most ``max_training`` of the spilled registrations, read one at a time."""
+    at most ``max_training`` of the spilled registrations, read one at a time by
+    ``load(scan_id)``."""
     from morphable.correspond.completion import CompletionConfig, _training_rows, fit_completion
 
     config = CompletionConfig()
     chosen = [registered[i] for i in _training_rows(len(registered), config.max_training)]
-    registrations = [spill.load(k, transforms[k]) for k in chosen]
+    registrations = [load(k) for k in chosen]
     return fit_completion(chosen, registrations, template, reference, config)
 
 
@@ -1110,15 +1128,24 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, mesh_
 
         # Holes take the mean registered face's shape (see fill_from_template), or the
         # prediction of the other registrations (correspond.completion).
-        template = sums.template(reference)
+        supported = sums.supported()
+        template = sums.template(reference, supported)
         mean_shape = sums.mean()
+
+        def load(scan_id: str) -> Registration:
+            """The spilled registration, unobserved where the population is not (above)."""
+            registration = spill.load(scan_id, transforms[scan_id])
+            if supported[registration.covered].all():
+                return registration
+            return replace(registration, covered=registration.covered & supported)
+
         completion = None
         if config.fill == "predict":
-            completion = _fit_completion(registered, spill, transforms, template, reference)
+            completion = _fit_completion(registered, load, template, reference)
         methods: dict[str, str] = {}  # how each scan's unobserved vertices were filled
 
         def filled(scan_id: str) -> Registration:
-            registration = spill.load(scan_id, transforms[scan_id])
+            registration = load(scan_id)
             if completion is not None:
                 registration, methods[scan_id] = completion.complete(
                     scan_id, registration, template, reference
