@@ -68,7 +68,10 @@ def test_unobserved_vertices_are_re_estimated_and_the_method_recorded(tmp_path):
     folder = _folder(tmp_path / "corr", faces, colours, holes)
     data, _ = load_training_set(folder)
     assert (~data.observed).sum() == 20 * len(faces)
-    build_models(folder, tmp_path / "out", evaluate=False, group_by=None)
+    build_models(folder, tmp_path / "kept", evaluate=False, group_by=None)
+    kept = json.loads((tmp_path / "kept" / "build.json").read_text())["missing_data"]
+    assert kept["method"].startswith("kept") and kept["unobserved_vertex_fraction"] > 0
+    build_models(folder, tmp_path / "out", evaluate=False, group_by=None, missing="reestimate")
     summary = json.loads((tmp_path / "out" / "build.json").read_text())
     record = summary["missing_data"]
     assert record["method"].startswith("leave-one-out Gaussian posterior")

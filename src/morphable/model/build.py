@@ -350,9 +350,7 @@ def _check_dtype(dtype: str) -> np.dtype:
     return np.dtype(dtype)
 
 
-def _fit_model(
-    data: TrainingSet, *, tangent: bool, n_components: int | None
-) -> MorphableModel:
+def _fit_model(data: TrainingSet, *, tangent: bool, n_components: int | None) -> MorphableModel:
     """:func:`~morphable.model.model.build_model` of ``data`` (shape and colour), with the
     PCA's products in the faces' own precision and no float64 copy of float32 faces."""
     k = len(data)
@@ -522,6 +520,7 @@ def build_models(
     progress: Callable[[str, int, int], None] | None = None,
     dtype: str = "float64",
     expression: bool = True,
+    missing: str = "keep",
 ) -> BuildResult:
     """Build the mixed and per-group morphable models of a correspondence folder.
 
@@ -556,6 +555,15 @@ def build_models(
     expression : bool
         Also build identity and expression apart (module docstring) when the faces allow
         it (:func:`~morphable.model.expression.can_build_expression`).
+    missing : {"keep", "reestimate"}
+        What the faces' unobserved vertices (``filled_vertices`` of each registration)
+        hold in the PCA: the correspondence stage's prediction as it is (``"keep"``: a
+        leave-one-out posterior of the other registrations, :mod:`morphable.correspond.completion`),
+        or re-estimated here from the observed entries (``"reestimate"``:
+        :mod:`morphable.model.missing`). On the demo's 12 faces with dlib landmarks the
+        re-estimate made 9 of 12 training faces and the ±3 sd faces implausible (folds and
+        spikes, :mod:`morphable.geometry.plausibility`) where the kept prediction made none:
+        ``"keep"`` is the default until that is understood. ``build.json`` records which.
 
     Memory: the faces are held once (``2 k N 3`` values of ``dtype``); the PCA works
     through them in blocks (no copy), the mixed model is built once (it doubles as the
@@ -581,7 +589,9 @@ def build_models(
     # correspond.json lists every scan once, registered or failed
     n_scans = len(data) + len(skipped)
     rng = np.random.default_rng(seed)
-    missing_data = _complete_missing(data)
+    if missing not in ("keep", "reestimate"):
+        raise ValueError(f"missing must be 'keep' or 'reestimate', got {missing!r}")
+    missing_data = _complete_missing(data) if missing == "reestimate" else _kept_missing(data)
     implausible = _implausible_faces(data)
 
     # outlier screening on shape (LSFM), colour ranked on the same subspace size for reference
@@ -797,6 +807,20 @@ def _write_expression(
         "residual_mm_mean": float(table.residual_mm.mean()),
         "eos": eos_files,
     }
+
+
+def _kept_missing(data: TrainingSet) -> dict | None:
+    """The ``build.json`` record of faces whose unobserved vertices keep the correspondence
+    stage's prediction; None when every vertex was observed."""
+    if data.observed is None:
+        return None
+    return {
+        "method": "kept: the correspondence stage's prediction (leave-one-out Gaussian "
+        "posterior of the other registrations, morphable.correspond.completion)",
+        "unobserved_vertex_fraction": float(1.0 - data.observed.mean()),
+    }
+
+
 def _complete_missing(data: TrainingSet) -> dict | None:
     """Re-estimate the faces' unobserved vertices by missing-data PCA, in place (shape and
     colour; :mod:`morphable.model.missing`), and say what was done; None when every vertex
