@@ -7,6 +7,7 @@ import numpy as np
 __all__ = [
     "barycentric_coordinates",
     "per_vertex_values",
+    "points_in_polygon",
     "triangle_areas",
     "triangle_normals",
     "vertex_normals",
@@ -130,3 +131,23 @@ def per_vertex_values(
     if not np.array_equal(out[flat_v], flat_a):
         return None
     return out
+
+
+def points_in_polygon(xy: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """(p,) bool: even-odd point-in-polygon test of ``xy`` (p, 2) in a closed polygon
+    ``(q, 2)`` (its last corner joins its first).
+
+    Examples
+    --------
+    >>> square = np.array([[0, 0], [2, 0], [2, 2], [0, 2]], float)
+    >>> points_in_polygon(np.array([[1.0, 1.0], [3.0, 1.0]]), square).tolist()
+    [True, False]
+    """
+    inside = np.zeros(len(xy), dtype=bool)
+    x, y = xy[:, 0], xy[:, 1]
+    for a, b in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
+        crosses = (a[1] > y) != (b[1] > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xc = a[0] + (y - a[1]) * (b[0] - a[0]) / (b[1] - a[1])
+        inside ^= crosses & (x < xc)
+    return inside

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from morphable.geometry.ops import points_in_polygon
+
 __all__ = ["SkinAlbedo", "sample_albedo"]
 
 # Skin-tone palette, light to dark (linear-ish RGB in [0, 1]).
@@ -69,22 +71,10 @@ def _segment_distance(xy: np.ndarray, polyline: np.ndarray) -> np.ndarray:
     return best
 
 
-def _inside(xy: np.ndarray, polygon: np.ndarray) -> np.ndarray:
-    """(p,) bool: even-odd point-in-polygon test of ``xy`` (p, 2) in a closed polygon."""
-    inside = np.zeros(len(xy), dtype=bool)
-    x, y = xy[:, 0], xy[:, 1]
-    for a, b in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
-        crosses = (a[1] > y) != (b[1] > y)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xc = a[0] + (y - a[1]) * (b[0] - a[0]) / (b[1] - a[1])
-        inside ^= crosses & (x < xc)
-    return inside
-
-
 def _polygon_mask(xy: np.ndarray, polygon: np.ndarray, soft: float) -> np.ndarray:
     """(p,) soft inside-mask in [0, 1]: 1 inside, 0 beyond ``soft`` mm outside."""
     d = _segment_distance(xy, np.vstack([polygon, polygon[:1]]))
-    signed = np.where(_inside(xy, polygon), -d, d)
+    signed = np.where(points_in_polygon(xy, polygon), -d, d)
     return np.clip(0.5 - signed / soft, 0.0, 1.0)
 
 

@@ -43,7 +43,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from morphable.geometry.ops import vertex_normals
+from morphable.geometry.ops import points_in_polygon, vertex_normals
 from morphable.synth.albedo import SkinAlbedo
 from morphable.synth.priors import FaceTopology
 from morphable.synth.scanner import ExtraGeometry, Imperfections
@@ -134,9 +134,7 @@ class ScanConditions:
         try:
             conditions = PRESETS[name]
         except KeyError:
-            raise ValueError(
-                f"unknown conditions {name!r}; known: {', '.join(PRESETS)}"
-            ) from None
+            raise ValueError(f"unknown conditions {name!r}; known: {', '.join(PRESETS)}") from None
         return replace(conditions, **overrides)
 
 
@@ -215,9 +213,7 @@ def lip_gap(topology: FaceTopology, closed: np.ndarray, opened: np.ndarray) -> n
     upper = lm[[60, 61, 62, 63, 64]]
     lower = lm[[60, 67, 66, 65, 64]]
     x = template[:, 0]
-    line = 0.5 * (
-        np.interp(x, upper[:, 0], upper[:, 1]) + np.interp(x, lower[:, 0], lower[:, 1])
-    )
+    line = 0.5 * (np.interp(x, upper[:, 0], upper[:, 1]) + np.interp(x, lower[:, 0], lower[:, 1]))
     above = template[:, 1] > line
     tri = topology.triangles
     centroid = template[tri].mean(axis=1)
@@ -231,18 +227,6 @@ def lip_gap(topology: FaceTopology, closed: np.ndarray, opened: np.ndarray) -> n
     before = np.maximum(_areas(closed, tri[at]), 1e-9)
     gap[at] = _areas(opened, tri[at]) > GAP_STRETCH * before
     return gap
-
-
-def _inside(xy: np.ndarray, polygon: np.ndarray) -> np.ndarray:
-    """(p,) bool: even-odd point-in-polygon test of ``xy`` (p, 2)."""
-    inside = np.zeros(len(xy), dtype=bool)
-    x, y = xy[:, 0], xy[:, 1]
-    for a, b in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
-        crosses = (a[1] > y) != (b[1] > y)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xc = a[0] + (y - a[1]) * (b[0] - a[0]) / (b[1] - a[1])
-        inside ^= crosses & (x < xc)
-    return inside
 
 
 def eye_openings(topology: FaceTopology, *, margin: float = EYE_MARGIN) -> np.ndarray:
@@ -261,7 +245,7 @@ def eye_openings(topology: FaceTopology, *, margin: float = EYE_MARGIN) -> np.nd
         radius = np.linalg.norm(polygon - middle, axis=1, keepdims=True)
         grown = middle + (polygon - middle) * (1.0 + margin / np.maximum(radius, 1e-9))
         front = centroid[:, 2] > lm[eye, 2].mean() - 25.0
-        holes |= front & _inside(centroid[:, :2], grown)
+        holes |= front & points_in_polygon(centroid[:, :2], grown)
     return holes
 
 
