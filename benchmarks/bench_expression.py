@@ -148,17 +148,12 @@ def fitting(prior, n_subjects: int, n_photos: int, seed: int) -> list[str]:
 
     from morphable.fitting.evaluate import points_error
     from morphable.fitting.fit import fit_image
-    from morphable.fitting.photos import read_truth, synthesise_photos
+    from morphable.fitting.photos import face_part, read_truth, synthesise_photos
     from morphable.model.model import MorphableModel
 
     rng = np.random.default_rng(seed + 1)
     topo = prior.topology
-    keep = np.asarray(topo.face_mask).copy()
-    keep[topo.landmarks] = True
-    kept = np.flatnonzero(keep)
-    remap = np.full(topo.n_points, -1, dtype=np.int64)
-    remap[kept] = np.arange(len(kept))
-    tri = remap[topo.triangles[keep[topo.triangles].all(axis=1)]]
+    kept, tri, landmark_indices = face_part(topo)
     shapes, colours, subjects, emotions = [], [], [], []
     for s in range(n_subjects):
         identity = prior.sample_identity(rng)
@@ -175,7 +170,7 @@ def fitting(prior, n_subjects: int, n_photos: int, seed: int) -> list[str]:
         subjects,
         emotions,
         tangent=False,
-        landmark_indices=remap[topo.landmarks],
+        landmark_indices=landmark_indices,
     ).model
     identity_only = MorphableModel(
         model.shape, model.colour, model.triangles, model.landmark_indices

@@ -7,6 +7,7 @@ import pytest
 
 from morphable.fitting.camera import OrthographicCamera
 from morphable.fitting.fit import FitConfig, fit_image, write_fit
+from morphable.fitting.photos import face_part
 from morphable.model.expression import build_expression_model
 from morphable.synth.procedural import procedural_prior
 
@@ -15,12 +16,7 @@ from morphable.synth.procedural import procedural_prior
 def model():
     prior = procedural_prior(n_lon=100, n_rows=70)
     topo = prior.topology
-    keep = np.asarray(topo.face_mask).copy()
-    keep[topo.landmarks] = True
-    kept = np.flatnonzero(keep)
-    remap = np.full(topo.n_points, -1, dtype=np.int64)
-    remap[kept] = np.arange(len(kept))
-    tri = remap[topo.triangles[keep[topo.triangles].all(axis=1)]]
+    kept, tri, landmark_indices = face_part(topo)
     rng = np.random.default_rng(5)
     shapes, colours, subjects, emotions = [], [], [], []
     for s in range(8):
@@ -33,7 +29,7 @@ def model():
             emotions.append(emotion)
     return build_expression_model(
         np.array(shapes), np.array(colours), tri, subjects, emotions, tangent=False,
-        landmark_indices=remap[topo.landmarks],
+        landmark_indices=landmark_indices,
     ).model
 
 

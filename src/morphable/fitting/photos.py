@@ -25,7 +25,7 @@ from morphable.io.atomic import atomic_write
 from morphable.io.images import write_image
 from morphable.model.model import BoxRegion, MorphableModel, build_model
 
-__all__ = ["PhotoTruth", "model_from_prior", "read_truth", "synthesise_photos"]
+__all__ = ["PhotoTruth", "face_part", "model_from_prior", "read_truth", "synthesise_photos"]
 
 #: ranges of the random pose, radians: |pitch|, |yaw|, |roll|
 _POSE_RANGE = (np.radians(12.0), np.radians(30.0), np.radians(8.0))
@@ -33,6 +33,32 @@ _POSE_RANGE = (np.radians(12.0), np.radians(30.0), np.radians(8.0))
 _FACE_HEIGHT = (0.5, 0.7)
 #: per-pixel Gaussian noise of the photographs, RGB units
 _NOISE = 2.0 / 255.0
+
+
+def face_part(topology) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The face of a prior's topology: its face mask and landmark vertices.
+
+    Parameters
+    ----------
+    topology : FaceTopology
+        ``face_mask`` (n,) bool, ``landmarks`` (68,) int, ``triangles`` (m, 3) int.
+
+    Returns
+    -------
+    kept : (k,) int64
+        Prior vertices of the face part, in prior order.
+    triangles : (t, 3) int64
+        The triangles with every corner kept, indexing ``kept``.
+    landmark_indices : (68,) int64
+        The landmark vertices, indexing ``kept``.
+    """
+    keep = np.asarray(topology.face_mask).copy()
+    keep[topology.landmarks] = True
+    kept = np.flatnonzero(keep)
+    remap = np.full(topology.n_points, -1, dtype=np.int64)
+    remap[kept] = np.arange(len(kept))
+    triangles = remap[topology.triangles[keep[topology.triangles].all(axis=1)]]
+    return kept, triangles, remap[topology.landmarks]
 
 
 def model_from_prior(
@@ -66,12 +92,7 @@ def model_from_prior(
 
     prior = load_prior(prior)
     topo = prior.topology
-    keep = np.asarray(topo.face_mask).copy()
-    keep[topo.landmarks] = True
-    kept = np.flatnonzero(keep)
-    remap = np.full(topo.n_points, -1, dtype=np.int64)
-    remap[kept] = np.arange(len(kept))
-    tri = topo.triangles[keep[topo.triangles].all(axis=1)]
+    kept, triangles, landmark_indices = face_part(topo)
     no_expression = np.zeros(len(prior.expression("neutral", rng)))
     shapes = np.empty((n_faces, len(kept), 3))
     colours = np.empty((n_faces, len(kept), 3))
@@ -82,10 +103,10 @@ def model_from_prior(
     return build_model(
         shapes,
         colours,
-        remap[tri],
+        triangles,
         tangent=tangent,
         n_components=n_components,
-        landmark_indices=remap[topo.landmarks],
+        landmark_indices=landmark_indices,
         landmark_names=[str(i) for i in range(68)],
     )
 
