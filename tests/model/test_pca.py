@@ -124,6 +124,17 @@ def test_sign_normalisation_and_shuffled_order_are_bit_identical(rng):
     np.testing.assert_array_equal(flipped, a.components)
 
 
+def test_normalise_signs_of_a_fortran_ordered_basis_only_flips_signs():
+    # (q @ u).T of an orthonormal basis is Fortran-ordered: its rows are strided, where
+    # numpy 2.4's in-place negative writes wrong values (model.joint_shape met this).
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(3000, 8)))
+    rows = np.asfortranarray((q * np.sign(rng.normal(size=8))).T)
+    out = normalise_signs(rows)
+    np.testing.assert_array_equal(np.abs(out), np.abs(rows))
+    np.testing.assert_allclose(out @ out.T, np.eye(8), atol=1e-12)
+
+
 def test_bad_input_is_rejected():
     with pytest.raises(ValueError, match="at least 2"):
         fit_pca(np.ones((1, 3)))

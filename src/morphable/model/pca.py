@@ -141,7 +141,9 @@ def normalise_signs(components: np.ndarray) -> np.ndarray:
     array([[-0.6,  0.8],
            [ 1. , -0. ]])
     """
-    return _normalise_signs_inplace(np.array(components, dtype=np.float64, copy=True))
+    # C order: numpy 2.4's in-place ``np.negative`` on a strided row (the rows of a
+    # Fortran-ordered array, e.g. ``(q @ u).T``) writes wrong values.
+    return _normalise_signs_inplace(np.array(components, dtype=np.float64, order="C", copy=True))
 
 
 def _normalise_signs_inplace(c: np.ndarray) -> np.ndarray:
