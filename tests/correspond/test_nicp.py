@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from morphable.correspond.nicp import NICPConfig, boundary_vertices, nicp, refine_registration
+from morphable.correspond.nicp import NICPConfig, nicp, refine_registration
 from morphable.geometry import TexturedMesh
 from morphable.raster import sample_texture
 
@@ -138,13 +138,6 @@ def test_barycentric_landmarks():
     )
     moved = np.einsum("lc,lcd->ld", bary, out.points[triangles[tri]])
     assert np.linalg.norm(moved - goal, axis=1).max() < 0.3
-
-
-def test_boundary_vertices_of_a_grid():
-    points, triangles = grid(5)
-    on = boundary_vertices(triangles, len(points)).reshape(5, 5)
-    assert on[0].all() and on[-1].all() and on[:, 0].all() and on[:, -1].all()
-    assert not on[1:-1, 1:-1].any()
 
 
 def test_weights_zero_beyond_target_boundary_and_for_flipped_normals():

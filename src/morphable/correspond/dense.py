@@ -40,6 +40,7 @@ import scipy.sparse.linalg
 
 from morphable.correspond.reference import ReferenceGrid
 from morphable.geometry import TexturedMesh
+from morphable.geometry.topology import boundary_vertices
 from morphable.raster import interpolate, rasterise, sample_texture
 from morphable.transforms.cylindrical import CylindricalUnwrap
 from morphable.transforms.piecewise_affine import PiecewiseAffine
@@ -104,20 +105,6 @@ class ObservationConfig:
     lip_gap_mm: float = 2.0
 
 
-def _boundary_vertices(triangles: np.ndarray, n_points: int) -> np.ndarray:
-    """(n,) bool: vertices on an edge used by exactly one triangle."""
-    t = np.asarray(triangles, dtype=np.int64)
-    a, b = np.concatenate([t[:, 0], t[:, 1], t[:, 2]]), np.concatenate([t[:, 1], t[:, 2], t[:, 0]])
-    codes = np.sort(np.minimum(a, b) * n_points + np.maximum(a, b))
-    differs = codes[1:] != codes[:-1]
-    alone = np.r_[True, differs] & np.r_[differs, True]  # unlike both neighbours: once
-    single = codes[alone]
-    boundary = np.zeros(n_points, dtype=bool)
-    boundary[single // n_points] = True
-    boundary[single % n_points] = True
-    return boundary
-
-
 def _lip_gap(
     flat_landmarks: np.ndarray, landmarks_3d: np.ndarray, use: np.ndarray, gap_mm: float
 ) -> np.ndarray | None:
@@ -167,7 +154,7 @@ def suspect_triangles(
         ``"rim"``, ``"hole"``, ``"stretched"``, ``"lip_gap"``.
     """
 
-    on_boundary = _boundary_vertices(triangles, len(aligned))
+    on_boundary = boundary_vertices(triangles, len(aligned))
     if subset is not None:
         judged = {
             name: np.zeros(len(triangles), dtype=bool)

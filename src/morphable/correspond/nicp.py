@@ -51,13 +51,13 @@ from scipy.spatial import cKDTree
 from morphable.geometry import TexturedMesh
 from morphable.geometry.closest import closest_points_on_mesh
 from morphable.geometry.ops import vertex_normals
+from morphable.geometry.topology import boundary_sides, boundary_vertices, unique_edges
 from morphable.raster.texture import sample_surface_colours
 
 __all__ = [
     "NICPConfig",
     "NICPResult",
     "StageRecord",
-    "boundary_vertices",
     "nicp",
     "refine_registration",
 ]
@@ -241,40 +241,6 @@ class _Target(NamedTuple):
     used: np.ndarray  # (u,) vertices used by a triangle
 
 
-def boundary_vertices(triangles: np.ndarray, n_points: int) -> np.ndarray:
-    """(n_points,) bool: vertices on an edge used by exactly one triangle.
-
-    Examples
-    --------
-    >>> boundary_vertices(np.array([[0, 1, 2], [0, 2, 3]]), 5).tolist()
-    [True, True, True, True, False]
-    """
-    _, on_edge = _boundary_edges(np.asarray(triangles, dtype=np.int64), n_points)
-    return on_edge
-
-
-def _boundary_edges(triangles: np.ndarray, n_points: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per-triangle flags of boundary edges (opposite each corner) and boundary vertices."""
-    # edge opposite corner k joins corners k+1 and k+2
-    a = triangles[:, [1, 2, 0]].ravel()
-    b = triangles[:, [2, 0, 1]].ravel()
-    key = np.minimum(a, b) * np.int64(n_points) + np.maximum(a, b)
-    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    single = (counts[inverse] == 1).reshape(-1, 3)
-    on_edge = np.zeros(n_points, dtype=bool)
-    on_edge[a[single.ravel()]] = True
-    on_edge[b[single.ravel()]] = True
-    return single, on_edge
-
-
-def _edges(triangles: np.ndarray, n_points: int) -> np.ndarray:
-    """(e, 2) unique undirected edges of a triangle list."""
-    pairs = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
-    pairs = np.sort(pairs, axis=1)
-    key = np.unique(pairs[:, 0] * np.int64(n_points) + pairs[:, 1])
-    return np.column_stack([key // n_points, key % n_points])
-
-
 def _incidence(edges: np.ndarray, n: int) -> scipy.sparse.csr_matrix:
     """(e, n) node-arc incidence matrix: -1 at an edge's first node, +1 at its second."""
     e = len(edges)
@@ -287,7 +253,7 @@ def _graph(points: np.ndarray, triangles: np.ndarray, spacing: float | None):
     """Blend matrix S (N, K) from node transforms to vertices, and the node edges."""
     n = len(points)
     if spacing is None:
-        return scipy.sparse.identity(n, format="csr"), _edges(triangles, n)
+        return scipy.sparse.identity(n, format="csr"), unique_edges(triangles)
     cell = np.floor((points - points.min(axis=0)) / spacing).astype(np.int64)
     _, voxel = np.unique(cell, axis=0, return_inverse=True)
     voxel = voxel.ravel()
@@ -386,7 +352,8 @@ def _landmark_rows(template_landmarks, n: int, n_triangles: int, triangles: np.n
 
 
 def _prepare_target(points: np.ndarray, triangles: np.ndarray) -> _Target:
-    edge_boundary, vertex_boundary = _boundary_edges(triangles, len(points))
+    edge_boundary = boundary_sides(triangles)
+    vertex_boundary = boundary_vertices(triangles, len(points))
     used = np.unique(triangles)
     return _Target(
         points,
@@ -671,7 +638,7 @@ def _pcg(system, rhs: np.ndarray, x0: np.ndarray, factor, tolerance: float) -> n
 def _fine_stage(current, corr, weights, triangles, smoothing):
     """Smooth displacement towards the correspondences: ``(W^2 + s L) d = W^2 (u - p)``."""
     n = len(current)
-    incidence = _incidence(_edges(triangles, n), n)
+    incidence = _incidence(unique_edges(triangles), n)
     laplacian = (incidence.T @ incidence).tocsc()
     system = scipy.sparse.diags(weights**2) + smoothing * laplacian
     solve = _factorise((system + _ridge(n, 1e-9)).tocsc())

@@ -22,6 +22,8 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse
 
+from morphable.geometry.topology import graph_laplacian
+
 __all__ = ["ReferenceGrid", "build_reference", "face_mask_polygon", "points_in_polygon"]
 
 #: iBUG indices of the face outline used as mask: the jaw line (0-16), then the brows
@@ -171,20 +173,7 @@ class ReferenceGrid:
     @cached_property
     def laplacian(self) -> scipy.sparse.csr_matrix:
         """(N, N) graph Laplacian (degree minus adjacency) of the triangle edges."""
-        t = self.triangles
-        edges = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
-        edges = np.unique(np.sort(edges, axis=1), axis=0)
-        n = self.n_points
-        ones = np.ones(len(edges))
-        adjacency = scipy.sparse.coo_matrix(
-            (
-                np.concatenate([ones, ones]),
-                (np.concatenate(edges.T[::-1]), np.concatenate(edges.T)),
-            ),
-            shape=(n, n),
-        ).tocsr()
-        degree = scipy.sparse.diags(np.asarray(adjacency.sum(axis=1)).ravel())
-        return (degree - adjacency).tocsr()
+        return graph_laplacian(self.triangles, self.n_points)
 
     def to_dict(self) -> dict:
         """JSON-able description (the vertex positions follow from it)."""

@@ -5,13 +5,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
-
 from morphable.dataset.discovery import Dataset, Scan
 from morphable.errors import MorphableError
 from morphable.geometry import TexturedMesh
+from morphable.geometry.topology import boundary_edge_count
 
-__all__ = ["ScanSummary", "boundary_edge_count", "summarise", "summarise_scan"]
+__all__ = ["ScanSummary", "summarise", "summarise_scan"]
 
 
 @dataclass(frozen=True)
@@ -30,19 +29,6 @@ class ScanSummary:
     @property
     def ok(self) -> bool:
         return self.error is None
-
-
-def boundary_edge_count(triangles: np.ndarray) -> int:
-    """Number of edges used by exactly one triangle (the open rim and hole borders).
-
-    Examples
-    --------
-    >>> boundary_edge_count(np.array([[0, 1, 2], [0, 2, 3]]))
-    4
-    """
-    edges = np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    _, counts = np.unique(edges, axis=0, return_counts=True)
-    return int((counts == 1).sum())
 
 
 def summarise_scan(scan: Scan, mesh: TexturedMesh | None = None) -> ScanSummary:

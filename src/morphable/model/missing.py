@@ -35,6 +35,8 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
+from morphable.geometry.topology import graph_laplacian
+
 __all__ = ["METHOD", "MissingDataResult", "complete_missing"]
 
 #: How the model builder names this method in ``build.json``.
@@ -62,20 +64,6 @@ class MissingDataResult:
     converged: bool
     change: float
     unobserved_fraction: float
-
-
-def _laplacian(triangles: np.ndarray, n: int) -> scipy.sparse.csr_matrix:
-    """(n, n) graph Laplacian (degree minus adjacency) of the triangle edges."""
-    t = np.asarray(triangles, dtype=np.int64)
-    edges = np.unique(
-        np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), 1), axis=0
-    )
-    ones = np.ones(len(edges))
-    adjacency = scipy.sparse.coo_matrix(
-        (np.r_[ones, ones], (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
-        shape=(n, n),
-    ).tocsr()
-    return (scipy.sparse.diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency).tocsr()
 
 
 def _harmonic(laplacian, values: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -148,7 +136,7 @@ def complete_missing(
     if triangles is not None:
         if d % 3:
             raise ValueError(f"faces with a mesh need 3 values per vertex, D = {d}")
-        laplacian = _laplacian(triangles, d // 3)
+        laplacian = graph_laplacian(triangles, d // 3)
     rows = np.flatnonzero(missing.any(axis=1))
     change, converged, n_iter = np.inf, False, 0
     for _ in range(max_iter):
