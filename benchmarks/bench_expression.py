@@ -223,7 +223,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fit", type=int, default=0, help="synthetic photographs to fit")
     args = parser.parse_args(argv)
-    from morphable.synth.priors import load_prior
+    from morphable.synth.registry import load_prior
 
     if args.prior == "ict":
         if not ICT.is_file():

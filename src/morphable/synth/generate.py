@@ -107,7 +107,7 @@ from morphable.synth.priors import (
     check_emotions,
     emotion_code,
 )
-from morphable.synth.registry import PRIOR_NAMES, load_prior
+from morphable.synth.registry import load_prior, prior_spec
 from morphable.synth.scanner import ScannerConfig, scan
 
 __all__ = [
@@ -164,16 +164,6 @@ def _suffix(fmt: str, subject: int, emotion: str) -> str:
     if fmt == "mixed":
         return ("obj", "wrl")[(subject + emotion_code(emotion)) % 2]
     return fmt
-
-
-def _prior_spec(prior: str | os.PathLike) -> str:
-    """A prior name as workers can load it: built-in names as they are, paths resolved."""
-    text = str(prior)
-    if text in PRIOR_NAMES:
-        return text
-    if text.startswith("varied:"):
-        return "varied:" + str(Path(text[len("varied:") :]).resolve())
-    return str(Path(prior).resolve())
 
 
 @lru_cache(maxsize=2)
@@ -462,7 +452,7 @@ def synthesise_dataset(
     names = check_emotions(emotions)
     if not names:
         raise ValueError("no emotions given")
-    spec = _prior_spec(prior)
+    spec = prior_spec(prior)
     face_prior = _prior(spec)
     known = getattr(face_prior, "emotions", names)
     for e in names:

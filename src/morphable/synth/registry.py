@@ -7,6 +7,7 @@ The one place that knows every prior module, so that the priors themselves
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from morphable.synth.ict import ict_prior
@@ -14,7 +15,7 @@ from morphable.synth.priors import FacePrior
 from morphable.synth.procedural import procedural_prior
 from morphable.synth.varied import varied_prior
 
-__all__ = ["PRIOR_NAMES", "load_prior"]
+__all__ = ["PRIOR_NAMES", "load_prior", "prior_spec"]
 
 #: Built-in prior names; anything else is the path of an ICT-FaceKit ``.npz``, and
 #: ``varied:<path>`` the varied population over that ICT-FaceKit model.
@@ -40,3 +41,23 @@ def load_prior(prior: str | Path | FacePrior, **options) -> FacePrior:
     if isinstance(prior, str) and text.startswith(_VARIED_OVER):
         return varied_prior(ict_prior(Path(text[len(_VARIED_OVER) :]), **options))
     return ict_prior(Path(prior), **options)
+
+
+def prior_spec(prior: str | os.PathLike) -> str:
+    """``prior`` as a string :func:`load_prior` reads alike from any working directory
+    (and in worker processes): built-in names as they are, paths (also after
+    ``varied:``) made absolute.
+
+    Examples
+    --------
+    >>> prior_spec("procedural")
+    'procedural'
+    >>> prior_spec("varied:ict.npz") == "varied:" + str(Path("ict.npz").resolve())
+    True
+    """
+    text = str(prior)
+    if text in PRIOR_NAMES:
+        return text
+    if text.startswith(_VARIED_OVER):
+        return _VARIED_OVER + str(Path(text[len(_VARIED_OVER) :]).resolve())
+    return str(Path(prior).resolve())
