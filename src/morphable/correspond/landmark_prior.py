@@ -15,8 +15,7 @@ fixes the depth):
 1. The registrations are aligned by generalised Procrustes analysis of their landmark
    vertices (:func:`morphable.alignment.gpa`, input units: mm). Aligned by all their
    vertices, a registration's errors elsewhere would move its landmarks and the
-   regression would learn to predict them (0.908 instead of 0.899 mm on the benchmark,
-   one weight for both parts below).
+   regression would learn to predict them.
 2. For every subject, the aligned shapes ``y`` (``3 N`` coordinates) of the *other*
    subjects' scans are regressed on their landmark vertices ``f`` (``3 L``) by ridge
    regression (penalty ``ridge_mm2``, mm^2, against the Gram matrix of the centred
@@ -30,12 +29,10 @@ fixes the depth):
    person's skin lies, which the landmarks predict less well) with ``shared_weight``;
    the move is mapped back into the scan's frame.
 
-On the ICT benchmark (``benchmarks/bench_nicp.py``, 30 subjects x 3 emotions) the stage
-takes the correspondence error after the subject flow from 0.934 to 0.884 mm, mostly
-the part that varies between a subject's scans (0.507 -> 0.448 mm) and the vertices
-without scan data; on a second set of subjects (``--seed 11``) from 0.887 to 0.841 mm
-(docs/refinement.md). Trained on the NICP registrations before the subject flow it
-gains much less.
+It runs on the subject flow's output; trained on the NICP registrations before the
+flow it gains much less. ``benchmarks/bench_nicp.py`` measures what it gains, mostly in
+the part of the error that varies between a subject's scans and at the vertices without
+scan data; docs/refinement.md has the figures and the settings compared.
 """
 
 from __future__ import annotations
@@ -59,23 +56,17 @@ class LandmarkPriorConfig:
     ----------
     shared_weight : float
         Fraction, in [0, 1], of the mean of a subject's tangential steps to their
-        predictions that its scans move. 0.2 was best on the benchmark (0.884 mm; 0.1:
-        0.888, 0.4 with ``within_weight`` 0.8: 0.890).
+        predictions that its scans move.
     within_weight : float
-        Fraction, in [0, 1], of each scan's deviation from that mean that it moves. 0.75
-        was best (0.65: 0.885, 1.0: 0.889 mm); one weight of 0.35 for both gave 0.899 mm,
-        and the prediction alone (both 1, shapes aligned by all vertices) 1.01 mm, worse
-        than the registrations it corrects (0.934).
+        Fraction, in [0, 1], of each scan's deviation from that mean that it moves. Both
+        weights at 1 (the prediction alone) are worse than the registrations it corrects.
     ridge_mm2 : float
         Ridge penalty, mm^2, added to the Gram matrix of the centred landmark vertices
-        (``3 L`` coordinates per scan, mm). 30 and 100 were alike on the benchmark, 300
-        worse (0.904 against 0.900 mm with one weight of 0.3).
+        (``3 L`` coordinates per scan, mm).
     min_training : int
         Fewest scans of other subjects a prediction needs; a subject with fewer is left
-        as it is. On subsets of the benchmark's flow output (datasets of n subjects x k
-        emotions) the prior made the error worse on small ones (6 x 2: +3.9 %, 6 x 3:
-        +2.3 %), broke even near 16-20 scans (8 x 2: +0.1 %, 10 x 2: -0.9 %) and gained
-        2-3 % from about 30 (15 x 2: -2.9 %, 12 x 3: -2.8 %; all 30 x 3: -5.3 %).
+        as it is: on small datasets the prior makes the error worse. The defaults'
+        figures are in docs/refinement.md, "How the defaults were chosen".
     """
 
     shared_weight: float = 0.2

@@ -15,17 +15,16 @@ weighs the linear part against the translation, ``D`` maps transforms to deforme
 positions, ``W`` holds per-vertex data weights (0 drops a correspondence) and ``D_L``,
 ``U_L`` the landmark rows.
 
-Two departures from the paper, both for speed (a 22k-vertex template in a few seconds on
-one core instead of LSFM's minute with SuiteSparse):
+Two departures from the paper, both for speed (docs/refinement.md gives the timings):
 
 * **Deformation graph.** With ``node_spacing`` set, the affine transforms live on a
   subset of the template vertices (one per ``node_spacing`` mm voxel) and every vertex
   blends the transforms of its 4 nearest nodes (Sumner, Schmid and Pauly, *Embedded
   Deformation*, SIGGRAPH 2007): ``D`` becomes ``D S`` and ``M`` the node graph's
   incidence matrix. The system then has ``4 K`` instead of ``4 N`` unknowns (K ~ N / 15
-  at 4 mm) and factorises in milliseconds with SuperLU (``scipy.sparse.linalg.splu``);
-  a per-vertex system (``node_spacing=None``, the paper's form) at 22k vertices takes
-  2-4 s per factorisation and NICP needs one per inner iteration.
+  at 4 mm) and is factorised with SuperLU (``scipy.sparse.linalg.splu``) once per inner
+  iteration, as the per-vertex system (``node_spacing=None``, the paper's form) is, at
+  a fraction of its cost.
 * **Fine stage.** Blended affine transforms cannot follow detail finer than the node
   spacing, so a last linear solve moves every vertex by a smooth displacement field
   towards its closest surface point (data-weighted, membrane-regularised on the
@@ -84,14 +83,12 @@ class NICPConfig:
         Decreasing stiffness ``alpha`` of each stage (dimensionless, normalised geometry:
         template RMS radius 1, ``REFERENCE_VERTICES`` data rows). Large values allow
         little more than one global affine map; the last stages let the template follow
-        the target locally. LSFM uses (50, 20, 5, 2, 0.8); on synthetic ICT faces
-        (benchmarks/bench_nicp.py, 10 subjects x 3) ending at 0.5 gave a lower
-        correspondence error than ending at 3 (1.065 against 1.139 mm) or 10 (1.429 mm).
+        the target locally. LSFM uses (50, 20, 5, 2, 0.8); the default ends lower, at
+        0.5 (docs/refinement.md, "How the defaults were chosen").
     landmark_weight : tuple of float
         ``beta`` of each stage, same length as ``stiffness``. Kept high through the
         schedule (one landmark weighs as ``beta^2`` data rows): tangential correspondence
-        between landmarks comes only from them, the stiffness and ``tangential_anchor``;
-        100 throughout beat (50, 30, 20, 20, 20) on the benchmark.
+        between landmarks comes only from them, the stiffness and ``tangential_anchor``.
     gamma : float
         Weight of the translation column against the linear part in the stiffness term.
     max_inner : int
@@ -126,9 +123,8 @@ class NICPConfig:
         closest-point term constrains only the normal direction, so without it the
         template slides tangentially wherever stiffness and landmarks leave it free
         (cheeks under expressions); TPS is right tangentially near landmarks. The spring
-        acts against the stiffness at every iteration, so large values (0.3 and more)
-        pull the whole result back to TPS; 0.04 was best on the benchmark. 0 disables it
-        (also when ``initial_points`` is not given).
+        acts against the stiffness at every iteration, so large values pull the whole
+        result back to TPS. 0 disables it (also when ``initial_points`` is not given).
     """
 
     stiffness: tuple[float, ...] = (50.0, 20.0, 10.0, 5.0, 2.0, 1.0, 0.5)

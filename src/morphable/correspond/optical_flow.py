@@ -9,10 +9,8 @@ alternations of the point-wise data step (the L1 term, thresholded) and two Cham
 projections of the total-variation step per flow component.
 
 scikit-image writes each step as whole-array NumPy operations; here one numba loop does
-each, without temporaries. On a 335 x 220 image (a face at 0.6 mm) it gives the same
-flow as scikit-image (``benchmarks/bench_optical_flow.py``: the flows differ by less than
-0.001 pixel on average) in 0.31 of the time; on the subject-consensus stage's feature
-images, 0.2 to 0.3 (mean difference 0.002 pixel).
+each, without temporaries, and gives the same flow as scikit-image in less time
+(``benchmarks/bench_optical_flow.py`` compares the two; docs/refinement.md).
 
 Conventions are scikit-image's: images are ``(rows, cols)``, the flow is
 ``(2, rows, cols)`` in pixels (row component first), and ``moving`` sampled at ``(r +

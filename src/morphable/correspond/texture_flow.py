@@ -31,13 +31,10 @@ one subject only (different people share no skin pattern):
    on the scan, and the scan's depth noise should not come back) and is smoothed over
    the grid (``smoothing_mm``).
 
-On the ICT benchmark (``benchmarks/bench_nicp.py``, 30 subjects x 3 emotions) the stage
-takes the part of the correspondence error that varies between a subject's scans from
-0.735 to 0.51 mm after NICP (mean error 1.066 -> 0.934 mm, 0.600 x TPS; on a second set
-of subjects 1.001 -> 0.887 mm, 0.615 x TPS; docs/refinement.md); the
-part they share (where the subject's skin is put on the reference: identity) it cannot
-see, and it stays at 0.76 mm. The landmark prior
-(:mod:`morphable.correspond.landmark_prior`) runs after it.
+The stage reduces the part of the correspondence error that varies between a subject's
+scans; the part they share (where the subject's skin is put on the reference: identity)
+it cannot see. ``benchmarks/bench_nicp.py`` measures both (docs/refinement.md). The
+landmark prior (:mod:`morphable.correspond.landmark_prior`) runs after it.
 """
 
 from __future__ import annotations
@@ -125,12 +122,10 @@ class FlowFeature:
             raise ValueError(f"coarse_mm ({self.coarse_mm}) must exceed fine_mm ({self.fine_mm})")
 
 
-#: The default features. Against the true flow between a subject's neutral and
-#: expression scans (6 subjects of the ICT benchmark, flows smoothed as the stage smooths
-#: them), the per-pixel median of these three flows was off by 0.63 mm where fine
-#: chromaticity alone was off by 0.77 mm (the true slide averaged 1.02 mm): each signal
-#: fails somewhere else (fine chromaticity on sensor noise, luminance at cast shadows,
-#: coarse chromaticity where the blotches are large), and the median outvotes one.
+#: The default features. Each signal fails somewhere else (fine chromaticity on sensor
+#: noise, luminance at cast shadows, coarse chromaticity where the blotches are large),
+#: and the per-pixel median of their flows outvotes one (docs/refinement.md compares it
+#: with fine chromaticity alone against the true flow).
 DEFAULT_FEATURES = (
     FlowFeature("chromaticity", 0.4, 1.2, 5.0),
     FlowFeature("luminance", 0.4, 1.2, 10.0),
@@ -146,29 +141,25 @@ class FlowConfig:
     ----------
     pixel_mm : float
         Pixel size of the reference-layout images, mm (0.6 mm: about 335 x 220 pixels
-        for a face). On the benchmark (``benchmarks/bench_nicp.py``, 30 subjects; mean
-        correspondence error) 0.6 mm gave 0.934 mm, 0.75 mm 0.938 and 0.5 mm 0.934 at
-        1.5 times the time.
+        for a face). Smaller pixels cost time in proportion to their number.
     features : tuple of FlowFeature
         The signals a flow is computed from, one TV-L1 flow each; a pair's flow is their
         per-pixel median (:data:`DEFAULT_FEATURES`).
     symmetric : bool
         Also compute every pair's flow backwards and average the two (``(f_ab - f_ba) /
-        2``): TV-L1 is not symmetric, and the mean of both directions is less noisy
-        (benchmark: 0.944 against 0.951 mm, 0.75 mm pixels, 7 mm smoothing), at twice the
-        flow time.
+        2``): TV-L1 is not symmetric, and the mean of both directions is less noisy, at
+        twice the flow time.
     num_warp : int
-        Warps per pyramid level of every TV-L1 flow (3 instead of 5 cost about 0.001 mm
-        of accuracy on the benchmark and saved about 30 % of the flow time).
+        Warps per pyramid level of every TV-L1 flow; fewer are faster and slightly less
+        accurate.
     max_gap_mm : float
         A pixel has scan data when its registered point lies within this of the scan, mm.
     smoothing_mm : float
         Width (Gaussian sigma, about) of the smoothing of every vertex's move along the
         surface, mm: the flow is piecewise smooth and noisy where the skin has little
-        pattern, a correspondence field is smooth. Unsmoothed moves also gave models
-        that generalised worse (benchmark: 0.942 against 0.893 mm at 20 components with
-        3.8 mm). With the flows of :data:`DEFAULT_FEATURES`, symmetric, 4.5 mm beat 7
-        and 10 mm (0.941, 0.944, 0.951 mm at 0.75 mm pixels) and matched 3 mm.
+        pattern, a correspondence field is smooth (unsmoothed moves also give models that
+        generalise worse). The figures behind the defaults are in docs/refinement.md,
+        "How the defaults were chosen".
     """
 
     pixel_mm: float = 0.6
