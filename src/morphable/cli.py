@@ -1085,11 +1085,9 @@ def demo(
         _err.print(f"skipped {scan_id}: {reason}", markup=False, highlight=False)
 
 
-#: What the demo's mean dense correspondence error should stay under, mm. The default demo
-#: (4 subjects, seed 0) measured 5.24 mm (p95 14.8 mm, surface distance 0.55 mm): with
-#: dlib's landmarks on the procedural head (NME 0.053 of the outer-eye-corner distance,
-#: benchmarks/bench_landmarks.py) the landmarks are the limit, as the same pipeline with
-#: ground-truth landmarks reaches 1.6 mm (benchmarks/bench_correspondence.py).
+#: What the demo's mean dense correspondence error should stay under, mm: a margin above
+#: what the default demo measures with dlib's landmarks, which are its limit (the figures
+#: and the commands that regenerate them: docs/cli.md, "morphable demo").
 DEMO_EXPECTED_MM = 6.0
 
 

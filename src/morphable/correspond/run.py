@@ -82,9 +82,9 @@ REQUIRED_LANDMARKS = MappingProxyType(
     }
 )
 #: A present landmark farther than this (mm) from its median position after alignment is
-#: missing (:func:`landmark_outliers`). The true landmarks of 30 synthetic scans (10
-#: subjects x 3 expressions) stay within 10.6 mm of their mean; a hidden jaw point
-#: clicked in the photograph lands 20-60 mm off (docs/landmark-input.md).
+#: missing (:func:`landmark_outliers`): between the spread of true landmarks around their
+#: mean and where a hidden jaw point clicked in the photograph lands (both measured in
+#: docs/landmark-input.md).
 MAX_LANDMARK_DEVIATION_MM = 20.0
 #: Landmark schemes other than 68 / 112 (3D files are taken as given) need at least this
 #: fraction of their landmarks present.
@@ -600,7 +600,7 @@ def _fit_completion(registered, load, template, reference):
 
 
 def _refine_nicp(registration, scan, template, reference, landmark_vertices, points, valid):
-    """The registration refined by non-rigid ICP onto its raw scan (issue 9)."""
+    """The registration refined by non-rigid ICP onto its raw scan (docs/refinement.md)."""
     from dataclasses import replace
 
     from morphable.correspond.nicp import NICPConfig, refine_registration

@@ -1,4 +1,4 @@
-"""Scoring fits against synthetic photographs with known truth (issue 6's targets).
+"""Scoring fits against synthetic photographs with known truth (``benchmarks/bench_fitting.py``).
 
 For every photograph written by :func:`morphable.fitting.photos.synthesise_photos` the
 model is fitted (with the true 2D landmarks, and optionally with dlib's) and the fitted

@@ -58,7 +58,7 @@ def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     cross = _cross(points, triangles)  # length = 2 x area: area weighting for free
     corners = np.asarray(triangles).T.ravel()  # every triangle's corners, corner by corner
     n = len(points)
-    # bincount sums in one pass; np.add.at took 14 ms for a 22k-vertex face (x20 per NICP)
+    # one bincount per coordinate sums every corner in one pass (docs/benchmarks.md)
     accumulated = np.stack(
         [np.bincount(corners, weights=np.tile(cross[:, d], 3), minlength=n) for d in range(3)],
         axis=1,

@@ -77,8 +77,8 @@ def write_model_h5(
         build_time = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     path = Path(path)
     points = model.shape.mean.reshape(-1, 3)
-    # the file is built in memory (HDF5 "core" driver; through a Python file object h5py is
-    # ~10x slower) and its image written in one piece through atomic_write
+    # the file is built in memory (HDF5 "core" driver, faster than h5py through a Python
+    # file object: docs/benchmarks.md) and its image written in one piece through atomic_write
     with h5py.File(
         f"{path.name}.in-memory", "w", driver="core", backing_store=False, track_order=True
     ) as f:

@@ -92,16 +92,15 @@ Z_THRESHOLD = 3.5
 MIN_BATCH = 5
 #: Landmark counts of the schemes (iBUG 68, and 68 + 44 eye/lip points).
 VALID_COUNTS = (68, 112)
-#: A point farther than this from its model-predicted position is a gross error, mm
-#: (issue 18's threshold).
+#: A point farther than this from its model-predicted position is a gross error, mm.
 GROSS_ERROR_MM = 15.0
 #: The same for the jaw contour (0-16), mm: where an annotator marks the visible face
-#: outline moves over the cheek with the head's yaw (true annotations of synthetic scans
-#: at |yaw| <= 25 deg lie up to ~35 mm from a leave-one-out model's prediction).
+#: outline moves over the cheek with the head's yaw; set above how far true annotations of
+#: synthetic scans lie from a leave-one-out model's prediction (docs/landmark-scheme.md).
 JAW_GROSS_ERROR_MM = 40.0
 #: The same for the contour's two ends on each side (0, 1, 15, 16), mm: they start at
-#: the ear and hardly slide with yaw (true annotations: up to ~14 mm from the prediction
-#: in a batch of 28 synthetic scans), and a point on the ear is just beyond them.
+#: the ear and hardly slide with yaw (docs/landmark-scheme.md), and a point on the ear is
+#: just beyond them.
 JAW_END_GROSS_ERROR_MM = 20.0
 _JAW_ENDS = (0, 1, 15, 16)
 #: Texture-space distance from the textured surface within which a point is snapped

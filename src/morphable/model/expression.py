@@ -13,8 +13,8 @@ Framework", section 4):
   correspondence). The neutral scans take part with their offsets (0 for a subject's
   only neutral scan), so that a neutral face lies in the model: without them the
   model's mean offset lies outside the span of its centred components, and no
-  coefficients give "no expression" (0.8 mm of error on a neutral face of a 3-subject
-  build). Its mean is the mean offset (BFM 2017 keeps one too), so a face is
+  coefficients give "no expression" (docs/expression.md). Its mean is the mean offset
+  (BFM 2017 keeps one too), so a face is
   ``identity(c_s) + expression(c_e)`` as in :class:`~morphable.model.model.MorphableModel`;
 * one **blendshape** per emotion: the mean offset of that emotion's faces from their
   neutrals (eos's and the Surrey model's named expression blendshapes).

@@ -6,15 +6,14 @@ Topology
     ``t``: neck (open at the bottom), under-chin, jaw, face, skull, closed at the crown by a
     pole vertex. Rows and columns are denser over the face (about 1.3 mm spacing there).
     Section key frames are calibrated against the ICT-FaceKit neutral face (the jaw,
-    under-chin and neck: midline depth and front widths within ~4 mm RMS of it, so that
-    the jaw line and the chin's lower outline show as in a photograph).
+    under-chin and neck: midline depth and front widths, so that the jaw line and the
+    chin's lower outline show as in a photograph; docs/benchmarks.md).
 
 Mean face
     Smooth localised displacements along the base normal (Gaussian / smoothstep bumps in
     the base surface's x-y coordinates): eye sockets with eyeballs and lids, brow ridge
     (socket depth and brow-ridge breadth fitted to ICT-FaceKit's depth profiles through
-    the eyes: 1.9 mm RMS; a narrow ridge over a deep socket cast a dark band across the
-    face that a landmark detector took for the eyes),
+    the eyes, so that no dark band across the face passes for the eyes),
     nose (dorsum, tip, alae, columella), maxilla, lips with a mouth groove, mentolabial
     sulcus, chin, cheekbones, and two simple ears.
 
@@ -282,8 +281,8 @@ def _mean_features(f: _Fields) -> dict[str, np.ndarray]:
     ) * f.front + 2.0 * f.g(0.0, 45.0, 10.0, 8.0)
     # dorsum: height rising about linearly from the nasion (y = 37) to the tip (y = 4),
     # with a softplus knee at the nasion and a fade under the tip; the lower tip and
-    # columella fitted to ICT-FaceKit's depth profiles through the nose (4.0 mm RMS, was
-    # 6.1: the lower nose was recessed, so dlib placed the nose base too high)
+    # columella fitted to ICT-FaceKit's depth profiles through the nose (so that dlib
+    # places the nose base where it is; docs/benchmarks.md)
     ramp = np.logaddexp(0.0, (37.0 - Y) / 3.0) * 3.0 / 33.0
     fade = np.where(Y < 2.0, np.exp(-(((Y - 2.0) / 6.0) ** 2)), 1.0)
     fade *= np.where(Y > 37.0, np.exp(-(((Y - 37.0) / 6.0) ** 2)), 1.0)
