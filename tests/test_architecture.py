@@ -1,4 +1,4 @@
-"""The import floors of the package (docs/architecture.md, issue 16), checked from the source.
+"""The import floors of the package (docs/architecture.md), checked from the parsed source.
 
 Every module under ``src/morphable`` is parsed (``ast``, nothing is imported) and each
 import of another ``morphable`` package becomes an edge ``importing module -> imported
@@ -29,7 +29,7 @@ ROOT = "morphable"
 
 #: Floors, lowest first: a package may import only from its own floor or a lower one.
 #: ``morphable`` itself (its ``__init__``) re-exports floor-0 names. ``imaging`` is the
-#: image-formation layer issue 16 introduces.
+#: image-formation layer being introduced.
 FLOORS: dict[str, int] = {
     "morphable": 0,
     "errors": 0,
@@ -54,7 +54,7 @@ FLOORS: dict[str, int] = {
     "__main__": 7,
 }
 
-#: Violations that exist today, each to be removed by the restructuring of issue 16.
+#: Violations that exist today, each to be removed by the restructuring under way.
 #: Floor violations are ``(importing module, imported package)``; loops are the package
 #: edges on a cycle, ``("loop", importer, imported)``. The lead empties this list at
 #: merge; an entry that no longer occurs fails the test.
