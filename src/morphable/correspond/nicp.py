@@ -15,17 +15,16 @@ weighs the linear part against the translation, ``D`` maps transforms to deforme
 positions, ``W`` holds per-vertex data weights (0 drops a correspondence) and ``D_L``,
 ``U_L`` the landmark rows.
 
-Two departures from the paper, both for speed (a 22k-vertex template in a few seconds on
-one core instead of LSFM's minute with SuiteSparse):
+Two departures from the paper, both for speed (docs/refinement.md gives the timings):
 
 * **Deformation graph.** With ``node_spacing`` set, the affine transforms live on a
   subset of the template vertices (one per ``node_spacing`` mm voxel) and every vertex
   blends the transforms of its 4 nearest nodes (Sumner, Schmid and Pauly, *Embedded
   Deformation*, SIGGRAPH 2007): ``D`` becomes ``D S`` and ``M`` the node graph's
   incidence matrix. The system then has ``4 K`` instead of ``4 N`` unknowns (K ~ N / 15
-  at 4 mm) and factorises in milliseconds with SuperLU (``scipy.sparse.linalg.splu``);
-  a per-vertex system (``node_spacing=None``, the paper's form) at 22k vertices takes
-  2-4 s per factorisation and NICP needs one per inner iteration.
+  at 4 mm) and is factorised with SuperLU (``scipy.sparse.linalg.splu``) once per inner
+  iteration, as the per-vertex system (``node_spacing=None``, the paper's form) is, at
+  a fraction of its cost.
 * **Fine stage.** Blended affine transforms cannot follow detail finer than the node
   spacing, so a last linear solve moves every vertex by a smooth displacement field
   towards its closest surface point (data-weighted, membrane-regularised on the
@@ -51,13 +50,13 @@ from scipy.spatial import cKDTree
 from morphable.geometry import TexturedMesh
 from morphable.geometry.closest import closest_points_on_mesh
 from morphable.geometry.ops import vertex_normals
+from morphable.geometry.topology import boundary_sides, boundary_vertices, unique_edges
 from morphable.raster.texture import sample_surface_colours
 
 __all__ = [
     "NICPConfig",
     "NICPResult",
     "StageRecord",
-    "boundary_vertices",
     "nicp",
     "refine_registration",
 ]
@@ -84,14 +83,12 @@ class NICPConfig:
         Decreasing stiffness ``alpha`` of each stage (dimensionless, normalised geometry:
         template RMS radius 1, ``REFERENCE_VERTICES`` data rows). Large values allow
         little more than one global affine map; the last stages let the template follow
-        the target locally. LSFM uses (50, 20, 5, 2, 0.8); on synthetic ICT faces
-        (benchmarks/bench_nicp.py, 10 subjects x 3) ending at 0.5 gave a lower
-        correspondence error than ending at 3 (1.065 against 1.139 mm) or 10 (1.429 mm).
+        the target locally. LSFM uses (50, 20, 5, 2, 0.8); the default ends lower, at
+        0.5 (docs/refinement.md, "How the defaults were chosen").
     landmark_weight : tuple of float
         ``beta`` of each stage, same length as ``stiffness``. Kept high through the
         schedule (one landmark weighs as ``beta^2`` data rows): tangential correspondence
-        between landmarks comes only from them, the stiffness and ``tangential_anchor``;
-        100 throughout beat (50, 30, 20, 20, 20) on the benchmark.
+        between landmarks comes only from them, the stiffness and ``tangential_anchor``.
     gamma : float
         Weight of the translation column against the linear part in the stiffness term.
     max_inner : int
@@ -126,9 +123,8 @@ class NICPConfig:
         closest-point term constrains only the normal direction, so without it the
         template slides tangentially wherever stiffness and landmarks leave it free
         (cheeks under expressions); TPS is right tangentially near landmarks. The spring
-        acts against the stiffness at every iteration, so large values (0.3 and more)
-        pull the whole result back to TPS; 0.04 was best on the benchmark. 0 disables it
-        (also when ``initial_points`` is not given).
+        acts against the stiffness at every iteration, so large values pull the whole
+        result back to TPS. 0 disables it (also when ``initial_points`` is not given).
     """
 
     stiffness: tuple[float, ...] = (50.0, 20.0, 10.0, 5.0, 2.0, 1.0, 0.5)
@@ -241,40 +237,6 @@ class _Target(NamedTuple):
     used: np.ndarray  # (u,) vertices used by a triangle
 
 
-def boundary_vertices(triangles: np.ndarray, n_points: int) -> np.ndarray:
-    """(n_points,) bool: vertices on an edge used by exactly one triangle.
-
-    Examples
-    --------
-    >>> boundary_vertices(np.array([[0, 1, 2], [0, 2, 3]]), 5).tolist()
-    [True, True, True, True, False]
-    """
-    _, on_edge = _boundary_edges(np.asarray(triangles, dtype=np.int64), n_points)
-    return on_edge
-
-
-def _boundary_edges(triangles: np.ndarray, n_points: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per-triangle flags of boundary edges (opposite each corner) and boundary vertices."""
-    # edge opposite corner k joins corners k+1 and k+2
-    a = triangles[:, [1, 2, 0]].ravel()
-    b = triangles[:, [2, 0, 1]].ravel()
-    key = np.minimum(a, b) * np.int64(n_points) + np.maximum(a, b)
-    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    single = (counts[inverse] == 1).reshape(-1, 3)
-    on_edge = np.zeros(n_points, dtype=bool)
-    on_edge[a[single.ravel()]] = True
-    on_edge[b[single.ravel()]] = True
-    return single, on_edge
-
-
-def _edges(triangles: np.ndarray, n_points: int) -> np.ndarray:
-    """(e, 2) unique undirected edges of a triangle list."""
-    pairs = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
-    pairs = np.sort(pairs, axis=1)
-    key = np.unique(pairs[:, 0] * np.int64(n_points) + pairs[:, 1])
-    return np.column_stack([key // n_points, key % n_points])
-
-
 def _incidence(edges: np.ndarray, n: int) -> scipy.sparse.csr_matrix:
     """(e, n) node-arc incidence matrix: -1 at an edge's first node, +1 at its second."""
     e = len(edges)
@@ -287,7 +249,7 @@ def _graph(points: np.ndarray, triangles: np.ndarray, spacing: float | None):
     """Blend matrix S (N, K) from node transforms to vertices, and the node edges."""
     n = len(points)
     if spacing is None:
-        return scipy.sparse.identity(n, format="csr"), _edges(triangles, n)
+        return scipy.sparse.identity(n, format="csr"), unique_edges(triangles)
     cell = np.floor((points - points.min(axis=0)) / spacing).astype(np.int64)
     _, voxel = np.unique(cell, axis=0, return_inverse=True)
     voxel = voxel.ravel()
@@ -386,7 +348,8 @@ def _landmark_rows(template_landmarks, n: int, n_triangles: int, triangles: np.n
 
 
 def _prepare_target(points: np.ndarray, triangles: np.ndarray) -> _Target:
-    edge_boundary, vertex_boundary = _boundary_edges(triangles, len(points))
+    edge_boundary = boundary_sides(triangles)
+    vertex_boundary = boundary_vertices(triangles, len(points))
     used = np.unique(triangles)
     return _Target(
         points,
@@ -671,7 +634,7 @@ def _pcg(system, rhs: np.ndarray, x0: np.ndarray, factor, tolerance: float) -> n
 def _fine_stage(current, corr, weights, triangles, smoothing):
     """Smooth displacement towards the correspondences: ``(W^2 + s L) d = W^2 (u - p)``."""
     n = len(current)
-    incidence = _incidence(_edges(triangles, n), n)
+    incidence = _incidence(unique_edges(triangles), n)
     laplacian = (incidence.T @ incidence).tocsc()
     system = scipy.sparse.diags(weights**2) + smoothing * laplacian
     solve = _factorise((system + _ridge(n, 1e-9)).tocsc())
