@@ -17,7 +17,8 @@ Three layouts are recognised, in this order:
 Any other folder of meshes is the ``folder`` layout: the subject is the mesh's first
 folder (or its stem for files at the root) and the emotion ``"unknown"``.
 
-A scan's id is its path relative to the root, without the suffix, with ``/``
+A mesh is a file of any format in the registry :mod:`morphable.io.formats` (suffix in any
+case). A scan's id is its path relative to the root, without the suffix, with ``/``
 separators: stable across machines and runs. Files whose stem ends in ``.gt`` (synthetic
 ground truth) and hidden files are never scans.
 """
@@ -35,8 +36,9 @@ from types import MappingProxyType
 
 from morphable.errors import DatasetError
 from morphable.geometry import TexturedMesh
+from morphable.io.formats import is_mesh_file, mesh_formats
 
-__all__ = ["EMOTIONS", "Dataset", "Scan", "find_scans"]
+__all__ = ["EMOTIONS", "TEXTURE_SUFFIXES", "Dataset", "Scan", "find_scans", "sibling_image"]
 
 #: Canonical emotion labels (the six basic emotions of BU-3DFE/BU-4DFE, and neutral).
 EMOTIONS = ("neutral", "angry", "disgust", "fear", "happy", "sad", "surprise")
@@ -65,8 +67,9 @@ _BU4DFE_EMOTIONS = {
     "sadness": "sad",
     "surprise": "surprise",
 }
-_MESH_SUFFIXES = (".obj", ".ply", ".wrl", ".vrml", ".off", ".stl")
-_IMAGE_SUFFIXES = (".png", ".bmp", ".jpg", ".jpeg")
+#: Suffixes of a texture image found beside a mesh, in the order they are tried (each
+#: also in upper case). Mesh files are those of :mod:`morphable.io.formats`.
+TEXTURE_SUFFIXES = (".png", ".bmp", ".jpg", ".jpeg")
 MANIFEST = "manifest.csv"
 #: Scans named in a warning before "and N more".
 _MAX_NAMED = 5
@@ -173,8 +176,14 @@ def _scan_id(root: Path, path: Path) -> str:
     return str(PurePosixPath(path.relative_to(root).with_suffix("").as_posix()))
 
 
-def _sibling_image(path: Path, stem: str) -> Path | None:
-    for suffix in _IMAGE_SUFFIXES:
+def sibling_image(path: Path, stem: str | None = None) -> Path | None:
+    """The texture image beside mesh file ``path``: ``<stem><suffix>``, or None.
+
+    ``stem`` defaults to the mesh's own stem; :data:`TEXTURE_SUFFIXES` are tried in
+    order, each in lower then upper case.
+    """
+    stem = path.stem if stem is None else stem
+    for suffix in TEXTURE_SUFFIXES:
         for candidate in (path.with_name(stem + suffix), path.with_name(stem + suffix.upper())):
             if candidate.is_file():
                 return candidate
@@ -189,7 +198,7 @@ def _mesh_files(root: Path) -> list[Path]:
             path = Path(folder) / name
             if (
                 not name.startswith(".")
-                and path.suffix.lower() in _MESH_SUFFIXES
+                and is_mesh_file(path)
                 and not path.stem.endswith(".gt")
             ):
                 found.append(path)
@@ -201,7 +210,7 @@ def _classify(root: Path, path: Path) -> tuple[str, Scan]:
     scan_id = _scan_id(root, path)
     match = _BU3DFE_NAME.match(path.stem)
     if match and match["code"] in _BU3DFE_CODES:
-        texture = _sibling_image(path, path.stem[: -len("_F3D")] + "_F2D")
+        texture = sibling_image(path, path.stem[: -len("_F3D")] + "_F2D")
         extra = {"intensity": match["intensity"], "ethnicity": match["ethnicity"]}
         scan = Scan(
             scan_id,
@@ -220,12 +229,12 @@ def _classify(root: Path, path: Path) -> tuple[str, Scan]:
             path,
             parts[-3],
             _BU4DFE_EMOTIONS[parts[-2].lower()],
-            _sibling_image(path, path.stem),
+            sibling_image(path, path.stem),
             MappingProxyType(extra),
         )
         return "bu4dfe", scan
     subject = parts[0] if len(parts) > 1 else path.stem
-    return "folder", Scan(scan_id, path, subject, "unknown", _sibling_image(path, path.stem))
+    return "folder", Scan(scan_id, path, subject, "unknown", sibling_image(path, path.stem))
 
 
 def _read_manifest(root: Path, manifest: Path) -> tuple[Scan, ...]:
@@ -261,7 +270,7 @@ def _read_manifest(root: Path, manifest: Path) -> tuple[Scan, ...]:
                 path,
                 row["subject"].strip(),
                 emotion,
-                _sibling_image(path, path.stem),
+                sibling_image(path, path.stem),
                 MappingProxyType(extra),
             )
         )
@@ -307,6 +316,6 @@ def find_scans(root: str | os.PathLike) -> Dataset:
         return Dataset(root, "manifest", scans, warnings)
     classified = [_classify(root, path) for path in _mesh_files(root)]
     if not classified:
-        raise DatasetError(f"{root}: no mesh files ({', '.join(_MESH_SUFFIXES)}) found")
+        raise DatasetError(f"{root}: no mesh files ({', '.join(mesh_formats())}) found")
     layout = Counter(kind for kind, _ in classified).most_common(1)[0][0]
     return Dataset(root, layout, tuple(sorted((s for _, s in classified), key=lambda s: s.id)))
