@@ -61,7 +61,7 @@ def test_other_dtypes_and_bad_bodies_are_refused():
 
 
 def test_a_mesh_with_uv_seams_travels_per_corner():
-    from morphable.serve.api import mesh_arrays
+    from morphable.serve.answers import mesh_arrays
 
     square = TexturedMesh(
         points=[[0, 0, 0], [10, 0, 0], [10, 10, 0], [0, 10, 0]],
@@ -164,11 +164,11 @@ def _directions(info):
 def test_a_basis_over_the_byte_budget_is_cut_to_its_leading_components(
     served, server_for, monkeypatch
 ):
-    import morphable.serve.api as api_module
+    import morphable.serve.explorer as explorer_module
     from morphable.io.model_h5 import read_model_h5
 
     model = read_model_h5(served / "build" / "model.h5")
-    monkeypatch.setattr(api_module, "MAX_BASIS_BYTES", 3 * model.n_points * 3 * 4)
+    monkeypatch.setattr(explorer_module, "MAX_BASIS_BYTES", 3 * model.n_points * 3 * 4)
     url = server_for(served)
     arrays, meta = unpack_arrays(call(url, "/api/model/data?path=plain.h5")[1])
     assert meta["shape_components"] == 3 < meta["shape_total"]
@@ -179,11 +179,11 @@ def test_requests_for_one_file_at_once_load_it_once(tmp_path):
     import threading
     import time
 
-    from morphable.serve.api import _Cache
+    from morphable.serve.folder import FileCache
 
     source = tmp_path / "mesh.obj"
     source.write_text("v 0 0 0\n")
-    cache, calls, results = _Cache(2), [], []
+    cache, calls, results = FileCache(2), [], []
 
     def load():
         calls.append(1)

@@ -110,12 +110,12 @@ def drop_error_px(page, root, point: int, at: tuple[float, float]) -> float:
     (``texture_to_mesh``, as ``morphable landmark`` does) and projected with the page's
     camera: a pick on the surface must land the landmark under the pointer.
     """
-    from morphable.serve.api import Api
+    from morphable.serve.folder import ServedFolder, texture_to_mesh
 
-    api = Api(root)
-    scan = api._find_dataset()[SCAN]
+    folder = ServedFolder(root)
+    scan = folder.find_dataset()[SCAN]
     saved = read_landmarks(root / f"{SCAN}.pts").points
-    on_mesh = api._texture_to_mesh(api._load_scan_mesh(scan), saved)[point]
+    on_mesh = texture_to_mesh(folder.load_scan_mesh(scan), saved)[point]
     assert np.isfinite(on_mesh).all()
     x, y, _ = page.evaluate("(p) => review.view.project(p)", on_mesh.tolist())
     x, y = in_view(page, (x, y))
@@ -158,12 +158,12 @@ def test_review_drag_nudge_undo_and_save(page, served_copy, server_for):
 
 
 def test_review_3d_shows_the_server_s_mapping_of_the_texture_points(page, served, server_for):
-    from morphable.serve.api import Api
+    from morphable.serve.folder import ServedFolder
 
     url = server_for(served)
     open_review(page, url)
-    api = Api(served)
-    mesh = api._load_scan_mesh(api._find_dataset()[SCAN])
+    folder = ServedFolder(served)
+    mesh = folder.load_scan_mesh(folder.find_dataset()[SCAN])
     # the page maps by the barycentric rule alone: it does not snap points just off the
     # textured surface onto it, as the server's mapping for correspondence now does
     from morphable.geometry import Landmarks

@@ -1,0 +1,184 @@
+"""Every file of another stage that ``morphable serve`` reads or marks: one function each.
+
+The server shows what the pipeline wrote; it owns none of those files. Each artefact is
+read here, and only here, so that switching to the owning stage's reader is an edit of
+one function:
+
+Landmark stage (``landmarks/run.py``, ``landmarks/qa.py``)
+    :func:`qa_report_path`, :func:`read_qa_order`: ``landmarks_qa.csv``, worst first;
+    :func:`mesh_landmarks_mapping`: the mapping a ``<scan>.mesh.csv`` was made with;
+    :func:`mark_manual`: the ``<scan>.pts.manual`` hand-correction marker.
+Correspondence and build (``morphable correspond``, ``morphable build``)
+    :func:`is_stage_output`: ``correspond.json`` / ``build.json``, a folder of outputs;
+    :func:`mesh_kind`: how a mesh came about (registered, reference, preview, truth);
+    :func:`correspondence_folder`, :func:`reference_record`,
+    :func:`read_reference_landmarks`: ``reference.json`` and its ``landmark_vertices``;
+    :func:`emotion_model_files`: ``model.h5`` and ``models/<emotion>.h5``.
+
+Readers here return None (or raise ``ValueError``) for an unreadable file; the server
+then shows the reason and goes on.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime
+import json
+from pathlib import Path, PurePosixPath
+
+import numpy as np
+
+from morphable.landmarks.run import QA_CSV
+
+__all__ = [
+    "correspondence_folder",
+    "emotion_model_files",
+    "is_stage_output",
+    "mark_manual",
+    "mesh_kind",
+    "mesh_landmarks_mapping",
+    "qa_report_path",
+    "read_qa_order",
+    "read_reference_landmarks",
+    "reference_record",
+]
+
+#: Columns of ``landmarks_qa.csv`` the review list needs.
+_QA_COLUMNS = {"scan_id", "flagged", "reasons"}
+#: Separator of the reasons in one ``landmarks_qa.csv`` cell.
+_QA_REASONS = "; "
+
+
+# -- landmark stage ------------------------------------------------------------------------
+def qa_report_path(folder: Path) -> Path:
+    """The landmark QA report ``morphable landmark`` writes in ``folder``."""
+    return folder / QA_CSV
+
+
+def read_qa_order(path: Path) -> list[dict]:
+    """The rows of a ``landmarks_qa.csv``, in file order (worst first).
+
+    Returns
+    -------
+    list of dict
+        ``{"id": scan id (relative to the landmarked folder), "flagged": bool,
+        "reasons": list of str}`` per row.
+
+    Raises
+    ------
+    ValueError
+        Unreadable, not UTF-8, malformed CSV, or without the ``scan_id``, ``flagged`` and
+        ``reasons`` columns (the message says which).
+    """
+    try:
+        with path.open(newline="", encoding="utf-8") as handle:
+            rows = list(csv.DictReader(handle))
+        if rows and not _QA_COLUMNS <= set(rows[0]):
+            raise ValueError("lacks the scan_id, flagged and reasons columns")
+        return [
+            {
+                "id": row["scan_id"],
+                "flagged": row["flagged"].strip().lower() == "true",
+                "reasons": [r for r in (row["reasons"] or "").split(_QA_REASONS) if r],
+            }
+            for row in rows
+        ]
+    except (OSError, UnicodeDecodeError, csv.Error, KeyError) as error:
+        raise ValueError(str(error)) from None
+
+
+def mesh_landmarks_mapping(path: Path) -> str:
+    """How the ``.mesh.csv`` at ``path`` mapped texture points onto the mesh.
+
+    ``"nearest"`` when it has a ``vertex`` column (nearest-vertex landmarks),
+    ``"barycentric"`` otherwise and when there is no such file.
+    """
+    if not path.is_file():
+        return "barycentric"
+    with path.open(encoding="utf-8") as handle:
+        header = handle.readline().strip().split(",")
+    return "nearest" if "vertex" in header else "barycentric"
+
+
+def mark_manual(path: Path) -> None:
+    """Write the hand-correction marker ``path`` (``<scan>.pts.manual``), atomically.
+
+    ``morphable landmark`` never overwrites a ``.pts`` that has one.
+    """
+    from morphable.io.atomic import atomic_write
+
+    stamp = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+    with atomic_write(path, "w") as handle:
+        handle.write(f"corrected by hand in `morphable serve`, {stamp}\n")
+
+
+# -- correspondence and build --------------------------------------------------------------
+def is_stage_output(folder: Path) -> bool:
+    """True when ``folder`` holds ``morphable correspond`` or ``build`` outputs (its record)."""
+    return (folder / "correspond.json").is_file() or (folder / "build.json").is_file()
+
+
+def mesh_kind(name: str) -> str:
+    """What the mesh file ``name`` (``/``-separated, under the served folder) is.
+
+    ``"truth"`` (synthetic ground truth, ``*.gt.*``), ``"registered"`` (a face of
+    ``morphable correspond``, under ``registered/``), ``"reference"``, ``"preview"``
+    (model faces of ``morphable build``, under ``faces/``) or ``"raw"``.
+    """
+    path = PurePosixPath(name)
+    parts = path.parts
+    return (
+        "truth" if path.stem.endswith(".gt")
+        else "registered" if "registered" in parts
+        else "reference" if path.stem == "reference"
+        else "preview" if "faces" in parts
+        else "raw"
+    )  # fmt: skip
+
+
+def correspondence_folder(path: Path, root: Path) -> Path | None:
+    """The ``morphable correspond`` output folder of a reference or registered mesh.
+
+    ``reference.*`` lies in it, registered faces under its ``registered/``; None for
+    any other mesh, or a folder outside ``root``.
+    """
+    if path.stem == "reference":
+        return path.parent
+    below = [p for p in path.parents if p.name == "registered" and p != root]
+    if not below or not below[0].is_relative_to(root):
+        return None
+    return below[0].parent
+
+
+def reference_record(folder: Path) -> Path:
+    """The reference's record (``reference.json``) in a correspondence folder."""
+    return folder / "reference.json"
+
+
+def read_reference_landmarks(record: Path) -> np.ndarray | None:
+    """The reference's landmark vertex indices, ``(l,)`` int, or None when unreadable.
+
+    Every registered face shares the reference's vertex order, so these are its
+    landmarks too. None also for an empty list or a negative index.
+    """
+    try:
+        indices = np.asarray(json.loads(record.read_text())["landmark_vertices"], int)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if indices.ndim != 1 or not len(indices) or indices.min() < 0:
+        return None
+    return indices
+
+
+def emotion_model_files(path: Path) -> list[Path]:
+    """The model files that may be single-emotion models of the model file ``path``.
+
+    ``morphable build`` writes ``model.h5`` and ``models/<emotion>.h5``: the ``.h5``
+    files beside ``path`` and in ``models/`` below it, sorted, and ``../model.h5`` for a
+    file in a ``models`` folder. ``path`` itself may be among them.
+    """
+    folder = path.parent
+    candidates = sorted(folder.glob("*.h5")) + sorted((folder / "models").glob("*.h5"))
+    if folder.name == "models":
+        candidates.append(folder.parent / "model.h5")
+    return candidates
