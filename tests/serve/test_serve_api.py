@@ -282,6 +282,55 @@ def test_the_qa_report_orders_the_list(served_copy, server_for):
     assert listing["qa_source"] == "landmarks_qa.csv"
 
 
+def test_serving_a_folder_above_the_scans_keeps_the_qa_order(served_copy, server_for):
+    """Issue 20: `morphable landmark ROOT/scans` wrote scans/landmarks_qa.csv; serve ROOT."""
+    from morphable.landmarks.qa import QAEntry, write_qa_report
+
+    entries = [
+        QAEntry("F001/Neutral/000", True, ("landmark shape is an outlier",), 0.3, 9, 0, "texture"),
+        QAEntry("M001/Neutral/000", False, (), 0.01, 0.0, 0, "texture"),
+        QAEntry("F001/Happy/000", False, (), 0.01, -0.5, 0, "texture"),
+    ]
+    write_qa_report(served_copy / "scans" / "landmarks_qa.csv", entries)
+    url = server_for(served_copy)
+    status, listing, _ = call(url, "/api/scans")
+    ids = [s["id"] for s in listing["scans"]]
+    assert status == 200 and ids[:3] == [f"scans/{e.scan_id}" for e in entries], ids
+    assert listing["scans"][0]["flagged"] and not listing["scans"][1]["flagged"]
+    assert listing["scans"][0]["reasons"] == ["landmark shape is an outlier"]
+    assert listing["qa_source"] == "scans/landmarks_qa.csv"
+    # the computed ranking (no report) differs: the report's order is the one kept
+    (served_copy / "scans" / "landmarks_qa.csv").unlink()
+    status, computed, _ = call(url, "/api/scans")
+    assert computed["qa_source"].startswith("no landmarks_qa.csv")
+    assert [s["id"] for s in computed["scans"]][:3] != ids[:3]
+
+
+def test_reports_of_two_landmarked_folders_list_the_flagged_of_both_first(served_copy, server_for):
+    from morphable.landmarks.qa import QAEntry, write_qa_report
+
+    other = served_copy / "more"
+    (other / "M002" / "Sad").mkdir(parents=True)
+    (other / "M002" / "Sad" / "000.obj").write_bytes((served_copy / f"{SCAN}.obj").read_bytes())
+    write_qa_report(served_copy / "scans" / "landmarks_qa.csv", [
+        QAEntry("F001/Happy/000", False, (), 0.01, 0.0, 0, "texture"),
+        QAEntry("F001/Neutral/000", False, (), 0.01, -0.5, 0, "texture"),
+    ])  # fmt: skip
+    write_qa_report(other / "landmarks_qa.csv", [
+        QAEntry("M002/Sad/000", True, ("no landmark file",), float("nan"), float("nan"), 0, ""),
+    ])  # fmt: skip
+    (served_copy / "scans" / "M001" / "landmarks_qa.csv").write_bytes(b"scan_id\nx\n")
+    url = server_for(served_copy)
+    listing = call(url, "/api/scans")[1]
+    ids = [s["id"] for s in listing["scans"]]
+    assert ids[:3] == ["more/M002/Sad/000", "scans/F001/Happy/000", "scans/F001/Neutral/000"]
+    assert listing["qa_source"] == (
+        "more/landmarks_qa.csv, scans/landmarks_qa.csv; scans/M001/landmarks_qa.csv unreadable "
+        "(lacks the scan_id, flagged and reasons columns)"
+    )
+    assert "scans/M001/Neutral/000" in ids[3:]  # in no report: listed after, unflagged
+
+
 # -- error answers ----------------------------------------------------------------------------
 def test_bad_files_give_messages_and_the_server_goes_on(served, server_for):
     url = server_for(served)

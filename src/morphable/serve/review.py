@@ -6,7 +6,9 @@ Routes ``/api/scans``, ``/api/scan``, ``/api/scan/texture``, ``/api/scan/mesh``,
 Landmark files
     Without a landmark folder a scan's landmark files lie beside it (``<scan>.pts``,
     where ``morphable landmark SCANS/`` writes them) and the QA report is
-    ``<served folder>/landmarks_qa.csv``. With one, ``DIR/<scan id>.pts`` etc. and
+    ``<served folder>/landmarks_qa.csv`` or, serving a folder above the landmarked one,
+    the ``landmarks_qa.csv`` of the folders between it and the scans (each report's ids
+    relative to its folder). With one, ``DIR/<scan id>.pts`` etc. and
     ``DIR/landmarks_qa.csv``: the names ``morphable landmark PATH --out DIR`` writes and
     reads back (:func:`morphable.landmarks.run.landmark_paths`), for the scan ids of the
     served folder — so serve the folder that was landmarked.
@@ -41,7 +43,7 @@ from morphable.serve.answers import (
 )
 from morphable.serve.binary import CONTENT_TYPE, pack_arrays
 from morphable.serve.folder import ServedFolder, texture_to_mesh
-from morphable.serve.paths import LANDMARKS_LABEL, PathRefused, resolve_under
+from morphable.serve.paths import LANDMARKS_LABEL, PathRefused, relative_name, resolve_under
 from morphable.serve.scene import GROUP_COLOURS, encode_png, point_groups, render_view
 
 __all__ = ["Review"]
@@ -96,7 +98,11 @@ class Review:
             except ValueError as error:
                 note = f"{qa_name} unreadable ({error}); ranked from the .pts files instead"
         elif folder.landmarks is None:
-            note = f"no {qa_file.name} (run `morphable landmark`); ranked from the .pts files"
+            entries, source = self._reports_below(dataset)
+            if entries is not None:
+                return entries, source
+            note = source or f"no {qa_file.name} (run `morphable landmark`)"
+            note += "; ranked from the .pts files"
         else:
             note = (
                 f"no {qa_name} (run `morphable landmark PATH --out DIR`); ranked from the "
@@ -122,6 +128,57 @@ class Review:
             for e in qa_report(results)
         ]
         return entries, note
+
+    def _reports_below(self, dataset) -> tuple[list[dict] | None, str]:
+        """QA entries of the reports in the folders between the served folder and its scans.
+
+        Serving a folder above the landmarked one (``morphable landmark ROOT/scans``
+        wrote ``ROOT/scans/landmarks_qa.csv``, with ids relative to ``scans``): each
+        report's ids are taken relative to its folder. A scan listed by two reports is
+        ranked by the one nearer the served folder (the larger batch). With several
+        reports, the flagged scans of all of them come first, each report's order kept.
+
+        Returns
+        -------
+        entries : list of dict or None
+            None when no such report is readable.
+        source : str
+            The reports read, and those that could not be; empty when there are none.
+        """
+        folder = self.folder
+        parents = {
+            p for scan in dataset for p in scan.path.parents if p.is_relative_to(folder.root)
+        }
+        parents.discard(folder.root)
+        entries, seen, names, problems = [], set(), [], []
+        for parent in sorted(parents, key=lambda p: (len(p.parts), p)):
+            report = artefacts.qa_report_path(parent)
+            if not report.is_file():
+                continue
+            name = folder.name(report)
+            try:
+                resolve_under(folder.root, name)  # a link leading out is not read
+                rows = artefacts.read_qa_order(report)
+            except PathRefused:
+                problems.append(f"{name} leads outside the served folder (not read)")
+                continue
+            except ValueError as error:
+                problems.append(folder.relative(f"{name} unreadable ({error})"))
+                continue
+            prefix = relative_name(folder.root, parent)
+            for row in rows:
+                scan_id = f"{prefix}/{row['id']}"
+                if scan_id not in seen:
+                    seen.add(scan_id)
+                    entries.append({**row, "id": scan_id})
+            names.append(name)
+        if not names:
+            return None, "; ".join(problems)
+        if len(names) > 1:
+            entries = [e for e in entries if e["flagged"]] + [
+                e for e in entries if not e["flagged"]
+            ]
+        return entries, "; ".join([", ".join(names), *problems])
 
     def scans(self, data: dict) -> Response:
         """The dataset's scans, QA-flagged first (the QA report's order)."""
