@@ -134,3 +134,17 @@ def test_emotion_models_are_looked_for_where_build_writes_them(tmp_path):
     assert beside == [tmp_path / "models" / n for n in ("happy.h5", "neutral.h5")] + [
         Path(tmp_path / "models").parent / "model.h5"
     ]
+
+
+def test_landmark_files_beside_a_mesh_are_named_as_the_landmark_stage_names_them(served):
+    from morphable.dataset import find_scans
+    from morphable.landmarks.run import landmark_paths
+
+    dataset = find_scans(served)
+    scan = dataset[SCAN]
+    csv_path, pts_path = artefacts.landmark_files_beside(scan.path)
+    files = landmark_paths(dataset, scan, None)
+    assert (csv_path, pts_path) == (files["mesh"], files["pts"])
+    assert artefacts.landmark_files_beside(Path("a/000.gt.ply")) == (
+        Path("a/000.gt.mesh.csv"), Path("a/000.gt.pts")
+    )  # fmt: skip

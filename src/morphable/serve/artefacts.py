@@ -6,6 +6,7 @@ one function:
 
 Landmark stage (``landmarks/run.py``, ``landmarks/qa.py``)
     :func:`qa_report_path`, :func:`read_qa_order`: ``landmarks_qa.csv``, worst first;
+    :func:`landmark_files_beside`: the ``.mesh.csv`` and ``.pts`` beside any mesh;
     :func:`mesh_landmarks_mapping`: the mapping a ``<scan>.mesh.csv`` was made with;
     :func:`mark_manual`: the ``<scan>.pts.manual`` hand-correction marker.
 Correspondence and build (``morphable correspond``, ``morphable build``)
@@ -34,6 +35,7 @@ __all__ = [
     "correspondence_folder",
     "emotion_model_files",
     "is_stage_output",
+    "landmark_files_beside",
     "mark_manual",
     "mesh_kind",
     "mesh_landmarks_mapping",
@@ -85,6 +87,16 @@ def read_qa_order(path: Path) -> list[dict]:
         ]
     except (OSError, UnicodeDecodeError, csv.Error, KeyError) as error:
         raise ValueError(str(error)) from None
+
+
+def landmark_files_beside(path: Path) -> tuple[Path, Path]:
+    """The ``.mesh.csv`` and ``.pts`` landmark files beside any mesh file ``path``.
+
+    ``<stem>.mesh.csv`` and ``<stem>.pts``, where ``morphable landmark`` writes them for
+    a scan without ``--out`` (a scan's own are :func:`morphable.landmarks.run.landmark_paths`).
+    """
+    base = path.with_name(path.name[: -len(path.suffix)])
+    return base.with_name(base.name + ".mesh.csv"), base.with_name(base.name + ".pts")
 
 
 def mesh_landmarks_mapping(path: Path) -> str:

@@ -92,9 +92,7 @@ class Viewer:
             landmarks, source = None, ""
             if mesh.landmarks is not None:
                 landmarks, source = mesh.landmarks.points, "mesh file"
-            base = path.with_name(path.name[: -len(path.suffix)])
-            csv_path = base.with_name(base.name + ".mesh.csv")
-            pts_path = base.with_name(base.name + ".pts")
+            csv_path, pts_path = artefacts.landmark_files_beside(path)
             scan = folder.scan_at(path) if folder.landmarks is not None else None
             if scan is not None:  # a scan's files are in the landmark folder
                 files = folder.landmark_files(scan)
