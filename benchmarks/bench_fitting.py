@@ -27,8 +27,9 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from morphable.fitting.evaluate import evaluate_fits  # noqa: E402
-from morphable.fitting.fit import fit_image, write_fit  # noqa: E402
+from morphable.fitting.fit import fit_image  # noqa: E402
 from morphable.fitting.photos import model_from_prior, synthesise_photos  # noqa: E402
+from morphable.viz.fit import write_fit_figures  # noqa: E402
 
 ICT = Path(__file__).resolve().parents[2] / "shared/data/ict-facekit/ict_face_model.npz"
 
@@ -89,7 +90,7 @@ def main() -> None:
             f"{e[-1]:.4g}, monotone {bool(np.all(np.diff(e) < 0))}"
         )
     print(f"  landmark error {result.landmark_error_px:.2f} px, {result.seconds:.1f} s")
-    paths = write_fit(result, args.out / "astronaut")
+    paths = write_fit_figures(result, args.out / "astronaut")
     print(f"  figure: {paths['figure']}")
 
 

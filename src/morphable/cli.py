@@ -690,6 +690,7 @@ def fit(
     from morphable.io.images import read_image
     from morphable.io.landmarks import read_landmarks
     from morphable.io.model_h5 import read_model_h5
+    from morphable.viz.fit import write_fit_figures
 
     _check_choice("--camera", camera, ("orthographic", "perspective"))
     _check_choice("--lighting", lighting, ("sh", "phong"))
@@ -729,7 +730,7 @@ def fit(
         )
     except ValueError as error:
         raise MorphableError(f"{image}: {error}") from None
-    files = write_fit(result, out)
+    files = write_fit(result, out) | write_fit_figures(result, out)
     _out.print(
         f"landmark error {result.landmark_error_px:.2f} px; wrote "
         f"{', '.join(sorted(p.name for p in files.values()))} under {out}",

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from morphable.fitting.camera import OrthographicCamera
 from morphable.fitting.fit import FitConfig, fit_image, write_fit
 from morphable.fitting.photos import face_part
+from morphable.imaging.camera import OrthographicCamera
 from morphable.model.expression import build_expression_model
 from morphable.synth.procedural import procedural_prior
 

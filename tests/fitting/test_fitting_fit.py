@@ -6,13 +6,14 @@ import os
 import numpy as np
 import pytest
 
-from morphable.fitting.camera import OrthographicCamera, PerspectiveCamera
 from morphable.fitting.evaluate import evaluate_fits, shape_error
 from morphable.fitting.fit import FitConfig, fit_image, write_fit
 from morphable.fitting.photos import model_from_prior, read_truth, synthesise_photos
+from morphable.imaging.camera import OrthographicCamera, PerspectiveCamera
 from morphable.io import read_mesh
 from morphable.io.images import read_image
 from morphable.synth.procedural import procedural_prior
+from morphable.viz.fit import write_fit_figures
 
 # few landmark components: the landmark-only state leaves shape for the photometric stages
 FAST = FitConfig(iterations=(20, 20, 3, 10, 10), max_vertices=2500, landmark_components=3)
@@ -71,7 +72,7 @@ def test_photometric_stages_lower_energy_and_recover_alpha(model, photos):
 def test_phong_lighting_switch(model, photos):
     from dataclasses import replace
 
-    from morphable.fitting.lighting import PhongLighting
+    from morphable.imaging.lighting import PhongLighting
 
     _, paths = photos
     truth = read_truth(paths[0])
@@ -94,7 +95,7 @@ def test_outputs_are_written_atomically(model, photos, tmp_path):
         model, read_image(paths[1]), landmarks=truth.landmarks, stages=(1, 2, 3), config=FAST
     )
     out = tmp_path / "fit"
-    written = write_fit(result, out)
+    written = write_fit(result, out) | write_fit_figures(result, out)
     assert sorted(os.listdir(out)) == sorted(p.name for p in written.values())  # no temp files
     data = json.loads(written["json"].read_text())
     assert len(data["stages"]) == 3 and len(data["alpha"]) == model.shape.n_components

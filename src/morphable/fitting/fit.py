@@ -13,8 +13,11 @@ Stages (the free parameters of each; energy terms in :mod:`morphable.fitting.sta
    the landmark term and both priors;
 5. as 4 with **more components**.
 
-Every stage reports its energy per accepted iteration; within a stage it decreases
-monotonically (LM with step rejection on a fixed set of visible vertices).
+The schedule is a table, :data:`FIT_STAGES` (one :class:`StageSpec` per stage: what
+moves, which energy terms, how many iterations), that the fitting loop runs. Every stage
+reports its energy per accepted iteration; within a stage it decreases monotonically (LM
+with step rejection on a fixed set of visible vertices). Cameras, lighting and rendering
+are :mod:`morphable.imaging`'s; the fit's figures :mod:`morphable.viz.fit`'s.
 """
 
 from __future__ import annotations
@@ -27,9 +30,6 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from morphable.fitting.camera import Camera, OrthographicCamera, PerspectiveCamera
-from morphable.fitting.lighting import PhongLighting, SHLighting, estimate_phong
-from morphable.fitting.render import Rendering, render_image, shaded_normals, visible_vertices
 from morphable.fitting.stages import (
     N_POSE,
     Layout,
@@ -39,6 +39,9 @@ from morphable.fitting.stages import (
     prepare_image,
 )
 from morphable.geometry import Landmarks, TexturedMesh
+from morphable.imaging.camera import Camera, OrthographicCamera, PerspectiveCamera
+from morphable.imaging.lighting import PhongLighting, SHLighting, estimate_phong
+from morphable.imaging.render import Rendering, render, shaded_normals, visible_vertices
 from morphable.model.model import MorphableModel
 from morphable.transforms.rotation import rotation_to_euler
 
@@ -52,16 +55,99 @@ __all__ = [
     "initial_pose",
     "render_state",
     "STAGE_NAMES",
+    "FIT_STAGES",
+    "StageSpec",
+    "fit_schedule",
 ]
 
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One stage of :func:`fit_image`'s schedule: what moves, which terms, how long.
+
+    Parameters
+    ----------
+    number : int
+        1-5, the thesis's order.
+    name : str
+        Short name, for progress lines and JSON.
+    pose : bool
+        The camera's six pose parameters move.
+    components : {None, "landmark", "photo", "all"}
+        How many leading shape components move: none, ``FitConfig.landmark_components``,
+        ``FitConfig.photo_components`` or ``FitConfig.max_components`` (None: all the
+        model has); at most the model's.
+    colour : bool
+        As many colour components move as shape components.
+    light : bool
+        The 27 SH coefficients move (never with Phong lighting).
+    landmarks : bool
+        The landmark term is in the energy.
+    photometric : bool
+        The photometric term, over the vertices visible at the stage's start.
+    keep_fitted : bool
+        Shape components that earlier stages moved stay free.
+    drop_outliers : bool
+        Vertices whose colour residual at the start exceeds ``FitConfig.outlier_factor``
+        times the median leave the photometric term.
+    phong_estimate : bool
+        With Phong lighting, the stage fits the light in closed form instead of running
+        Levenberg–Marquardt.
+    iterations : int
+        Accepted LM iterations at most (:func:`fit_schedule` takes them from
+        ``FitConfig.iterations``).
+    """
+
+    number: int
+    name: str
+    pose: bool = True
+    components: str | None = None
+    colour: bool = False
+    light: bool = False
+    landmarks: bool = True
+    photometric: bool = False
+    keep_fitted: bool = False
+    drop_outliers: bool = False
+    phong_estimate: bool = False
+    iterations: int = 0
+
+
+#: The five stages of thesis 7.2.1 (iterations from the config: :func:`fit_schedule`).
+FIT_STAGES: tuple[StageSpec, ...] = (
+    StageSpec(1, "pose"),
+    StageSpec(2, "pose+shape (landmarks)", components="landmark"),
+    StageSpec(
+        3,
+        "lighting",
+        pose=False,
+        light=True,
+        landmarks=False,
+        photometric=True,
+        phong_estimate=True,
+    ),
+    StageSpec(
+        4,
+        "shape+texture",
+        components="photo",
+        colour=True,
+        light=True,
+        photometric=True,
+        keep_fitted=True,
+        drop_outliers=True,
+    ),
+    StageSpec(
+        5,
+        "more components",
+        components="all",
+        colour=True,
+        light=True,
+        photometric=True,
+        keep_fitted=True,
+        drop_outliers=True,
+    ),
+)
 #: short name of each stage, for progress lines and JSON
-STAGE_NAMES = {
-    1: "pose",
-    2: "pose+shape (landmarks)",
-    3: "lighting",
-    4: "shape+texture",
-    5: "more components",
-}
+STAGE_NAMES = {spec.number: spec.name for spec in FIT_STAGES}
 #: iBUG-68 jaw-line points: on the silhouette, not on fixed vertices, in a turned face
 JAW = np.arange(17)
 
@@ -141,6 +227,13 @@ class FitConfig:
             raise ValueError(f"lighting must be 'sh' or 'phong', got {self.lighting!r}")
         if self.max_vertices < 1:
             raise ValueError("max_vertices must be >= 1")
+
+
+def fit_schedule(config: FitConfig) -> tuple[StageSpec, ...]:
+    """:data:`FIT_STAGES` with the iteration counts of ``config``."""
+    return tuple(
+        replace(spec, iterations=config.iterations[spec.number - 1]) for spec in FIT_STAGES
+    )
 
 
 class FitProgress(NamedTuple):
@@ -406,19 +499,16 @@ def render_state(
     *,
     background: np.ndarray | None = None,
 ) -> Rendering:
-    """Render the shaded model instance of ``state`` through its camera."""
+    """Render the shaded model instance of ``state`` through its camera
+    (:func:`morphable.imaging.render.render`, Gouraud shading of the albedo)."""
     points = model.shape.vector(state.alpha).reshape(-1, 3)
-    cam = state.camera
     albedo = model.colour.vector(state.beta).reshape(-1, 3)
-    normals = shaded_normals(points, model.triangles, cam.rotation)
-    colours = state.lighting.shade(albedo, normals)
-    return render_image(
-        cam.screen(points),
-        model.triangles,
-        colours,
-        width,
-        height,
-        perspective=cam.perspective,
+    return render(
+        TexturedMesh(points, model.triangles),
+        state.camera,
+        (width, height),
+        lighting=state.lighting,
+        colours=albedo,
         background=background,
     )
 
@@ -481,6 +571,17 @@ def _fit_phong(problem: Problem, theta: np.ndarray, energy: float):
     if e_trial < energy:
         return trial, LMResult(theta, (energy, e_trial), True)
     return problem, LMResult(theta, (energy,), True)
+
+
+def _components(spec: StageSpec, config: FitConfig, layout: Layout) -> int:
+    """The number of leading shape (and colour) components ``spec`` frees."""
+    if spec.components is None:
+        return 0
+    if spec.components == "landmark":
+        return config.landmark_components
+    if spec.components == "photo":
+        return config.photo_components
+    return config.max_components or max(layout.n_shape, layout.n_colour)
 
 
 def _theta(layout: Layout, state: FitState) -> np.ndarray:
@@ -582,32 +683,20 @@ def fit_image(
         cam0, np.zeros(layout.n_shape), np.zeros(layout.n_colour), SHLighting.ambient(1.0)
     )
     rng = np.random.default_rng(config.seed)
-    k_all = config.max_components
     empty = np.zeros(0, dtype=np.int64)
     records = []
-    for number in stages:
+    phong = config.lighting == "phong"
+    for spec in fit_schedule(config):
+        if spec.number not in stages:
+            continue
+        number = spec.number
         t0 = time.perf_counter()
-        pose, light, use_lm = True, False, True
-        n_alpha = n_beta = 0
-        photometric = False
-        if number == 2:
-            n_alpha = config.landmark_components
-        elif number == 3:
-            pose, light, use_lm, photometric = False, True, False, True
-        elif number in (4, 5):
-            k = (
-                config.photo_components
-                if number == 4
-                else (k_all or max(layout.n_shape, layout.n_colour))
-            )
-            n_alpha, n_beta = k, k
-            light, photometric = True, True
-        phong = config.lighting == "phong"
-        if phong:
-            light = False  # the Phong light is fitted in closed form in stage 3
-        n_alpha = min(n_alpha, layout.n_shape)
-        n_beta = min(n_beta, layout.n_colour)
-        if number in (4, 5):  # keep what earlier stages fitted free
+        pose, use_lm, photometric = spec.pose, spec.landmarks, spec.photometric
+        light = spec.light and not phong  # the Phong light is fitted in closed form
+        k = _components(spec, config, layout)
+        n_alpha = min(k, layout.n_shape)
+        n_beta = min(k if spec.colour else 0, layout.n_colour)
+        if spec.keep_fitted:  # keep what earlier stages fitted free
             n_alpha = max(n_alpha, int(np.count_nonzero(state.alpha)))
         vertices = (
             _photo_vertices(model, state, width, height, config, rng) if photometric else empty
@@ -632,7 +721,7 @@ def fit_image(
         if phong and problem.phong is None:
             problem = replace(problem, phong=AMBIENT_PHONG)
         theta = _theta(layout, state)
-        if photometric and number >= 4 and config.outlier_factor > 0 and len(vertices):
+        if spec.drop_outliers and config.outlier_factor > 0 and len(vertices):
             r = problem.residuals(theta)
             n_lm = 2 * len(lm_vertices) if use_lm else 0
             per_vertex = np.linalg.norm(r[n_lm : n_lm + 3 * len(vertices)].reshape(-1, 3), axis=1)
@@ -648,7 +737,7 @@ def fit_image(
             def callback(it, e, _n=number):
                 progress(FitProgress(_n, it, e, False))
 
-        if phong and number == 3:
+        if phong and spec.phong_estimate:
             problem, result = _fit_phong(problem, theta, e0)
             if callback is not None:
                 callback(len(result.energies) - 1, result.energies[-1])
@@ -656,7 +745,7 @@ def fit_image(
             result = levenberg_marquardt(
                 problem,
                 theta,
-                max_iter=config.iterations[number - 1],
+                max_iter=spec.iterations,
                 tol=config.tol,
                 callback=callback,
                 project=_box_projection(layout, config.max_sigma),
@@ -665,7 +754,7 @@ def fit_image(
         records.append(
             StageRecord(
                 stage=number,
-                name=STAGE_NAMES[number],
+                name=spec.name,
                 energies=result.energies,
                 n_alpha=n_alpha,
                 n_beta=n_beta,
@@ -724,193 +813,28 @@ def _split_expression(model: MorphableModel, points: np.ndarray) -> dict:
 
 
 # -- outputs -----------------------------------------------------------------------------
-#: files written by :func:`write_fit`
-FIT_JSON, MESH_MODEL, MESH_CAMERA, OVERLAY, FIGURE = (
-    "fit.json",
-    "fitted_model.ply",
-    "fitted_camera.ply",
-    "overlay.png",
-    "figure.png",
-)
-#: gain of the per-pixel error images (mean absolute RGB error times this, clipped)
-_ERROR_GAIN = 4.0
-#: opacity of the fitted face over the photograph in the overlay
-_OVERLAY_ALPHA = 0.7
-#: colour map of the per-pixel error images (black: no error)
-_ERROR_CMAP = "inferno"
-#: landmark colours of the overlay: observed (the photograph's), fitted (the model's)
-_OBSERVED, _FITTED = (0, 255, 0), (255, 0, 0)
-#: yaw of the result renderings in the figure's bottom row, radians
-_VIEW_YAWS = (np.radians(-35.0), 0.0, np.radians(35.0))
-
-
-def _composite(image: np.ndarray, rendering: Rendering) -> np.ndarray:
-    out = image.astype(np.float64) / 255.0
-    out[rendering.mask] = rendering.image[rendering.mask]
-    return np.round(np.clip(out, 0, 1) * 255).astype(np.uint8)
-
-
-def _error_image(image: np.ndarray, rendering: Rendering) -> np.ndarray:
-    """Mean absolute RGB error per pixel through :data:`_ERROR_CMAP` on [0, 1 / gain];
-    black off the face."""
-    from matplotlib import colormaps
-
-    diff = np.abs(rendering.image - image.astype(np.float64) / 255.0).mean(axis=2)
-    level = np.clip(diff * _ERROR_GAIN, 0.0, 1.0)
-    rgb = colormaps[_ERROR_CMAP](level)[..., :3]
-    rgb[~rendering.mask] = 0.0
-    return np.round(rgb * 255).astype(np.uint8)
-
-
-def _font(size: int):
-    from PIL import ImageFont
-
-    try:
-        return ImageFont.load_default(size=size)
-    except TypeError:  # Pillow < 10.1: one bitmap size
-        return ImageFont.load_default()
-
-
-def _error_scale(draw, box: tuple[int, int, int, int], font) -> None:
-    """The error tiles' colour scale, drawn inside ``box`` (x0, y0, x1, y1) of a tile."""
-    from matplotlib import colormaps
-
-    x0, y0, x1, y1 = box
-    bar_top = y1 - 14
-    ramp = colormaps[_ERROR_CMAP](np.linspace(0.0, 1.0, max(x1 - x0, 2)))[:, :3]
-    for i, colour in enumerate(np.round(ramp * 255).astype(int)):
-        draw.line((x0 + i, bar_top, x0 + i, y1), fill=tuple(colour.tolist()))
-    draw.rectangle((x0, bar_top, x1, y1), outline=(255, 255, 255))
-    top = 1.0 / _ERROR_GAIN
-    draw.text((x0, bar_top - 15), "0", fill=(255, 255, 255), font=font)
-    label = f"{top:g}+  mean |RGB error|"
-    width = draw.textlength(label, font=font)
-    draw.text((x1 - width, bar_top - 15), label, fill=(255, 255, 255), font=font)
-
-
-def _views(result: FitResult, width: int, height: int) -> list[np.ndarray]:
-    """The fitted face (albedo under a fixed light) at three yaws, on grey."""
-    from morphable.fitting.lighting import sh_from_directional
-
-    model = result.model
-    points = model.shape.vector(result.alpha).reshape(-1, 3)
-    light = sh_from_directional(np.full(3, 0.45), np.full(3, 0.65), np.array([0.3, 0.4, 1.0]))
-    span = max(np.ptp(points[:, 1]), np.ptp(points[:, 0]), 1e-9)
-    scale = 0.85 * min(width, height) / span
-    out = []
-    for yaw in _VIEW_YAWS:
-        cam = OrthographicCamera((0.0, yaw, 0.0), scale, (0.0, 0.0))
-        centre = cam.project(points.mean(axis=0, keepdims=True))[0]
-        cam = OrthographicCamera(
-            (0.0, yaw, 0.0), scale, tuple(np.array([width, height]) / 2 - centre)
-        )
-        state = FitState(cam, result.alpha, result.beta, light)
-        rendering = render_state(
-            model, state, width, height, background=np.full((height, width, 3), 0.2)
-        )
-        out.append(rendering.as_uint8())
-    return out
-
-
-def fit_figure(result: FitResult, *, tile_width: int = 320) -> np.ndarray:
-    """(H, W, 3) uint8 figure laid out as thesis figure 7.13.
-
-    Rows: the target, the state after stage 1 and its per-pixel error (black: perfect);
-    the target, the final state and its error; three renderings of the fitted face
-    (yaw -35°, 0°, +35°). Each tile is the photograph scaled to ``tile_width`` pixels.
-    Each error tile carries its colour scale (mean absolute RGB error in [0, 1], from 0
-    to ``1 / _ERROR_GAIN`` and above).
-    """
-    from PIL import Image, ImageDraw
-
-    image = result.image
-    h, w = image.shape[:2]
-    first = render_state(result.model, result.stages[0].state, w, h)
-    final = render_state(result.model, result.final, w, h)
-    th = max(1, round(h * tile_width / w))
-    rows = [
-        [image, _composite(image, first), _error_image(image, first)],
-        [image, _composite(image, final), _error_image(image, final)],
-        _views(result, w, h),
-    ]
-    labels = [
-        ["target", f"after stage {result.stages[0].stage}", "error"],
-        ["target", f"after stage {result.stages[-1].stage}", "error"],
-        ["result", "", ""],
-    ]
-    canvas = Image.new("RGB", (3 * tile_width, 3 * th), (0, 0, 0))
-    draw = ImageDraw.Draw(canvas)
-    font = _font(max(10, tile_width // 24))
-    for r, row in enumerate(rows):
-        for c, tile in enumerate(row):
-            im = Image.fromarray(tile).resize((tile_width, th), Image.Resampling.BILINEAR)
-            canvas.paste(im, (c * tile_width, r * th))
-            if labels[r][c]:
-                draw.text(
-                    (c * tile_width + 6, r * th + 4), labels[r][c], fill=(255, 255, 0), font=font
-                )
-            if labels[r][c] == "error":
-                margin = max(4, tile_width // 40)
-                box = (
-                    c * tile_width + margin,
-                    (r + 1) * th - margin - 14,
-                    (c + 1) * tile_width - margin,
-                    (r + 1) * th - margin,
-                )
-                _error_scale(draw, box, font)
-    return np.asarray(canvas)
-
-
-def overlay_image(result: FitResult) -> np.ndarray:
-    """(h, w, 3) uint8: the final rendering over the photograph, landmarks marked
-    (observed green, fitted red) and a legend saying so in the top-left corner."""
-    from PIL import Image, ImageDraw
-
-    final = render_state(result.model, result.final, result.image.shape[1], result.image.shape[0])
-    blend = result.image.astype(np.float64) / 255.0
-    blend[final.mask] = (1 - _OVERLAY_ALPHA) * blend[final.mask] + _OVERLAY_ALPHA * final.image[
-        final.mask
-    ]
-    canvas = Image.fromarray(np.round(np.clip(blend, 0, 1) * 255).astype(np.uint8))
-    draw = ImageDraw.Draw(canvas)
-    for points, colour in ((result.landmarks, _OBSERVED), (result.fitted_landmarks, _FITTED)):
-        for x, y in points:
-            draw.ellipse((x - 2, y - 2, x + 2, y + 2), outline=colour)
-    font = _font(max(10, canvas.width // 45))
-    entries = (
-        (_OBSERVED, "observed landmarks"),
-        (_FITTED, "fitted model's landmarks"),
-        (None, f"face: fitted model, {_OVERLAY_ALPHA:.0%} over the photo"),
-    )
-    step = int(font.size * 1.4) if hasattr(font, "size") else 14
-    width = max(draw.textlength(text, font=font) for _, text in entries) + 3 * step // 2 + 8
-    draw.rectangle((2, 2, 2 + width, 6 + step * len(entries)), fill=(0, 0, 0))
-    for k, (colour, text) in enumerate(entries):
-        y = 4 + k * step + step // 2
-        if colour is not None:
-            r = max(2, step // 5)
-            draw.ellipse((8 - r, y - r, 8 + r, y + r), outline=colour, width=2)
-        draw.text((8 + step, y), text, fill=(255, 255, 255), font=font, anchor="lm")
-    return np.asarray(canvas)
+#: files written by :func:`write_fit` (the figures, ``overlay.png`` and ``figure.png``,
+#: by :func:`morphable.viz.fit.write_fit_figures`)
+FIT_JSON, MESH_MODEL, MESH_CAMERA = ("fit.json", "fitted_model.ply", "fitted_camera.ply")
 
 
 def write_fit(result: FitResult, out_dir) -> dict[str, Path]:
-    """Write a fit's outputs into ``out_dir`` (created), every file atomically.
+    """Write a fit's data outputs into ``out_dir`` (created), every file atomically.
 
     Files: ``fit.json`` (parameters, energies per stage, landmark error),
-    ``fitted_model.ply`` (model frame, mm, albedo colours), ``fitted_camera.ply`` (the
-    camera's view frame, mm), ``overlay.png`` and ``figure.png`` (:func:`fit_figure`).
+    ``fitted_model.ply`` (model frame, mm, albedo colours) and ``fitted_camera.ply``
+    (the camera's view frame, mm). The figures are
+    :func:`morphable.viz.fit.write_fit_figures`'.
 
     Returns
     -------
     dict of str to Path
-        ``"json"``, ``"mesh_model"``, ``"mesh_camera"``, ``"overlay"``, ``"figure"``.
+        ``"json"``, ``"mesh_model"``, ``"mesh_camera"``.
     """
     import json
 
     from morphable.io import write_mesh
     from morphable.io.atomic import atomic_write
-    from morphable.io.images import write_image
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -918,16 +842,12 @@ def write_fit(result: FitResult, out_dir) -> dict[str, Path]:
         "json": out / FIT_JSON,
         "mesh_model": out / MESH_MODEL,
         "mesh_camera": out / MESH_CAMERA,
-        "overlay": out / OVERLAY,
-        "figure": out / FIGURE,
     }
     write_mesh(paths["mesh_model"], result.mesh_model)
     write_mesh(paths["mesh_camera"], result.mesh_camera)
-    write_image(paths["overlay"], overlay_image(result))
-    write_image(paths["figure"], fit_figure(result))
     with atomic_write(paths["json"], "w", encoding="utf-8") as handle:
         json.dump(result.to_dict(), handle, indent=2)
     return paths
 
 
-__all__ += ["fit_figure", "overlay_image", "write_fit"]
+__all__ += ["write_fit"]

@@ -18,9 +18,9 @@ from typing import Literal
 
 import numpy as np
 
-from morphable.fitting.camera import OrthographicCamera, PerspectiveCamera, camera_from_dict
 from morphable.fitting.fit import FitState, _joint_model, render_state
-from morphable.fitting.lighting import SHLighting, sh_from_directional
+from morphable.imaging.camera import OrthographicCamera, PerspectiveCamera, camera_from_dict
+from morphable.imaging.lighting import SHLighting, sh_from_directional
 from morphable.io.atomic import atomic_write
 from morphable.io.images import write_image
 from morphable.model.model import BoxRegion, MorphableModel, build_model
@@ -231,7 +231,7 @@ def synthesise_photos(
     list of Path
         The PNG files, in order.
     """
-    from morphable.fitting.render import visible_vertices
+    from morphable.imaging.render import visible_vertices
 
     if model.colour is None or model.landmark_indices is None or len(model.landmark_indices) != 68:
         raise ValueError("the model needs a colour model and 68 landmark vertices")

@@ -11,7 +11,7 @@ over its free parameters, where ``S = mean + B diag(sigma) alpha`` is the shape
 (eq. 6.35, sigma units: the prior is ``|alpha|^2``, eq. 6.37), ``pi`` the camera, ``I``
 the (slightly blurred) photograph sampled bilinearly at the projected vertex, and
 ``I_c(v) = T_c(beta)_v * irradiance_c(n_v)`` the shaded model colour (SH lighting,
-:mod:`morphable.fitting.lighting`). The photometric term is sampled at the model's
+:mod:`morphable.imaging.lighting`). The photometric term is sampled at the model's
 visible vertices (fixed for the duration of a stage, from the z-buffer at its start,
 so that E is one fixed function per stage), not at pixels: a forward-additive
 Gauss–Newton on a vertex-sampled residual (Blanz & Vetter 1999 sample triangles the same
@@ -31,9 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from morphable.fitting.camera import Camera
-from morphable.fitting.lighting import SH_COEFFICIENTS, PhongLighting, SHLighting, sh_basis
 from morphable.geometry.ops import vertex_normals
+from morphable.imaging.camera import Camera
+from morphable.imaging.lighting import SH_COEFFICIENTS, PhongLighting, SHLighting, sh_basis
 from morphable.model.model import MorphableModel
 from morphable.raster import sample_image
 

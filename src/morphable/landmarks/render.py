@@ -7,14 +7,16 @@ detects the 68 points in that image, and carries each 2D detection back to the s
 through the render's triangle and barycentric buffers: to a 3D point on the surface and,
 through the triangle's per-corner texture coordinates, to a texture pixel.
 
-Camera (:mod:`morphable.geometry.conventions`)
+Camera (:mod:`morphable.imaging.camera`, :mod:`morphable.geometry.conventions`)
     The view direction ``f`` is a unit vector in the mesh frame pointing from the face
-    towards the camera (``+z`` for a scan facing the viewer). The image x axis is
-    ``r = normalise(y_hint x f)`` (the subject's left ear for ``f = +z``, ``y_hint`` the
-    mesh's +y, or +z when ``f`` is nearly vertical), the image up axis ``u = f x r``;
+    towards the camera (``+z`` for a scan facing the viewer); the rotation is
+    :func:`~morphable.imaging.camera.look_at`'s (image right ``r``, up ``u``: the mesh's
+    +y, or an explicit ``up``, made orthogonal to ``f``), and
+    :func:`~morphable.imaging.camera.fit_camera` fits the mesh's extent into the image:
     pixel ``x = (p . r - r_min) * scale + margin``, ``y = (u_max - p . u) * scale +
     margin`` (y down), depth ``-p . f`` (smaller is nearer). Orthographic, so the
-    barycentric weights of a pixel are those of the 3D triangle.
+    barycentric weights of a pixel are those of the 3D triangle. The image is
+    :func:`morphable.imaging.render.render`'s.
 """
 
 from __future__ import annotations
@@ -25,8 +27,11 @@ import numpy as np
 
 from morphable.geometry.conventions import uv_to_pixel
 from morphable.geometry.mesh import TexturedMesh
+from morphable.imaging.camera import Orthographic, ViewCamera, fit_camera, look_at
+from morphable.imaging.lighting import HeadLight
+from morphable.imaging.render import render
 from morphable.landmarks.texture_to_mesh import _closest_on_triangles, _inside_weights
-from morphable.raster import RasterBuffers, interpolate, rasterise, sample_texture
+from morphable.raster import RasterBuffers
 
 __all__ = [
     "FrontalView",
@@ -47,7 +52,9 @@ _MARGIN = 0.1
 #: Background colour of renders (RGB), a mid grey that the face outline stands out from.
 _BACKGROUND = (96, 96, 96)
 #: Lambertian shading of untextured meshes: ambient + diffuse * max(n . f, 0).
-_AMBIENT, _DIFFUSE = 0.25, 0.75
+_HEADLIGHT = HeadLight(ambient=0.25, diffuse=0.75)
+#: Albedo of meshes with neither texture nor skin-like colours.
+_GREY = 0.8
 #: Pixel neighbourhood searched for the triangle under a sub-pixel position (radius).
 _SEARCH_RADIUS = 2
 #: Barycentric tolerance for "inside" a screen triangle.
@@ -86,10 +93,13 @@ class FrontalView:
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """(p, 3) mesh-frame points (mm) to (p, 2) render pixels ``(x, y)``."""
-        cam = np.asarray(points, dtype=np.float64) @ self.rotation.T
-        x = (cam[:, 0] - self.origin[0]) * self.scale + self.margin
-        y = (self.origin[1] - cam[:, 1]) * self.scale + self.margin
-        return np.stack([x, y], axis=1)
+        return self.camera.project(points)
+
+    @property
+    def camera(self) -> ViewCamera:
+        """The render's orthographic camera (:func:`~morphable.imaging.camera.fit_camera`)."""
+        origin = (self.origin[0], self.origin[1])
+        return ViewCamera(self.rotation, None, Orthographic(self.scale, (self.margin,) * 2, origin))
 
 
 @dataclass(frozen=True, eq=False)
@@ -197,17 +207,7 @@ def view_direction(mesh: TexturedMesh) -> np.ndarray:
 
 
 def _camera(direction: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
-    f = np.asarray(direction, dtype=np.float64)
-    f = f / np.linalg.norm(f)
-    hint = np.array([0.0, 1.0, 0.0]) if abs(f[1]) < 0.9 else np.array([0.0, 0.0, 1.0])
-    if up is not None:
-        up = np.asarray(up, dtype=np.float64)
-        if np.linalg.norm(np.cross(up, f)) > 1e-6 * np.linalg.norm(up):
-            hint = up
-    r = np.cross(hint, f)
-    r /= np.linalg.norm(r)
-    u = np.cross(f, r)
-    return np.stack([r, u, f])
+    return look_at(direction, up=up)
 
 
 def render_frontal(
@@ -260,46 +260,24 @@ def render_frontal(
             raise ValueError(f"direction must be 'auto', 'z' or a 3-vector, got {direction!r}")
     colours = not mesh.has_texture and mesh.colours is not None and skin_like(mesh.colours)
     rotation = _camera(direction, up)
-    used = np.unique(mesh.triangles)
-    cam = mesh.points @ rotation.T
-    lo = cam[used].min(axis=0)
-    hi = cam[used].max(axis=0)
-    extent = hi[:2] - lo[:2]
-    if not np.all(extent > 0):
-        raise ValueError("mesh has zero extent across the view")
     margin = _MARGIN * size
-    scale = (size - 2.0 * margin) / float(extent.max())
-    width = int(np.ceil(extent[0] * scale + 2.0 * margin))
-    height = int(np.ceil(extent[1] * scale + 2.0 * margin))
-    origin = np.array([lo[0], hi[1]])
-    screen = np.stack(
-        [
-            (cam[:, 0] - origin[0]) * scale + margin,
-            (origin[1] - cam[:, 1]) * scale + margin,
-            -cam[:, 2],
-        ],
-        axis=1,
-    )
-    buffers = rasterise(screen, mesh.triangles, width, height, cull_backfaces=True)
-    mask = buffers.mask
-    colour = np.empty((height, width, 3))
-    colour[:] = np.asarray(_BACKGROUND) / 255.0
-    if mesh.has_texture:
-        uv = interpolate(buffers, mesh.corner_uv, mesh.triangles)
-        colour[mask] = sample_texture(mesh.texture, uv[mask])
-    elif colours:
-        colour[mask] = interpolate(buffers, mesh.colours / 255.0, mesh.triangles)[mask]
-    else:
-        colour[mask] = 0.8
+    used = np.unique(mesh.triangles)
+    fitted = fit_camera(rotation, mesh.points, size=size, margin=margin, used=used)
+    camera, width, height = fitted.camera, fitted.width, fitted.height
     if shading is None:
         shading = not mesh.has_texture and not colours
-    if shading:
-        normals = interpolate(buffers, mesh.vertex_normals, mesh.triangles)[mask]
-        lambert = np.clip(normals @ rotation[2], 0.0, None) / np.maximum(
-            np.linalg.norm(normals, axis=1), 1e-12
-        )
-        colour[mask] *= (_AMBIENT + _DIFFUSE * lambert)[:, None]
-    image = np.clip(np.rint(colour * 255.0), 0, 255).astype(np.uint8)
+    rendering = render(
+        mesh,
+        camera,
+        (width, height),
+        lighting=_HEADLIGHT if shading else None,
+        untextured=not mesh.has_texture and not colours,
+        grey=_GREY,
+        background=_BACKGROUND,
+    )
+    image = np.clip(np.rint(rendering.image * 255.0), 0, 255).astype(np.uint8)
+    buffers, screen = rendering.buffers, rendering.screen
+    scale, origin = camera.projection.scale, np.array(camera.projection.centre)
     return FrontalView(image, buffers, screen, rotation, float(scale), origin, float(margin))
 
 

@@ -3,15 +3,18 @@
 The pages draw their 3D views in the browser (WebGL2, ``static/gl.js``) from the typed
 arrays of :mod:`morphable.serve.binary`, with the same orbit camera. The render routes
 (``/api/scan/render``, ``/api/mesh/render``, ``/api/model/face``) still answer with a PNG
-made here by the project's own rasteriser (:func:`morphable.viz.render.render_mesh`),
-for scripts and for ``benchmarks/bench_viewer.py``, which compares the two paths.
+made here by the project's one renderer (:func:`morphable.viz.render.render_mesh`, on
+:func:`morphable.imaging.render.render`), for scripts and for
+``benchmarks/bench_viewer.py``, which compares the two paths.
 
 Camera
-    An orbit around the centre of the mesh's bounding box: ``yaw`` (degrees, about the
-    mesh's y axis, positive towards the subject's left ear, +x) and ``pitch`` (degrees,
+    An orbit around the centre of the mesh's bounding box
+    (:func:`morphable.imaging.camera.orbit_camera`): ``yaw`` (degrees, about the mesh's
+    y axis, positive towards the subject's left ear, +x) and ``pitch`` (degrees,
     positive from above, clamped to ±:data:`MAX_PITCH`) give the view direction
-    ``f = (sin yaw cos pitch, sin pitch, cos yaw cos pitch)`` of
-    :func:`~morphable.viz.render.view_rotation`; ``zoom`` divides the radius the image
+    ``f = (sin yaw cos pitch, sin pitch, cos yaw cos pitch)``
+    (:func:`~morphable.imaging.camera.orbit_direction`) of
+    :func:`~morphable.imaging.camera.look_at`; ``zoom`` divides the radius the image
     frames (1 = the whole bounding sphere).
 Overlays
     Drawn on the render with the same projection: the edges of every triangle visible
@@ -31,7 +34,8 @@ from PIL import Image, ImageDraw
 
 from morphable.geometry import TexturedMesh
 from morphable.geometry.landmarks import IBUG_68_GROUPS
-from morphable.viz.render import Framing, framing_for, project_to_screen, render_with_buffers
+from morphable.imaging.camera import orbit_direction
+from morphable.viz.render import Framing, framing_for, render_with_buffers
 
 __all__ = [
     "GROUP_COLOURS",
@@ -133,12 +137,7 @@ class Camera:
     @property
     def direction(self) -> tuple[float, float, float]:
         """View direction, face -> camera, mesh frame."""
-        y, p = np.radians(self.yaw), np.radians(self.pitch)
-        return (
-            float(np.sin(y) * np.cos(p)),
-            float(np.sin(p)),
-            float(np.cos(y) * np.cos(p)),
-        )
+        return orbit_direction(self.yaw, self.pitch)
 
 
 def render_view(
@@ -202,9 +201,7 @@ def render_view(
         lm = np.asarray(landmarks, dtype=np.float64).reshape(-1, 3)
         groups = landmark_groups or point_groups(len(lm))
         finite = np.isfinite(lm).all(axis=1)
-        lm_screen = project_to_screen(
-            np.where(finite[:, None], lm, 0.0), rendering.rot, framing, (size, size)
-        )
+        lm_screen = rendering.camera.screen(np.where(finite[:, None], lm, 0.0))
         radius = max(2.0, size / 160)
         tolerance = DEPTH_TOLERANCE * framing.radius
         for i, (x, y, depth) in enumerate(lm_screen):

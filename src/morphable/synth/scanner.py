@@ -61,6 +61,9 @@ import numpy as np
 from morphable.geometry import TexturedMesh
 from morphable.geometry.conventions import pixel_to_uv
 from morphable.geometry.ops import triangle_normals, vertex_normals
+from morphable.imaging.camera import Pinhole, ViewCamera
+from morphable.imaging.lighting import shadow_fraction, sky_irradiance
+from morphable.imaging.render import rasterise_view
 from morphable.raster import rasterise
 from morphable.synth.albedo import SkinAlbedo
 from morphable.synth.priors import FaceTopology
@@ -169,15 +172,17 @@ class ScannerConfig:
         cx, cy = (self.width - 1) / 2.0, (self.height - 1) / 2.0
         return np.array([[self.focal, 0.0, cx], [0.0, -self.focal, cy], [0.0, 0.0, 1.0]])
 
+    @property
+    def camera(self) -> ViewCamera:
+        """The scanner's camera: scan frame -> view frame by ``-camera_centre``
+        (no rotation), then a pinhole at the image centre ``((w - 1) / 2, (h - 1) / 2)``."""
+        centre = np.asarray(self.camera_centre, dtype=np.float64)
+        principal = ((self.width - 1) / 2.0, (self.height - 1) / 2.0)
+        return ViewCamera(None, -centre, Pinhole(self.focal, principal))
+
     def project(self, points: np.ndarray) -> np.ndarray:
         """(p, 3) pixel ``(x, y)`` and camera depth ``Cz - Z`` (mm) of scan-frame points."""
-        points = np.asarray(points, dtype=np.float64)
-        c = np.asarray(self.camera_centre, dtype=np.float64)
-        depth = c[2] - points[:, 2]
-        cx, cy = (self.width - 1) / 2.0, (self.height - 1) / 2.0
-        x = cx + self.focal * (points[:, 0] - c[0]) / depth
-        y = cy - self.focal * (points[:, 1] - c[1]) / depth
-        return np.stack([x, y, depth], axis=-1)
+        return self.camera.screen(points)
 
 
 @dataclass(frozen=True)
@@ -409,71 +414,29 @@ def _light(rng: np.random.Generator) -> tuple[np.ndarray, float, float, np.ndarr
 def _lit(
     points: np.ndarray, triangles: np.ndarray, surface: np.ndarray, direction: np.ndarray
 ) -> np.ndarray:
-    """(p,) fraction of a directional light reaching ``surface`` points: a shadow map.
-
-    The mesh is rasterised orthographically along ``direction`` (towards the light) into
-    a depth map of :data:`_SHADOW_PIXEL` mm pixels; a point is lit where it is no more
-    than :data:`_SHADOW_BIAS` mm behind the map, averaged over 3 x 3 map pixels (soft
-    edges).
-    """
-    e1 = np.cross([0.0, 1.0, 0.0], direction)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(direction, e1)
-    frame = np.stack([e1, e2, -direction])  # rows: map x, map y, depth away from the light
-    mapped = points @ frame.T
-    lo = mapped[:, :2].min(axis=0) - 2.0 * _SHADOW_PIXEL
-    size = np.ceil((mapped[:, :2].max(axis=0) + 2.0 * _SHADOW_PIXEL - lo) / _SHADOW_PIXEL)
-    width, height = (int(v) + 1 for v in size)
-    screen = np.column_stack([(mapped[:, :2] - lo) / _SHADOW_PIXEL, mapped[:, 2]])
-    depth = rasterise(screen, triangles, width, height).depth
-    query = surface @ frame.T
-    qx = np.round((query[:, 0] - lo[0]) / _SHADOW_PIXEL).astype(np.int64)
-    qy = np.round((query[:, 1] - lo[1]) / _SHADOW_PIXEL).astype(np.int64)
-    lit = np.zeros(len(surface))
-    for dx in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            x = np.clip(qx + dx, 0, width - 1)
-            y = np.clip(qy + dy, 0, height - 1)
-            lit += query[:, 2] <= depth[y, x] + _SHADOW_BIAS
-    return lit / 9.0
-
-
-def _sky_directions(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(n, 3) directions of the environment light and (n,) their weights (sum 1).
-
-    A Fibonacci spiral over the hemisphere facing the camera (z > 0) tilted 20 degrees
-    upwards; weights favour the sky (up) over the floor's bounce (down).
-    """
-    k = np.arange(n) + 0.5
-    z = 1.0 - k / n  # uniform in solid angle over the hemisphere
-    phi = k * np.pi * (3.0 - np.sqrt(5.0))
-    r = np.sqrt(1.0 - z**2)
-    d = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-    tilt = np.radians(20.0)
-    rot = np.array(
-        [[1.0, 0.0, 0.0], [0.0, np.cos(tilt), np.sin(tilt)], [0.0, -np.sin(tilt), np.cos(tilt)]]
+    """(p,) fraction of the key light reaching ``surface`` points
+    (:func:`~morphable.imaging.lighting.shadow_fraction`, :data:`_SHADOW_PIXEL` mm map
+    pixels, :data:`_SHADOW_BIAS` mm bias)."""
+    return shadow_fraction(
+        points, triangles, surface, direction, pixel=_SHADOW_PIXEL, bias=_SHADOW_BIAS
     )
-    d = d @ rot.T
-    w = 0.5 + 0.5 * np.clip(d[:, 1] + 0.3, 0.0, 1.0)
-    return d, w / w.sum()
 
 
 def _sky(
     points: np.ndarray, triangles: np.ndarray, surface: np.ndarray, normal: np.ndarray
 ) -> np.ndarray:
-    """(p,) environment irradiance at ``surface`` with its occlusion, about 1 in the open.
-
-    Sum over :func:`_sky_directions` (scan frame) of weight x cosine x shadow-map
-    visibility, divided by the same sum for an unoccluded surface facing the camera:
-    the ambient occlusion of a soft sky light, in effect.
-    """
-    directions, weights = _sky_directions(_SKY_DIRECTIONS)
-    total = np.zeros(len(surface))
-    for d, w in zip(directions, weights, strict=True):
-        cosine = np.clip(normal @ d, 0.0, None)
-        total += w * cosine * _lit(points, triangles, surface, d)
-    open_sky = float((weights * np.clip(directions[:, 2], 0.0, None)).sum())
-    return total / open_sky
+    """(p,) environment irradiance at ``surface`` with its occlusion, about 1 in the open
+    (:func:`~morphable.imaging.lighting.sky_irradiance` over :data:`_SKY_DIRECTIONS`
+    directions, scan frame)."""
+    return sky_irradiance(
+        points,
+        triangles,
+        surface,
+        normal,
+        directions=_SKY_DIRECTIONS,
+        pixel=_SHADOW_PIXEL,
+        bias=_SHADOW_BIAS,
+    )
 
 
 def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
@@ -705,8 +668,9 @@ def scan(
         )
 
     # 1. visibility: perspective-correct z-buffer of the true surface
-    screen = config.project(scene_points)
-    buffers = rasterise(screen, scene_triangles, config.width, config.height, perspective=True)
+    screen, buffers = rasterise_view(
+        scene_points, scene_triangles, config.camera, (config.width, config.height)
+    )
     tri_img = buffers.triangle
     covered = tri_img >= 0
     ys, xs = np.nonzero(covered)
@@ -834,14 +798,7 @@ def scan(
         )
         node[fr, fc] = n_surface + np.arange(len(fr))
         fly_pixels = np.column_stack([fc * step, fr * step]).astype(np.float64)
-        cx, cy = (config.width - 1) / 2.0, (config.height - 1) / 2.0
-        fly = np.column_stack(
-            [
-                centre[0] + (fly_pixels[:, 0] - cx) * fly_depth / config.focal,
-                centre[1] - (fly_pixels[:, 1] - cy) * fly_depth / config.focal,
-                centre[2] - fly_depth,
-            ]
-        )
+        fly = config.camera.back_project(fly_pixels, fly_depth)
         vertices = np.vstack([vertices, fly])
         depth = np.concatenate([depth, fly_depth])
         noise = np.concatenate([noise, np.zeros(len(fr))])

@@ -1,23 +1,19 @@
-"""Shaded orthographic renders of meshes (z-buffer, back-face culling, Phong lighting).
+"""Shaded orthographic renders of meshes for figures (:func:`morphable.imaging.render.render`).
 
-Camera (:mod:`morphable.geometry.conventions`)
+Camera (:mod:`morphable.imaging.camera`)
     The view direction ``f`` is a unit vector in the mesh frame pointing from the face to
     the camera: ``+z`` for ``"front"``, ``(sin 45°, 0, cos 45°)`` for
     ``"three_quarter"`` (the camera moved towards the subject's left ear, +x), ``+x`` for
-    ``"side"`` (the subject's left profile). Image right ``r = normalise(y x f)``, image
-    up ``u = f x r`` (a right-handed camera, so the rasteriser's back-face test holds).
-    A mesh point ``p`` maps to pixel ``x = (r.p - r.c) s + (w - 1) / 2``,
-    ``y = (u.c - u.p) s + (h - 1) / 2`` (y down), depth ``-f.p`` (smaller is nearer),
-    with ``c`` and the scale ``s`` (pixels per mm) from a :class:`Framing`: by default the
-    centre of the mesh's bounding box and a scale fitting its bounding sphere into the
-    image with a margin, the same in every view.
+    ``"side"`` (the subject's left profile); its rotation is
+    :func:`~morphable.imaging.camera.look_at`'s, and
+    :func:`~morphable.imaging.camera.framed_camera` frames a :class:`Framing` (by
+    default the centre of the mesh's bounding box and its bounding sphere, with a
+    margin, the same in every view).
 
 Lighting
-    Per-pixel (Phong-interpolated) vertex normals in camera coordinates ``n``, a
-    directional light ``l`` fixed to the camera, Blinn-Phong: ``rgb = albedo * (ambient +
-    diffuse * max(n.l, 0)) + specular * max(n.h, 0) ** shininess`` with
-    ``h = normalise(l + view)``. Albedo: explicit per-vertex ``colours``, else the mesh's
-    texture, else its per-vertex colours, else a light grey.
+    :class:`~morphable.imaging.lighting.BlinnPhongLight`, per pixel. Albedo: explicit
+    per-vertex ``colours``, else the mesh's texture, else its per-vertex colours, else a
+    light grey.
 """
 
 from __future__ import annotations
@@ -28,17 +24,19 @@ from typing import Literal
 import numpy as np
 
 from morphable.geometry import TexturedMesh
-from morphable.raster import RasterBuffers, interpolate, rasterise, sample_texture
+from morphable.imaging.camera import ViewCamera, framed_camera, look_at
+from morphable.imaging.lighting import BlinnPhongLight
+from morphable.imaging.render import render
+from morphable.raster import RasterBuffers
 
 __all__ = [
     "VIEWS",
     "Framing",
-    "Light",
     "Rendering",
     "framing_for",
-    "project_to_screen",
     "render_mesh",
     "render_with_buffers",
+    "view_camera",
     "view_rotation",
 ]
 
@@ -49,32 +47,9 @@ VIEWS: dict[str, tuple[float, float, float]] = {
     "three_quarter": (float(np.sin(np.pi / 4)), 0.0, float(np.cos(np.pi / 4))),
     "side": (1.0, 0.0, 0.0),
 }
-#: empty border around the bounding sphere, fraction of the image size
-MARGIN = 0.04
-#: albedo of meshes without texture or colours (linear RGB)
-GREY = (0.78, 0.78, 0.78)
 
-
-@dataclass(frozen=True)
-class Light:
-    """A directional light fixed to the camera, Blinn-Phong coefficients.
-
-    Attributes
-    ----------
-    direction : (3,) float
-        Towards the light, camera frame (x right, y up, z to the viewer): default from
-        the upper left front.
-    ambient, diffuse, specular : float
-        Weights, on [0, 1] RGB.
-    shininess : float
-        Blinn-Phong exponent.
-    """
-
-    direction: tuple[float, float, float] = (-0.35, 0.45, 0.82)
-    ambient: float = 0.3
-    diffuse: float = 0.7
-    specular: float = 0.08
-    shininess: float = 20.0
+#: the light of figures: from the upper left front, fixed to the camera
+DEFAULT_LIGHT = BlinnPhongLight()
 
 
 @dataclass(frozen=True)
@@ -113,70 +88,18 @@ def framing_for(*meshes: TexturedMesh) -> Framing:
 
 
 def view_rotation(view: View | tuple[float, float, float]) -> np.ndarray:
-    """(3, 3) rows ``r, u, f`` (image right, image up, towards the camera), mesh frame."""
+    """(3, 3) rows ``r, u, f`` (image right, image up, towards the camera), mesh frame:
+    :func:`~morphable.imaging.camera.look_at` of a named view or a direction."""
     if isinstance(view, str) and view not in VIEWS:
         raise ValueError(f"view must be one of {sorted(VIEWS)}, got {view!r}")
-    f = np.asarray(VIEWS[view] if isinstance(view, str) else view, dtype=np.float64)
-    if f.shape != (3,) or not np.linalg.norm(f) > 0:
-        raise ValueError(f"a view direction must be a non-zero (3,) vector, got {view!r}")
-    f = f / np.linalg.norm(f)
-    hint = np.array([0.0, 1.0, 0.0]) if abs(f[1]) < 0.99 else np.array([0.0, 0.0, 1.0])
-    r = np.cross(hint, f)
-    r /= np.linalg.norm(r)
-    return np.stack([r, np.cross(f, r), f])
+    return look_at(VIEWS[view] if isinstance(view, str) else view)
 
 
-def _albedo(mesh: TexturedMesh, colours, buffers, untextured: bool) -> np.ndarray:
-    h, w = buffers.triangle.shape
-    if untextured:
-        return np.broadcast_to(np.asarray(GREY), (h, w, 3))
-    if colours is not None:
-        c = np.asarray(colours)
-        c = c.astype(np.float64) / 255.0 if c.dtype == np.uint8 else c.astype(np.float64)
-        if c.shape != (mesh.n_points, 3):
-            raise ValueError(f"colours must have shape ({mesh.n_points}, 3), got {c.shape}")
-        return interpolate(buffers, c, mesh.triangles)
-    if mesh.texture is not None and mesh.uv is not None:
-        uv = interpolate(buffers, mesh.corner_uv, mesh.triangles)
-        out = np.full((h, w, 3), np.nan)
-        mask = buffers.mask
-        out[mask] = sample_texture(mesh.texture, uv[mask])
-        return out
-    if mesh.colours is not None:
-        return interpolate(buffers, mesh.colours.astype(np.float64) / 255.0, mesh.triangles)
-    return np.broadcast_to(np.asarray(GREY), (h, w, 3))
-
-
-def project_to_screen(
-    points: np.ndarray, rot: np.ndarray, framing: Framing, size: tuple[int, int]
-) -> np.ndarray:
-    """Screen coordinates of mesh-frame points, as :func:`render_mesh` projects them.
-
-    Parameters
-    ----------
-    points : (n, 3) float
-        mm, mesh frame.
-    rot : (3, 3) float
-        :func:`view_rotation` of the view.
-    framing : Framing
-    size : (width, height)
-        Image size, pixels.
-
-    Returns
-    -------
-    (n, 3) float64
-        Column ``x`` and row ``y`` in pixels (centres at integers, y down) and depth
-        (mm, larger is further from the camera).
-    """
-    w, h = size
-    cam = np.asarray(points, dtype=np.float64) @ rot.T  # (n, 3): right, up, towards camera
-    centre = rot @ np.asarray(framing.centre, dtype=np.float64)
-    scale = (1.0 - 2 * MARGIN) * min(w, h) / (2.0 * framing.radius)
-    screen = np.empty_like(cam)
-    screen[:, 0] = (cam[:, 0] - centre[0]) * scale + (w - 1) / 2.0
-    screen[:, 1] = (centre[1] - cam[:, 1]) * scale + (h - 1) / 2.0
-    screen[:, 2] = -cam[:, 2]
-    return screen
+def view_camera(
+    view: View | tuple[float, float, float], framing: Framing, size: tuple[int, int]
+) -> ViewCamera:
+    """The orthographic camera of :func:`render_mesh`: ``view`` framing ``framing``."""
+    return framed_camera(view_rotation(view), framing.centre, framing.radius, size)
 
 
 @dataclass(frozen=True, eq=False)
@@ -190,9 +113,11 @@ class Rendering:
         The view rotation.
     framing : Framing
     screen : (n, 3) float64
-        The vertices in screen coordinates (:func:`project_to_screen`).
+        The vertices in screen coordinates (``camera.screen``).
     buffers : RasterBuffers
         The triangle / barycentric / depth buffers of the image.
+    camera : ViewCamera
+        The camera that drew it (:func:`view_camera`).
     """
 
     image: np.ndarray
@@ -200,6 +125,7 @@ class Rendering:
     framing: Framing
     screen: np.ndarray
     buffers: RasterBuffers
+    camera: ViewCamera
 
 
 def render_mesh(
@@ -208,12 +134,12 @@ def render_mesh(
     view: View | tuple[float, float, float] = "front",
     size: int | tuple[int, int] = 512,
     colours: np.ndarray | None = None,
-    light: Light = Light(),
+    light: BlinnPhongLight = DEFAULT_LIGHT,
     framing: Framing | None = None,
     untextured: bool = False,
     background: tuple[int, int, int] = (255, 255, 255),
 ) -> np.ndarray:
-    """Render a mesh with an orthographic camera and Phong lighting (module docstring).
+    """Render a mesh with an orthographic camera and Blinn-Phong lighting (module docstring).
 
     Parameters
     ----------
@@ -225,7 +151,7 @@ def render_mesh(
         Image size, pixels.
     colours : (n, 3) uint8 or float in [0, 1], optional
         Per-vertex albedo overriding the mesh's texture and colours (e.g. an error map).
-    light : Light
+    light : BlinnPhongLight
     framing : Framing, optional
         Shared framing for renders that must line up (default :func:`framing_for`).
     untextured : bool
@@ -264,7 +190,7 @@ def render_with_buffers(
     view: View | tuple[float, float, float] = "front",
     size: int | tuple[int, int] = 512,
     colours: np.ndarray | None = None,
-    light: Light = Light(),
+    light: BlinnPhongLight = DEFAULT_LIGHT,
     framing: Framing | None = None,
     untextured: bool = False,
     background: tuple[int, int, int] = (255, 255, 255),
@@ -284,24 +210,17 @@ def render_with_buffers(
     if w < 1 or h < 1:
         raise ValueError(f"size must be positive, got {size}")
     frame = framing or framing_for(mesh)
-    rot = view_rotation(view)
-    screen = project_to_screen(mesh.points, rot, frame, (w, h))
-    buffers = rasterise(screen, mesh.triangles, w, h, cull_backfaces=True)
-    mask = buffers.mask
-    image = np.empty((h, w, 3), dtype=np.float64)
-    image[:] = np.asarray(background, dtype=np.float64) / 255.0
-    if mask.any():
-        normals = interpolate(buffers, mesh.vertex_normals @ rot.T, mesh.triangles)[mask]
-        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-        to_light = np.asarray(light.direction, dtype=np.float64)
-        to_light = to_light / np.linalg.norm(to_light)
-        half = to_light + np.array([0.0, 0.0, 1.0])
-        half /= np.linalg.norm(half)
-        lambert = np.clip(normals @ to_light, 0.0, None)
-        spec = np.clip(normals @ half, 0.0, None) ** light.shininess * (lambert > 0)
-        albedo = np.asarray(_albedo(mesh, colours, buffers, untextured))[mask]
-        albedo = np.where(np.isfinite(albedo), albedo, np.asarray(GREY))
-        shaded = albedo * (light.ambient + light.diffuse * lambert)[:, None]
-        image[mask] = shaded + light.specular * spec[:, None]
-    pixels = np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)
-    return Rendering(pixels, rot, frame, screen, buffers)
+    camera = view_camera(view, frame, (w, h))
+    rendering = render(
+        mesh,
+        camera,
+        (w, h),
+        lighting=light,
+        colours=colours,
+        untextured=untextured,
+        background=background,
+    )
+    pixels = np.clip(np.rint(rendering.image * 255.0), 0, 255).astype(np.uint8)
+    return Rendering(
+        pixels, camera.rotation, frame, rendering.screen, rendering.buffers, camera
+    )

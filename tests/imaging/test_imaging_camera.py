@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from morphable.fitting.camera import (
+from morphable.fitting.fit import initial_pose
+from morphable.imaging.camera import (
     OrthographicCamera,
     PerspectiveCamera,
     camera_from_dict,
 )
-from morphable.fitting.fit import initial_pose
 
 CAMERAS = [
     OrthographicCamera((0.2, -0.4, 0.1), 2.3, (310.0, 250.0)),

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from morphable.fitting.camera import OrthographicCamera
-from morphable.fitting.render import render_image, visible_vertices
+from morphable.imaging.camera import OrthographicCamera
+from morphable.imaging.render import render_image, visible_vertices
 
 
 def uv_sphere(n_lat=40, n_lon=80, radius=50.0):

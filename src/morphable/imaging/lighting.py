@@ -1,7 +1,12 @@
-"""Lighting for analysis-by-synthesis fitting (thesis 7.2.1's "lighting model").
+"""Lighting: every model of the colour a camera sees, in one place.
 
-Two models of the colour a camera sees at a surface point with albedo ``a`` (linear RGB
-in [0, 1]) and unit normal ``n`` (view frame, :mod:`morphable.fitting.camera`):
+Normals and light directions are in the camera's view frame (x right, y up, z towards
+the camera; :mod:`morphable.imaging.camera`) unless a function says otherwise; colours
+are linear RGB in [0, 1].
+
+Shaded at the vertices (Gouraud; :func:`morphable.imaging.render.render` interpolates
+the shaded colours), for analysis-by-synthesis fitting (thesis 7.2.1's "lighting model"),
+the colour at a surface point with albedo ``a`` and unit normal ``n``:
 
 * :class:`SHLighting` — spherical harmonics up to order 2 (Ramamoorthi & Hanrahan 2001,
   "An efficient representation for irradiance environment maps"): per colour channel
@@ -12,6 +17,16 @@ in [0, 1]) and unit normal ``n`` (view frame, :mod:`morphable.fitting.camera`):
   a Phong specular lobe: ``a * (ambient + diffuse max(0, n.l)) + ks max(0, r.v)^shininess``.
 
 :func:`shade` evaluates either.
+
+Shaded at the pixels (per-pixel interpolated normals):
+
+* :class:`BlinnPhongLight` — a directional light fixed to the camera with Blinn-Phong
+  terms, for figures and the server's views;
+* :class:`HeadLight` — Lambert from the view direction, for untextured landmark renders.
+
+The synthetic scanner's photograph: :func:`shadow_fraction` (a directional light's shadow
+map) and :func:`sky_irradiance` (an environment light's occlusion from
+:func:`sky_directions`' shadow maps).
 """
 
 from __future__ import annotations
@@ -21,7 +36,16 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
+from morphable.imaging.camera import look_at
+from morphable.raster import rasterise
+
 __all__ = [
+    "BlinnPhongLight",
+    "HeadLight",
+    "VERTEX_LIGHTING",
+    "shadow_fraction",
+    "sky_directions",
+    "sky_irradiance",
     "SH_COEFFICIENTS",
     "SHLighting",
     "PhongLighting",
@@ -197,6 +221,8 @@ class PhongLighting:
 
 
 Lighting = SHLighting | PhongLighting
+#: the lightings :func:`morphable.imaging.render.render` evaluates at the vertices
+VERTEX_LIGHTING = (SHLighting, PhongLighting)
 
 
 def shade(
@@ -323,3 +349,153 @@ def estimate_phong(
     result = least_squares(residual, x0 if fit_specular else x0[:8].copy(), method="trf")
     x = result.x if fit_specular else np.append(result.x, init.specular)
     return unpack(x)
+
+
+# -- per-pixel lights of figures and renders ----------------------------------------------
+@dataclass(frozen=True)
+class BlinnPhongLight:
+    """A directional light fixed to the camera, Blinn-Phong coefficients.
+
+    ``rgb = albedo (ambient + diffuse max(n.l, 0)) + specular max(n.h, 0)^shininess``
+    (the highlight only where ``n.l > 0``), ``h = normalise(l + z)``, ``z`` towards the
+    viewer.
+
+    Attributes
+    ----------
+    direction : (3,) float
+        Towards the light, view frame: default from the upper left front.
+    ambient, diffuse, specular : float
+        Weights, on [0, 1] RGB.
+    shininess : float
+        Blinn-Phong exponent.
+    """
+
+    direction: tuple[float, float, float] = (-0.35, 0.45, 0.82)
+    ambient: float = 0.3
+    diffuse: float = 0.7
+    specular: float = 0.08
+    shininess: float = 20.0
+
+    def shade(self, albedo: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """(p, 3) colour of ``albedo`` (p, 3) at unit view-frame ``normals`` (p, 3)."""
+        to_light = np.asarray(self.direction, dtype=np.float64)
+        to_light = to_light / np.linalg.norm(to_light)
+        half = to_light + np.array([0.0, 0.0, 1.0])
+        half /= np.linalg.norm(half)
+        lambert = np.clip(normals @ to_light, 0.0, None)
+        spec = np.clip(normals @ half, 0.0, None) ** self.shininess * (lambert > 0)
+        shaded = albedo * (self.ambient + self.diffuse * lambert)[:, None]
+        return shaded + self.specular * spec[:, None]
+
+
+@dataclass(frozen=True)
+class HeadLight:
+    """Lambert shading from the view direction: ``colour (ambient + diffuse cos)``.
+
+    ``cos = max(n . f, 0) / |n|`` with ``n`` an (interpolated, not normalised) world-frame
+    normal and ``f`` the direction towards the camera, world frame.
+    """
+
+    ambient: float = 0.25
+    diffuse: float = 0.75
+
+    def shade(self, colour: np.ndarray, normals: np.ndarray, forward: np.ndarray) -> np.ndarray:
+        """(p, 3) shaded ``colour`` (p, 3) at world-frame ``normals`` (p, 3)."""
+        lambert = np.clip(normals @ forward, 0.0, None) / np.maximum(
+            np.linalg.norm(normals, axis=1), 1e-12
+        )
+        return colour * (self.ambient + self.diffuse * lambert)[:, None]
+
+
+# -- the synthetic scanner's photograph ---------------------------------------------------
+def shadow_fraction(
+    points: np.ndarray,
+    triangles: np.ndarray,
+    surface: np.ndarray,
+    direction: np.ndarray,
+    *,
+    pixel: float,
+    bias: float,
+) -> np.ndarray:
+    """(p,) fraction of a directional light reaching ``surface`` points: a shadow map.
+
+    The mesh is rasterised orthographically along ``direction`` (towards the light, a
+    unit vector, used as given) into a depth map of ``pixel`` mm pixels, in the frame
+    of :func:`~morphable.imaging.camera.look_at` with up +y; a point is lit where it is
+    no more than ``bias`` mm behind the map, averaged over 3 x 3 map pixels (soft edges).
+
+    Parameters
+    ----------
+    points : (n, 3) float64
+        Mesh vertices, mm, any frame (the light's ``direction`` in the same frame).
+    triangles : (m, 3) int64
+    surface : (p, 3) float64
+        The points to test, mm.
+    direction : (3,) float64
+    pixel, bias : float
+        mm.
+    """
+    e1, e2, f = look_at(direction, up=(0.0, 1.0, 0.0), normalise=False)
+    frame = np.stack([e1, e2, -f])  # rows: map x, map y, depth away from the light
+    mapped = points @ frame.T
+    lo = mapped[:, :2].min(axis=0) - 2.0 * pixel
+    size = np.ceil((mapped[:, :2].max(axis=0) + 2.0 * pixel - lo) / pixel)
+    width, height = (int(v) + 1 for v in size)
+    screen = np.column_stack([(mapped[:, :2] - lo) / pixel, mapped[:, 2]])
+    depth = rasterise(screen, triangles, width, height).depth
+    query = surface @ frame.T
+    qx = np.round((query[:, 0] - lo[0]) / pixel).astype(np.int64)
+    qy = np.round((query[:, 1] - lo[1]) / pixel).astype(np.int64)
+    lit = np.zeros(len(surface))
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            x = np.clip(qx + dx, 0, width - 1)
+            y = np.clip(qy + dy, 0, height - 1)
+            lit += query[:, 2] <= depth[y, x] + bias
+    return lit / 9.0
+
+
+def sky_directions(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) directions of an environment light and (n,) their weights (sum 1).
+
+    A Fibonacci spiral over the hemisphere facing the camera (z > 0) tilted 20 degrees
+    upwards; weights favour the sky (up) over the floor's bounce (down).
+    """
+    k = np.arange(n) + 0.5
+    z = 1.0 - k / n  # uniform in solid angle over the hemisphere
+    phi = k * np.pi * (3.0 - np.sqrt(5.0))
+    r = np.sqrt(1.0 - z**2)
+    d = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    tilt = np.radians(20.0)
+    rot = np.array(
+        [[1.0, 0.0, 0.0], [0.0, np.cos(tilt), np.sin(tilt)], [0.0, -np.sin(tilt), np.cos(tilt)]]
+    )
+    d = d @ rot.T
+    w = 0.5 + 0.5 * np.clip(d[:, 1] + 0.3, 0.0, 1.0)
+    return d, w / w.sum()
+
+
+def sky_irradiance(
+    points: np.ndarray,
+    triangles: np.ndarray,
+    surface: np.ndarray,
+    normal: np.ndarray,
+    *,
+    directions: int,
+    pixel: float,
+    bias: float,
+) -> np.ndarray:
+    """(p,) environment irradiance at ``surface`` with its occlusion, about 1 in the open.
+
+    Sum over :func:`sky_directions` of weight x cosine x :func:`shadow_fraction`, divided
+    by the same sum for an unoccluded surface facing the camera: the ambient occlusion
+    of a soft sky light, in effect. ``normal`` (p, 3) unit normals; ``pixel`` and
+    ``bias`` as for :func:`shadow_fraction`.
+    """
+    dirs, weights = sky_directions(directions)
+    total = np.zeros(len(surface))
+    for d, w in zip(dirs, weights, strict=True):
+        cosine = np.clip(normal @ d, 0.0, None)
+        total += w * cosine * shadow_fraction(points, triangles, surface, d, pixel=pixel, bias=bias)
+    open_sky = float((weights * np.clip(dirs[:, 2], 0.0, None)).sum())
+    return total / open_sky

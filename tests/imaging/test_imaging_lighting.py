@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from morphable.fitting.lighting import (
+from morphable.imaging.lighting import (
     PhongLighting,
     SHLighting,
     estimate_phong,
