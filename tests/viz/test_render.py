@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from morphable.geometry import TexturedMesh
-from morphable.viz.render import Framing, Light, framing_for, render_mesh, view_rotation
+from morphable.imaging.camera import FRAMING_MARGIN as MARGIN
+from morphable.imaging.lighting import BlinnPhongLight as Light
+from morphable.viz.render import Framing, framing_for, render_mesh, view_rotation
 
 
 def _sphere(radius=50.0, n_lat=48, n_lon=96) -> TexturedMesh:
@@ -53,7 +55,6 @@ def test_sphere_renders_a_disc_of_the_right_radius():
     # framing radius 100 mm -> scale (1 - 2 margin) * size / 200 px per mm
     image = render_mesh(sphere, size=size, framing=Framing((0.0, 0.0, 0.0), 100.0))
     covered = (image != 255).any(axis=2)
-    from morphable.viz.render import MARGIN
 
     expected_radius = 50.0 * (1 - 2 * MARGIN) * size / 200.0
     yy, xx = np.mgrid[:size, :size] - (size - 1) / 2

@@ -341,8 +341,8 @@ def look_at(forward, *, up=None, normalise: bool = True) -> np.ndarray:
     --------
     >>> look_at((0.0, 0.0, 2.0)).tolist()
     [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-    >>> look_at((0.0, 1.0, 0.0)).tolist()  # looking down from above: +z is image up
-    [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]
+    >>> (look_at((0.0, 1.0, 0.0)) + 0.0).tolist()  # from above: the face's front (+z) is up
+    [[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]
     """
     f = np.asarray(forward, dtype=np.float64)
     if f.shape != (3,) or not np.linalg.norm(f) > 0:

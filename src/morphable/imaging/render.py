@@ -262,8 +262,8 @@ def render(
     Examples
     --------
     >>> from morphable.imaging.camera import OrthographicCamera
-    >>> tri = TexturedMesh([[0.0, 0.0, 0.0], [9.0, 0.0, 0.0], [0.0, -9.0, 0.0]], [[0, 1, 2]])
-    >>> r = render(tri, OrthographicCamera(), (10, 10), colours=np.ones((3, 3)))
+    >>> tri = TexturedMesh([[0.0, 0.0, 0.0], [9.0, 0.0, 0.0], [0.0, -9.0, 0.0]], [[0, 2, 1]])
+    >>> r = render(tri, OrthographicCamera(), (10, 10), colours=np.ones((3, 3)))  # faces +z
     >>> int(r.mask.sum()), float(r.image[2, 2, 0])
     (45, 1.0)
     """
