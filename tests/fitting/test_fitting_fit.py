@@ -140,3 +140,15 @@ def test_bad_inputs_are_rejected(model):
         fit_image(model, image, landmarks=np.zeros((5, 2)))
     with pytest.raises(ValueError, match="uint8"):
         fit_image(model, image.astype(float), landmarks=np.zeros((68, 2)))
+
+
+def test_the_schedule_is_a_table_of_stage_specs():
+    from morphable.fitting.fit import FIT_STAGES, STAGE_NAMES, fit_schedule
+
+    schedule = fit_schedule(FitConfig(iterations=(3, 4, 5, 6, 7)))
+    assert [s.number for s in schedule] == [1, 2, 3, 4, 5]
+    assert [s.iterations for s in schedule] == [3, 4, 5, 6, 7]
+    assert {s.number: s.name for s in FIT_STAGES} == STAGE_NAMES
+    lighting = schedule[2]
+    assert not lighting.pose and not lighting.landmarks and lighting.photometric
+    assert all(s.keep_fitted and s.drop_outliers and s.colour for s in schedule[3:])

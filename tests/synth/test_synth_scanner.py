@@ -220,3 +220,15 @@ def test_contour_points_march_to_the_outline_of_a_turned_head(prior):
     assert abs(normals[nearest] @ view / np.linalg.norm(view)) < 0.35
     # the near contour (0-4) moves back towards the ear: outwards in the image (-x)
     assert (t.annotation_2d[0:5, 0] < t.landmarks_2d[0:5, 0] - 10.0).all()
+
+
+def test_the_scanner_camera_is_a_translation_and_a_pinhole():
+    from morphable.imaging.camera import Pinhole
+
+    config = ScannerConfig()
+    camera = config.camera
+    assert camera.rotation_matrix is None and isinstance(camera.projection, Pinhole)
+    points = np.random.default_rng(0).normal(size=(10, 3)) * 50.0
+    screen = config.project(points)
+    np.testing.assert_allclose(screen[:, 2], config.camera_centre[2] - points[:, 2])
+    np.testing.assert_allclose(camera.back_project(screen[:, :2], screen[:, 2]), points, atol=1e-9)

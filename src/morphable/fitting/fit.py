@@ -184,7 +184,7 @@ class FitConfig:
     blur : float
         Gaussian blur of the photograph (pixels) before sampling and differentiating.
     depth_tolerance : float
-        Visibility depth tolerance, mm (:func:`~morphable.fitting.render.visible_vertices`).
+        Visibility depth tolerance, mm (:func:`~morphable.imaging.render.visible_vertices`).
     min_cos : float
         Vertices whose normal makes ``cos < min_cos`` with the view direction are left
         out of the photometric term (grazing, near the silhouette).
@@ -323,7 +323,7 @@ class FitResult:
     mesh_model : TexturedMesh
         The fitted face, model frame (mm), albedo colours.
     mesh_camera : TexturedMesh
-        The same in the camera's view frame (mm; :mod:`morphable.fitting.camera`).
+        The same in the camera's view frame (mm; :mod:`morphable.imaging.camera`).
     seconds : float
         Wall time of the whole fit.
     extra : dict
