@@ -6,13 +6,14 @@ import os
 import numpy as np
 import pytest
 
-from morphable.fitting.camera import OrthographicCamera, PerspectiveCamera
 from morphable.fitting.evaluate import evaluate_fits, shape_error
 from morphable.fitting.fit import FitConfig, fit_image, write_fit
 from morphable.fitting.photos import model_from_prior, read_truth, synthesise_photos
+from morphable.imaging.camera import OrthographicCamera, PerspectiveCamera
 from morphable.io import read_mesh
 from morphable.io.images import read_image
 from morphable.synth.procedural import procedural_prior
+from morphable.viz.fit import write_fit_figures
 
 # few landmark components: the landmark-only state leaves shape for the photometric stages
 FAST = FitConfig(iterations=(20, 20, 3, 10, 10), max_vertices=2500, landmark_components=3)
@@ -71,7 +72,7 @@ def test_photometric_stages_lower_energy_and_recover_alpha(model, photos):
 def test_phong_lighting_switch(model, photos):
     from dataclasses import replace
 
-    from morphable.fitting.lighting import PhongLighting
+    from morphable.imaging.lighting import PhongLighting
 
     _, paths = photos
     truth = read_truth(paths[0])
@@ -94,7 +95,7 @@ def test_outputs_are_written_atomically(model, photos, tmp_path):
         model, read_image(paths[1]), landmarks=truth.landmarks, stages=(1, 2, 3), config=FAST
     )
     out = tmp_path / "fit"
-    written = write_fit(result, out)
+    written = write_fit(result, out) | write_fit_figures(result, out)
     assert sorted(os.listdir(out)) == sorted(p.name for p in written.values())  # no temp files
     data = json.loads(written["json"].read_text())
     assert len(data["stages"]) == 3 and len(data["alpha"]) == model.shape.n_components
@@ -139,3 +140,15 @@ def test_bad_inputs_are_rejected(model):
         fit_image(model, image, landmarks=np.zeros((5, 2)))
     with pytest.raises(ValueError, match="uint8"):
         fit_image(model, image.astype(float), landmarks=np.zeros((68, 2)))
+
+
+def test_the_schedule_is_a_table_of_stage_specs():
+    from morphable.fitting.fit import FIT_STAGES, STAGE_NAMES, fit_schedule
+
+    schedule = fit_schedule(FitConfig(iterations=(3, 4, 5, 6, 7)))
+    assert [s.number for s in schedule] == [1, 2, 3, 4, 5]
+    assert [s.iterations for s in schedule] == [3, 4, 5, 6, 7]
+    assert {s.number: s.name for s in FIT_STAGES} == STAGE_NAMES
+    lighting = schedule[2]
+    assert not lighting.pose and not lighting.landmarks and lighting.photometric
+    assert all(s.keep_fitted and s.drop_outliers and s.colour for s in schedule[3:])
