@@ -73,7 +73,7 @@ def make_scan(root: Path) -> Path:
 
 def make_model(root: Path, *, side: int = 158, n_faces: int = 41, k: int = 20) -> Path:
     """A model of ``side**2`` vertices (a face-sized bumpy grid), ``k`` + ``k`` components."""
-    from morphable.io.model_h5 import write_model_h5
+    from morphable.model.h5 import write_model_h5
     from morphable.model.model import build_model
 
     path = root / MODEL

@@ -216,7 +216,7 @@ def test_a_cached_rerun_reports_its_hits(tmp_path, capsys):
 
 
 def test_evaluate_fit_on_a_folder_without_photos_is_a_one_line_error(tmp_path, capsys):
-    from morphable.io.model_h5 import write_model_h5
+    from morphable.model.h5 import write_model_h5
     from morphable.model import build_model
 
     rng = np.random.default_rng(0)
@@ -257,7 +257,7 @@ def test_serve_on_every_interface_warns(tmp_path, capsys):
 
 
 def _tiny_model(path, *, colour=True):
-    from morphable.io.model_h5 import write_model_h5
+    from morphable.model.h5 import write_model_h5
     from morphable.model import build_model
 
     rng = np.random.default_rng(1)
@@ -271,7 +271,7 @@ def test_export_reaches_the_lsfm_and_ply_writers(tmp_path, capsys):
     from scipy.io import loadmat
 
     from morphable.io import read_mesh
-    from morphable.io.model_h5 import read_model_h5
+    from morphable.model.h5 import read_model_h5
 
     model_path = _tiny_model(tmp_path / "m.h5")
     model = read_model_h5(model_path)

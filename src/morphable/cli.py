@@ -394,7 +394,7 @@ def synth(
 
     if photos:
         from morphable.fitting.photos import synthesise_photos
-        from morphable.io.model_h5 import read_model_h5
+        from morphable.model.h5 import read_model_h5
 
         if model is None:
             raise MorphableError("--photos needs --model MODEL.h5")
@@ -689,7 +689,7 @@ def fit(
     from morphable.fitting.fit import STAGE_NAMES, FitConfig, fit_image, write_fit
     from morphable.io.images import read_image
     from morphable.io.landmarks import read_landmarks
-    from morphable.io.model_h5 import read_model_h5
+    from morphable.model.h5 import read_model_h5
 
     _check_choice("--camera", camera, ("orthographic", "perspective"))
     _check_choice("--lighting", lighting, ("sh", "phong"))
@@ -750,7 +750,7 @@ def evaluate_fit_command(
 
     from morphable.fitting.evaluate import evaluate_fits
     from morphable.io.atomic import atomic_write
-    from morphable.io.model_h5 import read_model_h5
+    from morphable.model.h5 import read_model_h5
 
     total = len(list(Path(photos).glob("*.png")))
     total = total if limit is None else min(total, limit)

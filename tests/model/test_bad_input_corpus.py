@@ -22,7 +22,7 @@ from morphable.dataset import find_scans
 from morphable.geometry import Landmarks, TexturedMesh
 from morphable.io import write_mesh
 from morphable.io.landmarks import write_landmarks
-from morphable.io.model_h5 import read_model_h5
+from morphable.model.h5 import read_model_h5
 from morphable.model.build import build_dataset
 
 #: Bad subject folder: ``BAD/<Emotion>/<case>.<ext>`` keeps the BU-4DFE layout.

@@ -15,7 +15,7 @@ from morphable.dataset import find_scans
 from morphable.errors import MorphableError
 from morphable.io import read_mesh
 from morphable.io.images import read_image
-from morphable.io.model_h5 import read_model_h5
+from morphable.model.h5 import read_model_h5
 from morphable.model.build import (
     build_dataset,
     build_models,

@@ -9,7 +9,7 @@ import numpy as np
 
 from morphable.geometry import TexturedMesh
 from morphable.io import write_mesh
-from morphable.io.model_h5 import read_model_h5
+from morphable.model.h5 import read_model_h5
 from morphable.model.build import build_models, load_training_set
 from morphable.transforms.similarity import Similarity
 

@@ -352,7 +352,7 @@ def test_renders_are_pngs_of_the_requested_size(served, server_for):
 
 
 def test_model_info_emotion_directions_and_mahalanobis(served, server_for):
-    from morphable.io.model_h5 import read_model_h5
+    from morphable.model.h5 import read_model_h5
 
     url = server_for(served)
     status, info, _ = call(url, "/api/model?path=build/model.h5")
@@ -385,7 +385,7 @@ def test_model_info_emotion_directions_and_mahalanobis(served, server_for):
 
 def test_export_is_the_face_of_the_sliders(served, server_for, tmp_path):
     from morphable.io import read_mesh
-    from morphable.io.model_h5 import read_model_h5
+    from morphable.model.h5 import read_model_h5
 
     url = server_for(served)
     model = read_model_h5(served / "build" / "model.h5")

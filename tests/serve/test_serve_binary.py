@@ -123,7 +123,7 @@ def test_mesh_data_refuses_what_the_renderer_refuses(served, server_for):
 
 
 def test_a_face_morphed_from_the_sent_basis_is_the_model_s_face(served, server_for):
-    from morphable.io.model_h5 import read_model_h5
+    from morphable.model.h5 import read_model_h5
 
     url = server_for(served)
     status, body, _ = call(url, "/api/model/data?path=build/model.h5")
@@ -165,7 +165,7 @@ def test_a_basis_over_the_byte_budget_is_cut_to_its_leading_components(
     served, server_for, monkeypatch
 ):
     import morphable.serve.api as api_module
-    from morphable.io.model_h5 import read_model_h5
+    from morphable.model.h5 import read_model_h5
 
     model = read_model_h5(served / "build" / "model.h5")
     monkeypatch.setattr(api_module, "MAX_BASIS_BYTES", 3 * model.n_points * 3 * 4)

@@ -154,7 +154,7 @@ def test_report_without_evaluation(tmp_path):
 
 
 def test_figures_are_png_and_error_colours_span_the_map(build_dir):
-    from morphable.io.model_h5 import read_model_h5
+    from morphable.model.h5 import read_model_h5
 
     model = read_model_h5(build_dir / "model.h5")
     png = figure_png(components_figure(model, size=64))
@@ -166,7 +166,7 @@ def test_figures_are_png_and_error_colours_span_the_map(build_dir):
 
 
 def test_faces_are_at_least_400_px_with_captions_not_a_suptitle(build_dir):
-    from morphable.io.model_h5 import read_model_h5
+    from morphable.model.h5 import read_model_h5
     from morphable.viz.figures import FACE_SIZE, component_renders
 
     assert FACE_SIZE >= 400

@@ -12,12 +12,12 @@ colours / 255.
 Artefacts under ``OUT``
 -----------------------
 ``model.h5``, ``models/<group>.h5``
-    statismo / BFM HDF5 (:func:`~morphable.io.model_h5.write_model_h5`) with the
+    statismo / BFM HDF5 (:func:`~morphable.model.h5.write_model_h5`) with the
     reference landmark vertices; build time fixed to :data:`REPRODUCIBLE_BUILD_TIME` so
     that a rebuild from the same inputs is byte-identical.
 ``faces/<model>/``
     Mean and ±3 sigma faces of the first three components as PLY (thesis eq. 7.1,
-    :func:`~morphable.io.model_export.write_mean_and_extremes`).
+    :func:`~morphable.model.export.write_mean_and_extremes`).
 ``mean_texture.png``, ``models/<group>_mean_texture.png``
     Mean of the registered textures in the reference UV layout.
 ``outliers.csv``
@@ -35,7 +35,7 @@ Artefacts under ``OUT``
     ``model.h5`` is the BFM 2017-style model of :mod:`morphable.model.expression`:
     identity shape and colour (neutral faces) with ``/expression``; the mixed model then
     goes to ``models/mixed.h5``. With it come ``coefficients.csv`` (each scan's identity
-    and expression coefficients and residual, :mod:`morphable.io.coefficients`),
+    and expression coefficients and residual, :mod:`morphable.model.coefficients`),
     ``blendshapes/<emotion>.{ply,obj}``, ``faces/expression/`` and, where ``eos-py`` is
     installed, ``model.bin`` and ``blendshapes.bin`` for eos
     (:func:`_write_expression`).
@@ -71,15 +71,15 @@ from morphable.errors import MorphableError
 from morphable.geometry.plausibility import PlausibilityCheck
 from morphable.io import read_mesh
 from morphable.io.atomic import atomic_write
-from morphable.io.coefficients import write_coefficients_csv
+from morphable.model.coefficients import write_coefficients_csv
 from morphable.io.images import read_image, write_image
-from morphable.io.model_export import (
+from morphable.model.export import (
     write_blendshape_meshes,
     write_eos_blendshapes,
     write_eos_model,
     write_mean_and_extremes,
 )
-from morphable.io.model_h5 import write_model_h5
+from morphable.model.h5 import write_model_h5
 from morphable.model.experiments import emotion_separation, projection_experiment
 from morphable.model.expression import (
     build_expression_model,

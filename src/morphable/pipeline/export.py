@@ -2,7 +2,7 @@
 
 One table, :data:`EXPORT_FORMATS`, answers "which formats?": each entry names the
 default destination beside the model and the writer of
-:mod:`morphable.io.model_export` it calls.
+:mod:`morphable.model.export` it calls.
 
 * ``eos`` — eos's cereal ``.bin`` (shape and colour; needs ``pip install eos-py``).
 * ``lsfm`` — LSFM's MATLAB ``.mat`` of the shape model, and of the colour model beside it
@@ -19,8 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from morphable.errors import MorphableError
-from morphable.io.model_export import write_eos_model, write_lsfm_mat, write_mean_and_extremes
-from morphable.io.model_h5 import read_model_h5
+from morphable.model.export import write_eos_model, write_lsfm_mat, write_mean_and_extremes
+from morphable.model.h5 import read_model_h5
 from morphable.model.model import MorphableModel
 
 __all__ = ["EXPORT_FORMATS", "ExportFormat", "export_model"]
@@ -85,7 +85,7 @@ def export_model(
     Parameters
     ----------
     model_path : path-like
-        A model file (.h5, :func:`~morphable.io.model_h5.read_model_h5`).
+        A model file (.h5, :func:`~morphable.model.h5.read_model_h5`).
     format : {"eos", "lsfm", "ply"}
     out : path-like, optional
         Destination file (a folder for ``ply``); default beside the model, named by the
@@ -108,7 +108,7 @@ def export_model(
     --------
     >>> import pathlib, tempfile
     >>> import numpy as np
-    >>> from morphable.io.model_h5 import write_model_h5
+    >>> from morphable.model.h5 import write_model_h5
     >>> from morphable.model import build_model
     >>> rng = np.random.default_rng(0)
     >>> folder = pathlib.Path(tempfile.mkdtemp())

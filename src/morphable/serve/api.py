@@ -923,12 +923,12 @@ class Api:
         return Response.json({"models": rows})
 
     def _read_model(self, path: Path):
-        from morphable.io.model_h5 import read_model_h5
+        from morphable.model.h5 import read_model_h5
 
         return self._models.get(path, lambda: read_model_h5(path), ("raw",))
 
     def _emotion_models(self, path: Path, model) -> tuple[dict, str]:
-        from morphable.io.model_h5 import read_model_h5
+        from morphable.model.h5 import read_model_h5
 
         labels = sorted({e for e in model.sample_emotions if e and e != "unknown"})
         if len(labels) < 2:

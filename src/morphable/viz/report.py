@@ -27,7 +27,7 @@ import numpy as np
 
 from morphable.errors import MorphableError
 from morphable.io.atomic import atomic_write
-from morphable.io.model_h5 import read_model_h5
+from morphable.model.h5 import read_model_h5
 from morphable.viz.figures import (
     FACE_SIZE,
     component_renders,

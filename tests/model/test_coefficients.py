@@ -1,4 +1,4 @@
-"""Tests for morphable.io.coefficients: coefficients.csv round trip and strict reading."""
+"""Tests for morphable.model.coefficients: coefficients.csv round trip and strict reading."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from morphable.errors import FormatError
-from morphable.io.coefficients import read_coefficients_csv, write_coefficients_csv
+from morphable.model.coefficients import read_coefficients_csv, write_coefficients_csv
 from morphable.model.expression import ScanCoefficients
 
 

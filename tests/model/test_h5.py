@@ -1,4 +1,4 @@
-"""Tests for morphable.io.model_h5: statismo / BFM layout round trip and strict reading."""
+"""Tests for morphable.model.h5: statismo / BFM layout round trip and strict reading."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from morphable.errors import FormatError
-from morphable.io.model_h5 import read_model_h5, write_model_h5
+from morphable.model.h5 import read_model_h5, write_model_h5
 from morphable.model import build_model
 
 

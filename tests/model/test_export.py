@@ -1,4 +1,4 @@
-"""Tests for morphable.io.model_export: LSFM .mat, eos .bin, mean and extreme meshes."""
+"""Tests for morphable.model.export: LSFM .mat, eos .bin, mean and extreme meshes."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from scipy.io import loadmat
 
 from morphable.errors import MorphableError
 from morphable.io import read_mesh
-from morphable.io.model_export import write_eos_model, write_lsfm_mat, write_mean_and_extremes
+from morphable.model.export import write_eos_model, write_lsfm_mat, write_mean_and_extremes
 from morphable.model import build_model
 
 HAVE_EOS = importlib.util.find_spec("eos") is not None
@@ -79,7 +79,7 @@ def test_mean_and_extremes_are_coloured_ply(tmp_path, model):
 
 @pytest.fixture
 def expression_model(rng):
-    from tests.io.test_model_h5 import _expression_model
+    from tests.model.test_h5 import _expression_model
 
     return _expression_model(rng)
 
@@ -108,7 +108,7 @@ def test_eos_model_carries_the_expression_model(tmp_path, expression_model):
 def test_eos_blendshapes_round_trip(tmp_path, expression_model):
     import eos
 
-    from morphable.io.model_export import write_eos_blendshapes
+    from morphable.model.export import write_eos_blendshapes
 
     write_eos_blendshapes(tmp_path / "b.bin", expression_model)
     shapes = eos.morphablemodel.load_blendshapes(str(tmp_path / "b.bin"))
@@ -121,7 +121,7 @@ def test_eos_blendshapes_round_trip(tmp_path, expression_model):
 
 
 def test_blendshape_meshes_and_expression_extremes(tmp_path, expression_model):
-    from morphable.io.model_export import write_blendshape_meshes
+    from morphable.model.export import write_blendshape_meshes
 
     model = expression_model
     for suffix in (".ply", ".obj"):
