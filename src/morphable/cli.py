@@ -459,7 +459,7 @@ def landmark(
     """
     from morphable.dataset import find_scans
     from morphable.landmarks.orientation import UNITS, parse_up
-    from morphable.landmarks.run import landmark_dataset
+    from morphable.pipeline.landmark import landmark_dataset
 
     _check_choice("--scheme", scheme, (68, 112))
     _check_choice("--mapping", mapping, ("barycentric", "nearest"))

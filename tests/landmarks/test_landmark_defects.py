@@ -15,7 +15,8 @@ from morphable.geometry.mesh import TexturedMesh
 from morphable.io import write_mesh
 from morphable.io.landmarks import write_landmarks
 from morphable.landmarks.qa import ScanLandmarks, qa_report
-from morphable.landmarks.run import MANUAL_SUFFIX, landmark_dataset, printable
+from morphable.landmarks.run import MANUAL_SUFFIX, printable
+from morphable.pipeline.landmark import landmark_dataset
 
 
 def face_points(width: float, height: float, *, flip: bool = False) -> np.ndarray:

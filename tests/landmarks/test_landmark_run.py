@@ -1,4 +1,5 @@
-"""landmark_dataset: files written, hand corrections kept, bad scans survived, fallback."""
+"""landmark_mesh and the landmark stage (morphable.pipeline.landmark): files written,
+hand corrections kept, bad scans survived, fallback."""
 
 from __future__ import annotations
 
@@ -16,11 +17,11 @@ from morphable.landmarks.detect import NO_FACE, DetectionResult
 from morphable.landmarks.render import map_to_surface, render_frontal
 from morphable.landmarks.run import (
     is_manual,
-    landmark_dataset,
     landmark_mesh,
     read_mesh_landmarks,
 )
 from morphable.landmarks.texture_to_mesh import texture_to_mesh
+from morphable.pipeline.landmark import landmark_dataset
 
 TEX_W, TEX_H = 96, 128
 

@@ -118,3 +118,97 @@ def test_report_writers(rng, tmp_path):
     data = json.loads(write_qa_report(tmp_path / "qa.json", report).read_text())
     assert data[0]["reasons"] == ["FormatError: x.obj:3: truncated"]
     assert data[1]["residual"] is not None
+
+
+def _rounded(entry):
+    """``entry`` as write_qa_report stores it (numbers rounded, NaN kept)."""
+    import dataclasses
+    import math
+
+    def r(value, digits):
+        return value if not math.isfinite(value) else round(value, digits)
+
+    return dataclasses.replace(
+        entry,
+        residual=r(entry.residual, 6),
+        robust_z=r(entry.robust_z, 3),
+        worst_point_mm=r(entry.worst_point_mm, 3),
+        rotation_deg=r(entry.rotation_deg, 2),
+        point_error_mm=tuple(r(v, 3) for v in entry.point_error_mm),
+    )
+
+
+def _same(a, b) -> bool:
+    import dataclasses
+    import math
+
+    for field in dataclasses.fields(a):
+        x, y = getattr(a, field.name), getattr(b, field.name)
+        if field.name == "point_error_mm":
+            if len(x) != len(y) or any(not (u == v or (math.isnan(u) and math.isnan(v)))
+                                       for u, v in zip(x, y, strict=True)):
+                return False
+        elif isinstance(x, float) and math.isnan(x):
+            if not (isinstance(y, float) and math.isnan(y)):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+def test_qa_report_round_trips_through_both_files(rng, tmp_path):
+    """read_qa_report gives back the QAEntry records write_qa_report wrote, and writing
+    them again gives the same bytes."""
+    from morphable.landmarks.qa import QAEntry, read_qa_report
+
+    shapes = scan_batch(rng, n=7)
+    shapes[2] = shapes[2] + rng.normal(0, 25.0, shapes[2].shape)  # a gross one
+    results = [
+        ScanLandmarks(f"s{i}", mesh_landmarks=Landmarks(s, "mesh"), source="texture")
+        for i, s in enumerate(shapes)
+    ]
+    results.append(ScanLandmarks("bad", error="texture: no face; render: no face"))
+    report = qa_report(results)
+    report.append(QAEntry("odd", True, ("manual check",), 0.5, 1.0, 2, "manual",
+                          unit="cm", up="+z", manual=True, point_error_mm=(1.0, float("nan"))))
+    for name in ("qa.json", "qa.csv"):
+        written = write_qa_report(tmp_path / name, report)
+        back = read_qa_report(written)
+        assert [e.scan_id for e in back] == [e.scan_id for e in report]
+        rewritten = write_qa_report(tmp_path / f"again-{name}", back)
+        assert rewritten.read_bytes() == written.read_bytes()
+        for original, read in zip(report, back, strict=True):
+            expected = _rounded(original)
+            if name.endswith(".csv"):  # no per-point errors; reasons joined by "; "
+                import dataclasses
+
+                expected = dataclasses.replace(
+                    expected,
+                    point_error_mm=(),
+                    reasons=tuple(r for r in "; ".join(expected.reasons).split("; ") if r),
+                )
+            assert _same(expected, read), (original, read)
+    failed = {e.scan_id: e for e in read_qa_report(tmp_path / "qa.json")}["bad"]
+    assert failed.reasons == ("texture: no face; render: no face",)
+
+
+def test_qa_report_reader_names_the_file_and_line(tmp_path):
+    import pytest
+
+    from morphable.errors import FormatError
+    from morphable.landmarks.qa import read_qa_report
+
+    bad = tmp_path / "landmarks_qa.csv"
+    bad.write_text("scan_id,flagged,reasons\na,True,x\nb,maybe,\n")
+    with pytest.raises(FormatError, match=r"landmarks_qa\.csv.*line 3.*flagged"):
+        read_qa_report(bad)
+    bad.write_text("scan_id,reasons\na,x\n")
+    with pytest.raises(FormatError, match="flagged"):
+        read_qa_report(bad)
+    short = tmp_path / "short.csv"  # only the required columns: the rest are defaults
+    short.write_text("scan_id,flagged,reasons\nS1,True,eyes off; nose off\nS2,False,\n")
+    entries = read_qa_report(short)
+    assert entries[0].reasons == ("eyes off", "nose off") and not entries[1].flagged
+    (tmp_path / "x.json").write_text('{"scan_id": "a"}')
+    with pytest.raises(FormatError, match="list"):
+        read_qa_report(tmp_path / "x.json")

@@ -185,7 +185,7 @@ def test_save_writes_pts_marker_and_mesh_landmarks_only(served_copy, server_for)
 
 def test_morphable_landmark_keeps_the_hand_corrected_file(served_copy, server_for):
     from morphable.dataset import find_scans
-    from morphable.landmarks.run import landmark_dataset
+    from morphable.pipeline.landmark import landmark_dataset
 
     url = server_for(served_copy)
     pts = served_copy / f"{SCAN}.pts"

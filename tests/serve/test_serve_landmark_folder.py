@@ -60,7 +60,7 @@ def run_landmark(scans: Path, out: Path, monkeypatch) -> None:
     from morphable.cli import main
 
     detector = TruthLandmarker(scans)
-    monkeypatch.setattr("morphable.landmarks.run.default_landmarker", lambda: detector)
+    monkeypatch.setattr("morphable.pipeline.landmark.default_landmarker", lambda: detector)
     try:
         main(["landmark", str(scans), "--out", str(out)])
     except SystemExit as exit_info:  # typer exits 0 on success

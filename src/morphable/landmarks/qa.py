@@ -75,6 +75,8 @@ from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE
 
 __all__ = [
     "GROSS_ERROR_MM",
+    "QA_CSV",
+    "QA_JSON",
     "VALID_COUNTS",
     "QAEntry",
     "ScanLandmarks",
@@ -85,6 +87,9 @@ __all__ = [
     "write_qa_report",
 ]
 
+#: The QA report's file names (in the landmark folder, or the dataset root).
+QA_CSV = "landmarks_qa.csv"
+QA_JSON = "landmarks_qa.json"
 #: Default outlier threshold in robust standard deviations (Iglewicz & Hoaglin's 3.5
 #: for the modified z-score).
 Z_THRESHOLD = 3.5
@@ -796,26 +801,121 @@ def write_qa_report(path: str | Path, entries: Sequence[QAEntry]) -> Path:
     return path
 
 
-def read_qa_report(path: str | Path) -> list[dict]:
-    """Read a ``landmarks_qa.json`` written by :func:`write_qa_report`.
+def read_qa_report(path: str | Path) -> tuple[QAEntry, ...]:
+    """Read a QA report written by :func:`write_qa_report` (``.csv`` or ``.json``).
+
+    The columns (keys) ``scan_id``, ``flagged`` and ``reasons`` are required, the others
+    take :class:`QAEntry`'s defaults when absent (a report written by hand or by an older
+    version). Numbers come back as written (rounded as :func:`write_qa_report` rounds
+    them; NaN where empty or ``null``). The JSON file keeps each reason and the per-point
+    errors; the CSV joins reasons with ``"; "``, so a reason holding ``"; "`` comes back
+    split, and has no per-point errors.
 
     Returns
     -------
-    list of dict
-        The rows in file order (keys as written).
+    tuple of QAEntry
+        The entries in file order (worst first, as written).
 
     Raises
     ------
     morphable.errors.FormatError
-        The file is not a JSON list of objects with ``scan_id``.
+        The file cannot be read, lacks a required column, or holds a value of the wrong
+        kind (names the file, the row and the column).
     """
     from morphable.errors import FormatError
 
     path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".csv", ".json"):
+        raise FormatError(path, "a QA report is a .csv or .json file")
     try:
-        rows = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
         raise FormatError(path, f"unreadable QA report ({error})") from None
-    if not isinstance(rows, list) or not all(isinstance(r, dict) and "scan_id" in r for r in rows):
-        raise FormatError(path, "a QA report is a JSON list of objects with 'scan_id'")
-    return rows
+    if suffix == ".json":
+        try:
+            rows = json.loads(text)
+        except json.JSONDecodeError as error:
+            raise FormatError(path, f"unreadable QA report ({error})") from None
+        if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+            raise FormatError(path, "a QA report is a JSON list of objects")
+        first_row = 1
+    else:
+        try:
+            reader = csv.DictReader(io.StringIO(text, newline=""))
+            rows = list(reader)
+        except csv.Error as error:
+            raise FormatError(path, f"unreadable QA report ({error})") from None
+        first_row = 2  # the header is line 1
+    entries = []
+    for number, row in enumerate(rows, start=first_row):
+        try:
+            entries.append(_entry(row, from_csv=suffix == ".csv"))
+        except (KeyError, TypeError, ValueError) as error:
+            where = "line" if suffix == ".csv" else "entry"
+            raise FormatError(path, f"{where} {number}: {error}") from None
+    return tuple(entries)
+
+
+_BOOLEANS = {"true": True, "false": False, "1": True, "0": False}
+
+
+def _flag(value, column: str) -> bool:
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, str) and value.strip().lower() in _BOOLEANS:
+        return _BOOLEANS[value.strip().lower()]
+    raise ValueError(f"{column} must be True or False, got {value!r}")
+
+
+def _real(value, column: str) -> float:
+    if value is None or value == "":
+        return float("nan")
+    if isinstance(value, bool):
+        raise ValueError(f"{column} must be a number, got {value!r}")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{column} must be a number, got {value!r}") from None
+
+
+def _whole(value, column: str, default: int) -> int:
+    if value is None or value == "":
+        return default
+    number = _real(value, column)
+    if not number.is_integer():
+        raise ValueError(f"{column} must be a whole number, got {value!r}")
+    return int(number)
+
+
+def _entry(row: dict, *, from_csv: bool) -> QAEntry:
+    """One :class:`QAEntry` from a row of :func:`write_qa_report`'s CSV or JSON."""
+    for column in ("scan_id", "flagged", "reasons"):
+        if column not in row:
+            raise KeyError(f"no {column!r} column")
+    reasons = row["reasons"]
+    if from_csv:
+        reasons = tuple(r for r in (reasons or "").split("; ") if r)
+    elif isinstance(reasons, list) and all(isinstance(r, str) for r in reasons):
+        reasons = tuple(reasons)
+    else:
+        raise ValueError(f"reasons must be a list of strings, got {reasons!r}")
+    errors = row.get("point_error_mm") if not from_csv else None
+    if errors is not None and not isinstance(errors, list):
+        raise ValueError(f"point_error_mm must be a list, got {errors!r}")
+    return QAEntry(
+        scan_id=str(row["scan_id"]),
+        flagged=_flag(row["flagged"], "flagged"),
+        reasons=reasons,
+        residual=_real(row.get("residual"), "residual"),
+        robust_z=_real(row.get("robust_z"), "robust_z"),
+        n_off_surface=_whole(row.get("n_off_surface"), "n_off_surface", 0),
+        source=str(row.get("source") or ""),
+        severity=_whole(row.get("severity"), "severity", CLEAN),
+        worst_point_mm=_real(row.get("worst_point_mm"), "worst_point_mm"),
+        rotation_deg=_real(row.get("rotation_deg"), "rotation_deg"),
+        unit=str(row.get("unit") or ""),
+        up=str(row.get("up") or ""),
+        manual=_flag(row.get("manual", False), "manual"),
+        point_error_mm=tuple(_real(v, "point_error_mm") for v in errors or ()),
+    )

@@ -1,4 +1,8 @@
-"""Landmark every scan of a dataset (thesis 3.2-3.4): detect, extend, map, check, write.
+"""Landmark one scan (thesis 3.2-3.4): detect, extend, map; and the landmark files.
+
+:func:`landmark_mesh` landmarks one mesh; this module also owns the landmark stage's
+per-scan files (where they are, how they are written and read back). The stage over a
+dataset, with its QA report, is :func:`morphable.pipeline.landmark.landmark_dataset`.
 
 For each scan:
 
@@ -14,7 +18,8 @@ For each scan:
    landmarks are carried back through the render's buffers (with ``"nearest"`` the
    resulting texture pixels then go through the thesis's nearest-vertex rule, so both
    sources give vertex landmarks).
-4. Write the files below and, for the batch, the QA report (:mod:`morphable.landmarks.qa`).
+4. The stage (:mod:`morphable.pipeline.landmark`) writes the files below and, for the
+   batch, the QA report (:mod:`morphable.landmarks.qa`).
 
 Files (``base`` is ``out / <scan id>`` or, without ``out``, the scan's own folder and
 stem — so ``F001/Happy/000.wrl`` gives ``F001/Happy/000.pts``)
@@ -39,10 +44,9 @@ stem — so ``F001/Happy/000.wrl`` gives ``F001/Happy/000.pts``)
     ``"mm, scan frame"``: the ``.mesh.csv`` points are the scan's coordinates times
     ``scale_to_mm``; divide by it to get back to the file's unit).
 ``landmarks_qa.csv``, ``landmarks_qa.json``
-    The QA report, worst first, at ``out`` (or the dataset root). A run over part of
-    a dataset (``build`` landmarking only the scans that lack files) re-judges its scans
-    together with those already in the report, whose landmark files are read back: the
-    report always covers every scan landmarked so far.
+    The QA report, worst first, at ``out`` (or the dataset root): written and read by
+    :mod:`morphable.landmarks.qa` (:func:`~morphable.landmarks.qa.write_qa_report`,
+    :func:`~morphable.landmarks.qa.read_qa_report`).
 
 Scans without a texture image
     Get landmarks from a render (shaded, or coloured by skin-like vertex colours) and
@@ -64,7 +68,6 @@ from __future__ import annotations
 import csv
 import io
 import unicodedata
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -81,24 +84,15 @@ from morphable.landmarks.orientation import (
     estimate_frame,
     frame_from_extent,
     frame_from_landmarks,
-    write_frame,
 )
-from morphable.landmarks.qa import (
-    VALID_COUNTS,
-    QAEntry,
-    ScanLandmarks,
-    nose_tip_offset,
-    qa_report,
-    read_qa_report,
-    write_qa_report,
-)
+from morphable.landmarks.qa import VALID_COUNTS, ScanLandmarks, nose_tip_offset
 from morphable.landmarks.render import (
     DEFAULT_SIZE,
     map_to_surface,
     render_frontal,
     texture_projection_r2,
 )
-from morphable.landmarks.schemes import SCHEME_112_GROUPS, landmark_names, propose_112
+from morphable.landmarks.schemes import landmark_names, propose_112
 from morphable.landmarks.texture_to_mesh import (
     MAPPINGS,
     STATUS_OFF_SURFACE,
@@ -111,15 +105,16 @@ __all__ = [
     "MANUAL_SUFFIX",
     "MAX_OFF_SURFACE",
     "MIN_PROJECTION_R2",
-    "LandmarkRunResult",
+    "SCHEMES",
     "MeshLandmarking",
     "is_manual",
-    "landmark_dataset",
+    "landmark_files",
     "landmark_mesh",
     "landmark_paths",
     "printable",
     "read_mesh_landmarks",
     "read_scan_landmarks",
+    "remove_derived",
     "scan_result",
     "write_mesh_landmarks",
 ]
@@ -137,12 +132,8 @@ MAX_OFF_SURFACE = 0.25
 FRAME_SUFFIX = ".frame.json"
 #: Longest error message kept per scan (characters).
 _MAX_MESSAGE = 240
-QA_CSV = "landmarks_qa.csv"
-QA_JSON = "landmarks_qa.json"
-_SCHEMES = (68, 112)
-#: Errors a bad scan can raise that must not stop the batch (unreadable files, invalid
-#: geometry, dlib refusing an image); programming errors still propagate.
-_SCAN_ERRORS = (MorphableError, ValueError, OSError, RuntimeError)
+#: The landmark schemes: 68 iBUG points, or 112 (iBUG + 44 eye and lip points).
+SCHEMES = (68, 112)
 
 
 def printable(text: str, *, limit: int = _MAX_MESSAGE) -> str:
@@ -298,8 +289,8 @@ def landmark_mesh(
     ImplausibleScan
         The scan's extent is not a face's in any unit (or in ``unit``).
     """
-    if scheme not in _SCHEMES:
-        raise ValueError(f"scheme must be one of {_SCHEMES}, got {scheme!r}")
+    if scheme not in SCHEMES:
+        raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
     if mapping not in MAPPINGS:
         raise ValueError(f"mapping must be one of {MAPPINGS}, got {mapping!r}")
     frame_from_extent(mesh, unit=unit, up=up)  # refuse an implausible scan before detecting
@@ -361,8 +352,13 @@ def landmark_mesh(
 
 def landmark_paths(dataset: Dataset, scan: Scan, out: Path | None) -> dict[str, Path]:
     """The landmark files of a scan: keys ``"pts"``, ``"manual"``, ``"mesh"``, ``"frame"``."""
-    root = Path(out) if out is not None else Path(dataset.root)
-    base = root / scan.id
+    return landmark_files(Path(out) if out is not None else Path(dataset.root), scan.id)
+
+
+def landmark_files(root: Path, scan_id: str) -> dict[str, Path]:
+    """The landmark files of scan ``scan_id`` under ``root`` (``root / <scan id>.*``),
+    keyed as :func:`landmark_paths`."""
+    base = Path(root) / scan_id
     return {
         "pts": base.with_name(base.name + ".pts"),
         "manual": base.with_name(base.name + ".pts" + MANUAL_SUFFIX),
@@ -390,7 +386,7 @@ def write_mesh_landmarks(path: Path, result: MeshLandmarking) -> Path:
         raise ValueError("no mesh landmarks to write")
     names = (
         landmark_names(lm.n_points)
-        if lm.n_points in _SCHEMES
+        if lm.n_points in SCHEMES
         else tuple(f"p{i}" for i in range(lm.n_points))
     )
     membership = [[] for _ in range(lm.n_points)]
@@ -441,63 +437,6 @@ def read_mesh_landmarks(path: str | Path) -> Landmarks:
     return lm
 
 
-def _landmark_scan(
-    dataset: Dataset, scan: Scan, out, scheme, mapping, landmarker, render_size, unit, up
-) -> ScanLandmarks:
-    from morphable.io.landmarks import read_landmarks, write_landmarks
-
-    paths = landmark_paths(dataset, scan, out)
-    manual = is_manual(paths["pts"])
-    try:
-        mesh = scan.load()
-        given = None
-        if manual:
-            if not paths["pts"].is_file():
-                raise FormatError(paths["pts"], "marked as corrected by hand but missing")
-            given = read_landmarks(paths["pts"])
-            if given.n_points not in VALID_COUNTS:
-                _remove_derived(paths)
-                raise FormatError(
-                    paths["pts"],
-                    f"hand-marked file has {given.n_points} points, a scheme has"
-                    f" {' or '.join(map(str, VALID_COUNTS))}; fix it (`morphable serve`)",
-                )
-            if given.n_points == 112:
-                given = Landmarks(given.points, "image", SCHEME_112_GROUPS)
-        result = landmark_mesh(
-            mesh,
-            scheme=scheme,
-            mapping=mapping,
-            landmarker=landmarker,
-            render_size=render_size,
-            texture_landmarks=given,
-            unit=unit,
-            up=up,
-        )
-    except _SCAN_ERRORS as error:
-        return ScanLandmarks(scan.id, error=printable(f"{type(error).__name__}: {error}"),
-                             manual=manual)
-    if result.error:
-        return ScanLandmarks(scan.id, error=printable(result.error), manual=manual)
-    frame = result.frame
-    files = []
-    if result.texture_landmarks is not None and not manual:
-        write_landmarks(paths["pts"], result.texture_landmarks)
-        files.append(paths["pts"])
-    write_mesh_landmarks(paths["mesh"], result)
-    files.append(paths["mesh"])
-    write_frame(
-        paths["frame"],
-        frame,
-        source=result.source,
-        score=None if not np.isfinite(result.score) else float(result.score),
-        scheme=result.mesh_landmarks.n_points,
-        coordinates="mm, scan frame",
-    )
-    files.append(paths["frame"])
-    return scan_result(scan.id, mesh, result, manual=manual, files=tuple(files))
-
-
 def scan_result(
     scan_id: str,
     mesh: TexturedMesh,
@@ -546,7 +485,7 @@ def scan_result(
     )
 
 
-def _remove_derived(paths: dict[str, Path]) -> None:
+def remove_derived(paths: dict[str, Path]) -> None:
     """Remove the files derived from a ``.pts`` (never the ``.pts`` itself)."""
     for key in ("mesh", "frame"):
         paths[key].unlink(missing_ok=True)
@@ -600,139 +539,3 @@ def read_scan_landmarks(scan_id: str, paths: dict[str, Path]) -> ScanLandmarks |
         unit="" if frame is None else frame.unit,
         manual=manual,
     )
-
-
-def _previous_results(root: Path, done: set[str]) -> list[ScanLandmarks]:
-    """The scans of an existing QA report at ``root`` that this run did not redo."""
-    report = root / QA_JSON
-    if not report.is_file():
-        return []
-    try:
-        rows = read_qa_report(report)
-    except MorphableError:
-        return []
-    previous = []
-    for row in rows:
-        sid = str(row["scan_id"])
-        if sid in done:
-            continue
-        base = root / sid
-        paths = {
-            "pts": base.with_name(base.name + ".pts"),
-            "mesh": base.with_name(base.name + ".mesh.csv"),
-            "frame": base.with_name(base.name + FRAME_SUFFIX),
-        }
-        found = read_scan_landmarks(sid, paths)
-        if found is None:  # no files: it failed before; keep why
-            reasons = [str(r) for r in row.get("reasons") or []]
-            found = ScanLandmarks(sid, error=reasons[0] if reasons else "no landmarks")
-        previous.append(found)
-    return previous
-
-
-@dataclass(frozen=True, eq=False)
-class LandmarkRunResult:
-    """The outcome of :func:`landmark_dataset`.
-
-    Attributes
-    ----------
-    scans : tuple of ScanLandmarks
-        One per scan of this run, in dataset order.
-    qa : tuple of QAEntry
-        The QA report, worst first (this run's scans and, merged, the earlier report's).
-    report_paths : tuple of Path
-        The QA report files written (empty when nothing was written).
-    """
-
-    scans: tuple[ScanLandmarks, ...]
-    qa: tuple[QAEntry, ...]
-    report_paths: tuple[Path, ...]
-
-    @property
-    def n_landmarked(self) -> int:
-        """Scans of this run with landmarks."""
-        return sum(s.ok for s in self.scans)
-
-    @property
-    def n_mesh_only(self) -> int:
-        """Scans of this run landmarked without a texture image (a ``.mesh.csv`` only)."""
-        return sum(s.ok and s.texture_landmarks is None for s in self.scans)
-
-    @property
-    def failed(self) -> tuple[ScanLandmarks, ...]:
-        """Scans without landmarks (no face, unreadable ...)."""
-        return tuple(s for s in self.scans if not s.ok)
-
-    @property
-    def flagged(self) -> tuple[QAEntry, ...]:
-        """QA entries of landmarked scans with a reason, worst first (failures are in
-        :attr:`failed`)."""
-        ok = {s.scan_id for s in self.scans if s.ok}
-        return tuple(e for e in self.qa if e.flagged and e.scan_id in ok)
-
-
-def landmark_dataset(
-    dataset: Dataset,
-    *,
-    out: Path | None = None,
-    scheme: int = 68,
-    mapping: str = "barycentric",
-    progress: Callable[[int, int, str], None] | None = None,
-    landmarker: DlibLandmarker | None = None,
-    render_size: int = DEFAULT_SIZE,
-    write_report: bool = True,
-    unit: str | None = None,
-    up: np.ndarray | None = None,
-) -> LandmarkRunResult:
-    """Landmark every scan of a dataset and write the landmark files and QA report.
-
-    Parameters
-    ----------
-    dataset : morphable.dataset.Dataset
-    out : Path, keyword-only, optional
-        Output root; files go to ``out / <scan id>.*``. Default: beside each scan.
-    scheme : {68, 112}, keyword-only
-    mapping : {"barycentric", "nearest"}, keyword-only
-    progress : callable, keyword-only, optional
-        Called as ``progress(done, total, scan_id)`` after each scan.
-    landmarker : DlibLandmarker, keyword-only, optional
-    render_size : int, keyword-only
-    write_report : bool, keyword-only
-        Write ``landmarks_qa.csv`` and ``landmarks_qa.json`` (default True), merged
-        with the scans of an existing report that this run did not landmark.
-    unit : str, keyword-only, optional
-        Every scan's unit (``--unit``); default estimated per scan.
-    up : (3,) float, keyword-only, optional
-        Every scan's up direction (``--up``); default estimated per scan.
-
-    Returns
-    -------
-    LandmarkRunResult
-        A scan that cannot be read or has no detectable face is recorded (its
-        ``error``) and the batch goes on.
-    """
-    if scheme not in _SCHEMES:
-        raise ValueError(f"scheme must be one of {_SCHEMES}, got {scheme!r}")
-    if mapping not in MAPPINGS:
-        raise ValueError(f"mapping must be one of {MAPPINGS}, got {mapping!r}")
-    landmarker = landmarker or default_landmarker()
-    results = []
-    total = len(dataset)
-    for done, scan in enumerate(dataset, start=1):
-        results.append(
-            _landmark_scan(
-                dataset, scan, out, scheme, mapping, landmarker, render_size, unit, up
-            )
-        )
-        if progress is not None:
-            progress(done, total, scan.id)
-    root = Path(out) if out is not None else Path(dataset.root)
-    previous = _previous_results(root, {r.scan_id for r in results}) if write_report else []
-    entries = qa_report(results + previous)
-    reports = ()
-    if write_report:
-        reports = (
-            write_qa_report(root / QA_CSV, entries),
-            write_qa_report(root / QA_JSON, entries),
-        )
-    return LandmarkRunResult(tuple(results), tuple(entries), reports)
