@@ -5,7 +5,7 @@ For each size ``n`` in ``--sizes`` the first ``n`` synthetic scans of ``--data``
 not hold enough, outside the timing) are built with landmarks given (the synthetic
 truth's 3D landmarks, :func:`~morphable.synth.write_truth_landmarks`): the same call
 ``morphable build DATA -o OUT --landmarks TRUTH --landmark-suffix .csv --workers 2``
-makes with ``--no-evaluate`` (:func:`~morphable.model.build.build_dataset`: correspond,
+makes with ``--no-evaluate`` (:func:`~morphable.pipeline.build.build_dataset`: correspond,
 GPA, PCA, the mixed and per-emotion models; ``--evaluate`` adds the quality figures and
 experiments, ``morphable build``'s default), run in a child process
 whose whole process tree (the build and its Dask workers) is sampled for resident
@@ -122,7 +122,8 @@ def _child(
     build reads the faces back).
     """
     from morphable.correspond.run import CorrespondConfig
-    from morphable.model.build import build_dataset
+    from morphable.model.build import BuildConfig
+    from morphable.pipeline.build import build_dataset
 
     start = time.perf_counter()
     parts = dict.fromkeys(SCALING, 0.0)
@@ -146,12 +147,11 @@ def _child(
     result = build_dataset(
         subset,
         out,
+        BuildConfig(evaluate=evaluate, dtype=dtype),
         correspond_config=config,
         workers=workers,
         cache=out / "cache",
-        evaluate=evaluate,
         progress=progress,
-        dtype=dtype,
     )
     total = time.perf_counter() - start
     parts["quality"] += total - last[0]  # the experiments after the last report

@@ -122,7 +122,7 @@ def main() -> int:
 
     from morphable.correspond.run import CorrespondConfig, correspond_dataset
     from morphable.dataset import find_scans
-    from morphable.model.build import build_models, load_training_set
+    from morphable.model.build import BuildConfig, build_models, load_training_set
     from morphable.model.experiments import expression_basis, expression_differences
     from morphable.model.metrics import generalisation
     from morphable.model.pca import fit_pca
@@ -143,7 +143,7 @@ def main() -> int:
             f"{run.reference.n_points} reference vertices, {time.perf_counter() - start:.0f} s"
         )
         start = time.perf_counter()
-        build_models(tmp / "corr", tmp / "mixed_only", group_by=None, evaluate=False)
+        build_models(tmp / "corr", tmp / "mixed_only", BuildConfig(group_by="none", evaluate=False))
         t_mixed = time.perf_counter() - start
         start = time.perf_counter()
         build_models(tmp / "corr", tmp / "full")

@@ -216,8 +216,8 @@ def test_a_cached_rerun_reports_its_hits(tmp_path, capsys):
 
 
 def test_evaluate_fit_on_a_folder_without_photos_is_a_one_line_error(tmp_path, capsys):
-    from morphable.model.h5 import write_model_h5
     from morphable.model import build_model
+    from morphable.model.h5 import write_model_h5
 
     rng = np.random.default_rng(0)
     model = tmp_path / "m.h5"
@@ -257,8 +257,8 @@ def test_serve_on_every_interface_warns(tmp_path, capsys):
 
 
 def _tiny_model(path, *, colour=True):
-    from morphable.model.h5 import write_model_h5
     from morphable.model import build_model
+    from morphable.model.h5 import write_model_h5
 
     rng = np.random.default_rng(1)
     shapes = rng.normal(size=(6, 5, 3)) * 3

@@ -22,8 +22,9 @@ from morphable.dataset import find_scans
 from morphable.geometry import Landmarks, TexturedMesh
 from morphable.io import write_mesh
 from morphable.io.landmarks import write_landmarks
+from morphable.model.build import BuildConfig
 from morphable.model.h5 import read_model_h5
-from morphable.model.build import build_dataset
+from morphable.pipeline.build import build_dataset
 
 #: Bad subject folder: ``BAD/<Emotion>/<case>.<ext>`` keeps the BU-4DFE layout.
 BAD = "ZBAD"
@@ -127,7 +128,8 @@ def corpus_build(tmp_path_factory):
     corpus = make_corpus(root)
     out = root / "out"
     result = build_dataset(
-        corpus.scans, out, correspond_config=corpus.config, group_by=None, evaluate=False
+        corpus.scans, out, BuildConfig(group_by="none", evaluate=False),
+        correspond_config=corpus.config,
     )
     return corpus, result, out
 
@@ -174,7 +176,7 @@ def test_a_scan_broken_after_registration_is_a_build_failure(corpus_build, tmp_p
     (copy / "registered" / f"{victim}.ply").write_bytes(b"ply\nformat ascii 1.0\n")
     from morphable.model.build import build_models
 
-    result = build_models(copy, tmp_path / "out", group_by=None, evaluate=False)
+    result = build_models(copy, tmp_path / "out", BuildConfig(group_by="none", evaluate=False))
     stages = {scan: stage for scan, stage, _ in result.failures}
     assert stages[victim] == "build" and result.n_faces == 5
     assert all(stages[k] == "correspond" for k in corpus.bad)
@@ -183,13 +185,13 @@ def test_a_scan_broken_after_registration_is_a_build_failure(corpus_build, tmp_p
 
 
 def test_landmarking_failure_supersedes_the_missing_file_it_causes():
-    from morphable.model.build import _failures
+    from morphable.model.build import failure_rows
 
     skipped = {
         "a": "correspondence failed: a.pts: landmark file not found",
         "b": "b.ply: no such file",
     }
-    rows = _failures(skipped, ("c",), {"a": "no face found in a.png"})
+    rows = failure_rows(skipped, ("c",), {"a": "no face found in a.png"})
     assert rows == (
         ("a", "landmark", "no face found in a.png"),
         ("b", "build", "b.ply: no such file"),
@@ -203,9 +205,8 @@ def test_two_dask_workers_build_the_same_model_and_failures(corpus_build, tmp_pa
     build_dataset(
         corpus.scans,
         tmp_path,
+        BuildConfig(group_by="none", evaluate=False),
         correspond_config=corpus.config,
-        group_by=None,
-        evaluate=False,
         workers=2,
     )
     for name in ("model.h5", "failures.csv", "correspond/correspond.json"):

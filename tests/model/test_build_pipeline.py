@@ -15,13 +15,14 @@ from morphable.dataset import find_scans
 from morphable.errors import MorphableError
 from morphable.io import read_mesh
 from morphable.io.images import read_image
-from morphable.model.h5 import read_model_h5
 from morphable.model.build import (
-    build_dataset,
+    BuildConfig,
     build_models,
     component_grid,
     load_training_set,
 )
+from morphable.model.h5 import read_model_h5
+from morphable.pipeline.build import build_dataset
 from morphable.transforms.similarity import Similarity
 
 
@@ -116,7 +117,9 @@ def test_bad_scan_is_skipped_and_outliers_dropped(correspond_dir, tmp_path):
     broken = "M001/Happy/000"
     (copy / "registered" / f"{broken}.json").write_text("{not json")
     result = build_models(
-        copy, tmp_path / "out", group_by=None, outlier_fraction=0.2, evaluate=False
+        copy,
+        tmp_path / "out",
+        BuildConfig(group_by="none", outlier_fraction=0.2, evaluate=False),
     )
     assert set(result.skipped) == {victim, broken}
     assert f"{victim}.ply" in result.skipped[victim]
@@ -132,7 +135,7 @@ def test_bad_scan_is_skipped_and_outliers_dropped(correspond_dir, tmp_path):
 
 def test_group_by_subject_and_truncation(correspond_dir, tmp_path):
     result = build_models(
-        correspond_dir, tmp_path, group_by="subject", n_components=2, evaluate=False
+        correspond_dir, tmp_path, BuildConfig(group_by="subject", n_components=2, evaluate=False)
     )
     assert set(result.models) == {"mixed", "F001", "F002", "M001"}
     model = read_model_h5(result.models["F001"])
@@ -143,7 +146,7 @@ def test_unreadable_folder_raises(tmp_path):
     with pytest.raises(MorphableError, match="correspond.json"):
         build_models(tmp_path, tmp_path / "out")
     with pytest.raises(ValueError, match="group_by"):
-        build_models(tmp_path, tmp_path / "out", group_by="age")
+        build_models(tmp_path, tmp_path / "out", BuildConfig(group_by="age"))
 
 
 def test_build_dataset_corresponds_then_builds(correspond_dir, tmp_path):
@@ -153,9 +156,8 @@ def test_build_dataset_corresponds_then_builds(correspond_dir, tmp_path):
     result = build_dataset(
         correspond_dir.parent / "scans",
         tmp_path,
+        BuildConfig(group_by="none", evaluate=False),
         correspond_config=config,
-        group_by=None,
-        evaluate=False,
         progress=lambda stage, done, total: stages.append(stage),
     )
     assert (tmp_path / "correspond" / "correspond.json").is_file()
@@ -174,7 +176,7 @@ def test_training_set_reads_sorted_ids(correspond_dir):
 
 def test_float32_build_matches_float64(built, correspond_dir, tmp_path):
     reference, out = built
-    result = build_models(correspond_dir, tmp_path, dtype="float32", evaluate=False)
+    result = build_models(correspond_dir, tmp_path, BuildConfig(dtype="float32", evaluate=False))
     ref = read_model_h5(reference.models["mixed"])
     low = read_model_h5(result.models["mixed"])
     assert low.shape.n_components == ref.shape.n_components
@@ -185,7 +187,7 @@ def test_float32_build_matches_float64(built, correspond_dir, tmp_path):
     np.testing.assert_allclose(leading, 1.0, atol=1e-4)  # same directions (signs too)
     assert json.loads((tmp_path / "build.json").read_text())["options"]["dtype"] == "float32"
     with pytest.raises(ValueError, match="dtype"):
-        build_models(correspond_dir, tmp_path / "bad", dtype="float16")
+        build_models(correspond_dir, tmp_path / "bad", BuildConfig(dtype="float16"))
 
 
 def test_expression_model_is_built_beside_the_mixed_one(built):
@@ -212,7 +214,7 @@ def test_expression_model_is_built_beside_the_mixed_one(built):
 
 def test_no_expression_keeps_the_mixed_model_in_model_h5(correspond_dir, tmp_path):
     result = build_models(
-        correspond_dir, tmp_path, group_by=None, evaluate=False, expression=False
+        correspond_dir, tmp_path, BuildConfig(group_by="none", evaluate=False, expression=False)
     )
     assert result.expression_model is None and result.models["mixed"] == tmp_path / "model.h5"
     assert not read_model_h5(tmp_path / "model.h5").has_expression

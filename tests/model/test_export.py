@@ -10,8 +10,8 @@ from scipy.io import loadmat
 
 from morphable.errors import MorphableError
 from morphable.io import read_mesh
-from morphable.model.export import write_eos_model, write_lsfm_mat, write_mean_and_extremes
 from morphable.model import build_model
+from morphable.model.export import write_eos_model, write_lsfm_mat, write_mean_and_extremes
 
 HAVE_EOS = importlib.util.find_spec("eos") is not None
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from morphable.errors import FormatError
-from morphable.model.h5 import read_model_h5, write_model_h5
 from morphable.model import build_model
+from morphable.model.h5 import read_model_h5, write_model_h5
 
 
 def _data(rng, k=12, n=30):

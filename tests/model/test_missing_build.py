@@ -9,8 +9,8 @@ import numpy as np
 
 from morphable.geometry import TexturedMesh
 from morphable.io import write_mesh
+from morphable.model.build import BuildConfig, build_models, load_training_set
 from morphable.model.h5 import read_model_h5
-from morphable.model.build import build_models, load_training_set
 from morphable.transforms.similarity import Similarity
 
 
@@ -68,10 +68,12 @@ def test_unobserved_vertices_are_re_estimated_and_the_method_recorded(tmp_path):
     folder = _folder(tmp_path / "corr", faces, colours, holes)
     data, _ = load_training_set(folder)
     assert (~data.observed).sum() == 20 * len(faces)
-    build_models(folder, tmp_path / "kept", evaluate=False, group_by=None)
+    build_models(folder, tmp_path / "kept", BuildConfig(evaluate=False, group_by="none"))
     kept = json.loads((tmp_path / "kept" / "build.json").read_text())["missing_data"]
     assert kept["method"].startswith("kept") and kept["unobserved_vertex_fraction"] > 0
-    build_models(folder, tmp_path / "out", evaluate=False, group_by=None, missing="reestimate")
+    build_models(
+        folder, tmp_path / "out", BuildConfig(evaluate=False, group_by="none", missing="reestimate")
+    )
     summary = json.loads((tmp_path / "out" / "build.json").read_text())
     record = summary["missing_data"]
     assert record["method"].startswith("leave-one-out Gaussian posterior")
@@ -90,5 +92,5 @@ def test_without_unobserved_vertices_the_build_is_the_plain_one(tmp_path):
     folder = _folder(tmp_path / "corr", faces, colours, [np.array([], int)] * len(faces))
     data, _ = load_training_set(folder)
     assert data.observed is None
-    build_models(folder, tmp_path / "out", evaluate=False, group_by=None)
+    build_models(folder, tmp_path / "out", BuildConfig(evaluate=False, group_by="none"))
     assert "missing_data" not in json.loads((tmp_path / "out" / "build.json").read_text())

@@ -48,8 +48,8 @@ def served(tmp_path_factory) -> Path:
     """
     from morphable.io import read_mesh
     from morphable.io.landmarks import read_landmarks, write_landmarks
-    from morphable.model.h5 import write_model_h5
     from morphable.landmarks.schemes import propose_112
+    from morphable.model.h5 import write_model_h5
     from morphable.model.model import build_model
     from morphable.synth import synthesise_dataset
     from morphable.synth.scanner import ScannerConfig

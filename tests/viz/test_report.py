@@ -13,7 +13,7 @@ import pytest
 from morphable.errors import MorphableError
 from morphable.geometry import TexturedMesh
 from morphable.io import write_mesh
-from morphable.model.build import build_models
+from morphable.model.build import BuildConfig, build_models
 from morphable.transforms.similarity import Similarity
 from morphable.viz.figures import (
     components_figure,
@@ -102,7 +102,7 @@ def build_dir(tmp_path_factory) -> Path:
         "S03/Sad/000,True,texture,0.9,4.2,3,eye points off the surface\n"
         "S00/Happy/000,False,texture,0.1,0.1,0,\n"
     )
-    build_models(root / "corr", root / "build", outlier_fraction=0.1)
+    build_models(root / "corr", root / "build", BuildConfig(outlier_fraction=0.1))
     return root / "build"
 
 
@@ -144,7 +144,7 @@ def test_missing_build_and_explicit_destination(tmp_path):
 
 def test_report_without_evaluation(tmp_path):
     _fake_correspond(tmp_path / "corr", subjects=2)
-    build_models(tmp_path / "corr", tmp_path / "b", evaluate=False)
+    build_models(tmp_path / "corr", tmp_path / "b", BuildConfig(evaluate=False))
     target = write_report(tmp_path / "b", tmp_path / "elsewhere" / "r.html", face_size=SIZE)
     assert target == tmp_path / "elsewhere" / "r.html"
     document = target.read_text(encoding="utf-8")

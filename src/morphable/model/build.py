@@ -46,9 +46,13 @@ Artefacts under ``OUT``
     :mod:`morphable.geometry.plausibility`), and each model's size and the plausibility
     of its mean and mean ± 3 sigma faces (:func:`~morphable.model.plausibility.model_plausibility`).
 ``failures.csv``
-    (:func:`build_dataset` only) one row per scan that did not go into the model:
-    ``scan, stage, reason`` with stage ``landmark``, ``correspond``, ``build`` or
-    ``outlier``; the reason names the file and the problem.
+    One row per scan that did not go into the model: ``scan, stage, reason`` with stage
+    ``correspond``, ``build`` or ``outlier`` (and ``landmark`` when the build stage,
+    :func:`morphable.pipeline.build.build_dataset`, landmarked the scans); the reason
+    names the file and the problem.
+
+``build.json``, ``outliers.csv`` and ``failures.csv`` are read and written by
+:mod:`morphable.model.build_files`.
 
 Everything is deterministic: inputs are read in sorted id order, PCA sums in a canonical
 order, every random choice comes from ``seed``; no timestamps or output paths are stored.
@@ -56,12 +60,11 @@ order, every random choice comes from ``seed``; no timestamps or output paths ar
 
 from __future__ import annotations
 
-import csv
 import io
 import json
 import re
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 
@@ -71,22 +74,29 @@ from morphable.errors import MorphableError
 from morphable.geometry.plausibility import PlausibilityCheck
 from morphable.io import read_mesh
 from morphable.io.atomic import atomic_write
-from morphable.model.coefficients import write_coefficients_csv
 from morphable.io.images import read_image, write_image
+from morphable.model.build_files import (
+    BUILD_FORMAT,
+    OutlierRow,
+    write_build_summary,
+    write_failures,
+    write_outliers,
+)
+from morphable.model.coefficients import write_coefficients_csv
+from morphable.model.experiments import emotion_separation, projection_experiment
 from morphable.model.export import (
     write_blendshape_meshes,
     write_eos_blendshapes,
     write_eos_model,
     write_mean_and_extremes,
 )
-from morphable.model.h5 import write_model_h5
-from morphable.model.experiments import emotion_separation, projection_experiment
 from morphable.model.expression import (
     build_expression_model,
     can_build_expression,
     identity_consistency,
     training_coefficients,
 )
+from morphable.model.h5 import write_model_h5
 from morphable.model.metrics import compactness, generalisation, specificity
 from morphable.model.model import MorphableModel, build_model, submodel_from_pca
 from morphable.model.outliers import OutlierRanking, _default_components, screen_outliers
@@ -95,13 +105,16 @@ from morphable.model.plausibility import model_plausibility
 from morphable.transforms.similarity import Similarity
 
 __all__ = [
+    "DTYPES",
+    "GROUP_BY",
+    "MISSING",
+    "BuildConfig",
     "BuildResult",
     "TrainingSet",
-    "build_dataset",
     "build_models",
     "component_grid",
+    "failure_rows",
     "load_training_set",
-    "write_failures",
 ]
 
 #: ``modelinfo/build-time`` of every model we write: a fixed value, so rebuilds are
@@ -118,11 +131,111 @@ SPECIFICITY_SAMPLES = 50
 SPECIFICITY_COMPONENTS = (1, 2, 3, 5, 10, 20, 50, 100, 200)
 #: Components shown in the mean/±3 sigma previews (thesis figs. 7.1-7.4).
 PREVIEW_COMPONENTS = 3
-_GROUP_KEYS = ("emotion", "subject")
 #: sigma^2 per coordinate (mm^2) and per colour channel of the missing-data estimate of
 #: unobserved vertices (:mod:`morphable.model.missing`): registration error and noise.
 MISSING_SHAPE_NOISE_MM2 = 1.0
 MISSING_COLOUR_NOISE = 1e-3
+#: What ``group_by`` may be: one extra model per emotion, per subject, or none.
+GROUP_BY = ("emotion", "subject", "none")
+#: What the faces' unobserved vertices hold in the PCA (:class:`BuildConfig`).
+MISSING = ("keep", "reestimate")
+#: Precisions of the faces held for the build (``morphable build --dtype``).
+DTYPES = ("float64", "float32")
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """Options of the build stage (:func:`build_models`), validated when made.
+
+    Attributes
+    ----------
+    group_by : {"emotion", "subject", "none"}
+        One extra model per distinct value (groups of fewer than 2 faces are skipped and
+        recorded); ``"none"``: the mixed model only.
+    tangent : bool
+        Tangent-space PCA (thesis 6.4.1), else plain PCA in mm.
+    n_components : int or None
+        Keep at most this many components per sub-model (None: all, ``k - 1``).
+    outlier_fraction : float in [0, 1)
+        Drop this share of the worst-ranked faces (by shape score) before building; the
+        ranking is always written to ``outliers.csv``.
+    evaluate : bool
+        Compute ``quality.json``, ``experiments.json`` and ``projection.npz``.
+    seed : int
+        Seeds every random choice (held-out faces, specificity samples, subsamples).
+    dtype : {"float64", "float32"}
+        Precision in which the faces are held and the PCA's matrix products run
+        (:func:`~morphable.model.pca.fit_pca`); float32 halves the memory of the faces.
+        The eigendecomposition, the components and the model files are the same
+        precision either way (float64 in memory, float32 on disk), and float32 changes
+        the leading components by about 1e-5 relative.
+    expression : bool
+        Also build identity and expression apart (module docstring) when the faces allow
+        it (:func:`~morphable.model.expression.can_build_expression`).
+    missing : {"keep", "reestimate"}
+        What the faces' unobserved vertices (``filled_vertices`` of each registration)
+        hold in the PCA: the correspondence stage's prediction as it is (``"keep"``: a
+        leave-one-out posterior of the other registrations,
+        :mod:`morphable.correspond.completion`), or re-estimated here from the observed
+        entries (``"reestimate"``: :mod:`morphable.model.missing`). ``"keep"`` is the
+        default: on the demo's faces the re-estimate made training faces and the
+        ±3 sd faces implausible (docs/model-quality.md). ``build.json`` records which.
+
+    Raises
+    ------
+    ValueError
+        An option out of its range or of the wrong type; the message names the option.
+
+    Examples
+    --------
+    >>> BuildConfig(group_by="subject", n_components=10).tangent
+    True
+    >>> BuildConfig(outlier_fraction=1.5)
+    Traceback (most recent call last):
+    ...
+    ValueError: outlier_fraction must lie in [0, 1), got 1.5
+    """
+
+    group_by: str = "emotion"
+    tangent: bool = True
+    n_components: int | None = None
+    outlier_fraction: float = 0.0
+    evaluate: bool = True
+    seed: int = 0
+    dtype: str = "float64"
+    expression: bool = True
+    missing: str = "keep"
+
+    def __post_init__(self) -> None:
+        if self.group_by not in GROUP_BY:
+            raise ValueError(f"group_by must be one of {GROUP_BY}, got {self.group_by!r}")
+        for name in ("tangent", "evaluate", "expression"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        if self.n_components is not None and (
+            isinstance(self.n_components, bool)
+            or not isinstance(self.n_components, int)
+            or self.n_components < 1
+        ):
+            raise ValueError(
+                f"n_components must be a whole number >= 1 or None, got {self.n_components!r}"
+            )
+        fraction = self.outlier_fraction
+        if isinstance(fraction, bool) or not isinstance(fraction, int | float):
+            raise ValueError(f"outlier_fraction must be a number, got {fraction!r}")
+        if not 0.0 <= fraction < 1.0:
+            raise ValueError(f"outlier_fraction must lie in [0, 1), got {fraction}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise ValueError(f"seed must be a whole number, got {self.seed!r}")
+        if str(self.dtype) not in DTYPES:
+            raise ValueError(f"dtype must be one of {DTYPES}, got {self.dtype!r}")
+        if self.missing not in MISSING:
+            raise ValueError(f"missing must be 'keep' or 'reestimate', got {self.missing!r}")
+
+    @property
+    def groups(self) -> str | None:
+        """``group_by`` as :func:`build_models` groups by: None for ``"none"``."""
+        return None if self.group_by == "none" else self.group_by
 
 
 @dataclass(frozen=True, eq=False)
@@ -340,10 +453,6 @@ def load_training_set(
     return training, dict(sorted(skipped.items()))
 
 
-#: Precisions of the faces held for the build (``morphable build --dtype``).
-DTYPES = ("float64", "float32")
-
-
 def _check_dtype(dtype: str) -> np.dtype:
     if str(dtype) not in DTYPES:
         raise ValueError(f"dtype must be one of {DTYPES}, got {dtype!r}")
@@ -485,90 +594,49 @@ def _write_json(path: Path, data) -> None:
         handle.write("\n")
 
 
-def _write_outliers(path: Path, data: TrainingSet, ranking, colour_scores, dropped) -> None:
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(
-        ["rank", "scan", "subject", "emotion", "shape_score", "colour_score", "dropped"]
-    )
-    for rank, i in enumerate(ranking.order, start=1):
-        writer.writerow(
-            [
-                rank,
-                data.ids[i],
-                data.subjects[i],
-                data.emotions[i],
-                f"{ranking.scores[i]:.6f}",
-                "" if colour_scores is None else f"{colour_scores[i]:.6f}",
-                int(data.ids[i] in dropped),
-            ]
+def _outlier_rows(data: TrainingSet, ranking, colour_scores, dropped) -> list[OutlierRow]:
+    """``outliers.csv``'s rows: every face, most outlying first."""
+    return [
+        OutlierRow(
+            rank,
+            data.ids[i],
+            data.subjects[i],
+            data.emotions[i],
+            float(ranking.scores[i]),
+            None if colour_scores is None else float(colour_scores[i]),
+            data.ids[i] in dropped,
         )
-    with atomic_write(path, "w") as handle:
-        handle.write(buffer.getvalue())
+        for rank, i in enumerate(ranking.order, start=1)
+    ]
 
 
 def build_models(
     correspond_dir: Path,
     out: Path,
+    config: BuildConfig | None = None,
     *,
-    group_by: str | None = "emotion",
-    tangent: bool = True,
-    n_components: int | None = None,
-    outlier_fraction: float = 0.0,
-    evaluate: bool = True,
-    seed: int = 0,
     progress: Callable[[str, int, int], None] | None = None,
-    dtype: str = "float64",
-    expression: bool = True,
-    missing: str = "keep",
 ) -> BuildResult:
     """Build the mixed and per-group morphable models of a correspondence folder.
 
     Parameters
     ----------
     correspond_dir : Path
-        Output of ``morphable correspond`` (:func:`~morphable.correspond.run.correspond_dataset`).
+        Output of ``morphable correspond``
+        (:func:`~morphable.correspond.run.correspond_dataset`).
     out : Path
         Output folder (artefacts in the module docstring).
-    group_by : {"emotion", "subject"} or None
-        One extra model per distinct value (groups of fewer than 2 faces are skipped and
-        recorded); None: the mixed model only.
-    tangent : bool
-        Tangent-space PCA (thesis 6.4.1) or plain PCA.
-    n_components : int, optional
-        Keep at most this many components per sub-model (default: all, ``k - 1``).
-    outlier_fraction : float in [0, 1)
-        Drop this share of the worst-ranked faces (by shape score) before building; the
-        ranking is always written to ``outliers.csv``.
-    evaluate : bool
-        Compute ``quality.json``, ``experiments.json`` and ``projection.npz``.
-    seed : int
-        Seeds every random choice (held-out faces, specificity samples, subsamples).
-    progress : callable, optional
+    config : BuildConfig, optional
+        The options (default ``BuildConfig()``: per-emotion models, tangent-space PCA,
+        every component, no outliers dropped, evaluated, float64, with the expression
+        model, unobserved vertices kept).
+    progress : callable, keyword-only, optional
         ``progress(stage, done, total)``.
-    dtype : {"float64", "float32"}
-        Precision in which the faces are held and the PCA's matrix products run
-        (:func:`~morphable.model.pca.fit_pca`); float32 halves the memory of the faces.
-        The eigendecomposition, the components and the model files are the same
-        precision either way (float64 in memory, float32 on disk), and float32 changes
-        the leading components by about 1e-5 relative.
-    expression : bool
-        Also build identity and expression apart (module docstring) when the faces allow
-        it (:func:`~morphable.model.expression.can_build_expression`).
-    missing : {"keep", "reestimate"}
-        What the faces' unobserved vertices (``filled_vertices`` of each registration)
-        hold in the PCA: the correspondence stage's prediction as it is (``"keep"``: a
-        leave-one-out posterior of the other registrations, :mod:`morphable.correspond.completion`),
-        or re-estimated here from the observed entries (``"reestimate"``:
-        :mod:`morphable.model.missing`). On the demo's 12 faces with dlib landmarks the
-        re-estimate made 9 of 12 training faces and the ±3 sd faces implausible (folds and
-        spikes, :mod:`morphable.geometry.plausibility`) where the kept prediction made none:
-        ``"keep"`` is the default until that is understood. ``build.json`` records which.
 
-    Memory: the faces are held once (``2 k N 3`` values of ``dtype``); the PCA works
-    through them in blocks (no copy), the mixed model is built once (it doubles as the
-    outlier-screening model when nothing is dropped), every other model is evaluated and
-    let go as soon as it is written.
+    Memory: the faces are held once (``2 k N 3`` values of ``config.dtype``); the PCA
+    works through them in blocks (no copy), the mixed model is built once (it doubles as
+    the outlier-screening model when nothing is dropped), every other model is evaluated
+    and let go as soon as it is written.
 
     Returns
     -------
@@ -579,18 +647,18 @@ def build_models(
     MorphableError
         The folder cannot be read or holds fewer than 2 usable faces.
     """
-    if group_by is not None and group_by not in _GROUP_KEYS:
-        raise ValueError(f"group_by must be one of {_GROUP_KEYS} or None, got {group_by!r}")
-    if not 0.0 <= outlier_fraction < 1.0:
-        raise ValueError(f"outlier_fraction must lie in [0, 1), got {outlier_fraction}")
+    config = BuildConfig() if config is None else config
+    if not isinstance(config, BuildConfig):
+        raise TypeError(f"config must be a BuildConfig, got {type(config).__name__}")
+    group_by = config.groups
+    tangent, n_components = config.tangent, config.n_components
+    outlier_fraction, evaluate, seed = config.outlier_fraction, config.evaluate, config.seed
+    dtype, expression, missing = config.dtype, config.expression, config.missing
     out = Path(out)
-    _check_dtype(dtype)
     data, skipped = load_training_set(correspond_dir, progress=progress, dtype=dtype)
     # correspond.json lists every scan once, registered or failed
     n_scans = len(data) + len(skipped)
     rng = np.random.default_rng(seed)
-    if missing not in ("keep", "reestimate"):
-        raise ValueError(f"missing must be 'keep' or 'reestimate', got {missing!r}")
     missing_data = _complete_missing(data) if missing == "reestimate" else _kept_missing(data)
     implausible = _implausible_faces(data)
 
@@ -616,7 +684,9 @@ def build_models(
         ).scores
         del colour_model
         dropped = tuple(data.ids[i] for i in np.setdiff1d(np.arange(len(data)), kept))
-        _write_outliers(out / "outliers.csv", data, ranking, colour_scores, set(dropped))
+        write_outliers(
+            out / "outliers.csv", _outlier_rows(data, ranking, colour_scores, set(dropped))
+        )
         if dropped:
             data = data.subset(kept)
 
@@ -696,10 +766,10 @@ def build_models(
     if evaluate:
         _evaluate(out, data, groups, mixed, quality, rng, tangent)
 
-    _write_json(
+    write_build_summary(
         out / "build.json",
         {
-            "format": "morphable-build/1",
+            "format": BUILD_FORMAT,
             "correspond_dir": str(correspond_dir),
             "options": {
                 "group_by": group_by,
@@ -730,7 +800,7 @@ def build_models(
             "evaluated": evaluate,
         },
     )
-    failures = _failures(skipped, dropped)
+    failures = failure_rows(skipped, dropped)
     write_failures(out / "failures.csv", failures)
     return BuildResult(
         out=out,
@@ -850,12 +920,22 @@ def _complete_missing(data: TrainingSet) -> dict | None:
     return record
 
 
-def _failures(
+def failure_rows(
     skipped: Mapping[str, str],
     dropped: tuple[str, ...],
     landmark_failed: Mapping[str, str] | None = None,
 ) -> tuple[tuple[str, str, str], ...]:
-    """``(scan, stage, reason)`` per scan not in the model, sorted by scan.
+    """``failures.csv``'s rows: ``(scan, stage, reason)`` per scan not in the model, sorted
+    by scan.
+
+    Parameters
+    ----------
+    skipped : mapping of str to str
+        :attr:`BuildResult.skipped`.
+    dropped : tuple of str
+        :attr:`BuildResult.dropped`.
+    landmark_failed : mapping of str to str, optional
+        Scan id -> why the landmark stage found no landmarks.
 
     A scan gets one row, for the earliest stage it failed in: a landmarking failure
     supersedes the correspondence stage's "landmark file not found" that follows it.
@@ -872,25 +952,6 @@ def _failures(
         if scan_id in rows:
             rows[scan_id] = ("landmark", reason)
     return tuple((k, *rows[k]) for k in sorted(rows))
-
-
-def write_failures(path: Path, failures) -> None:
-    """Write ``failures.csv`` (header ``scan,stage,reason``) atomically.
-
-    Parameters
-    ----------
-    path : Path
-    failures : iterable of (str, str, str)
-        ``(scan, stage, reason)`` rows, written in the given order.
-    """
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(["scan", "stage", "reason"])
-    for row in failures:
-        # one line per scan: multi-line messages (tracebacks of parsers) are joined
-        writer.writerow([" ".join(str(part).split()) for part in row])
-    with atomic_write(Path(path), "w") as handle:
-        handle.write(buffer.getvalue())
 
 
 def _evaluate(out, data: TrainingSet, groups, mixed, quality, rng, tangent) -> None:
@@ -936,106 +997,3 @@ def _evaluate(out, data: TrainingSet, groups, mixed, quality, rng, tangent) -> N
     np.savez(buffer, **arrays)  # entries carry zipfile's fixed 1980 date: reproducible bytes
     with atomic_write(out / "projection.npz", "wb") as handle:
         handle.write(buffer.getvalue())
-
-
-def build_dataset(
-    dataset_dir: Path,
-    out: Path,
-    *,
-    group_by: str | None = "emotion",
-    correspond_config=None,
-    tangent: bool = True,
-    n_components: int | None = None,
-    outlier_fraction: float = 0.0,
-    evaluate: bool = True,
-    progress: Callable[[str, int, int], None] | None = None,
-    workers: int | None = None,
-    scheduler: str | None = None,
-    cache: Path | None = None,
-    dtype: str = "float64",
-    expression: bool = True,
-) -> BuildResult:
-    """Landmark (where files are missing), correspond into ``out/correspond``, build.
-
-    Parameters
-    ----------
-    dataset_dir : Path
-        A dataset root (:func:`~morphable.dataset.find_scans`).
-    out : Path
-        Output folder; the correspondence goes to ``out / "correspond"``.
-    correspond_config : CorrespondConfig, optional
-        Correspondence options; its ``landmarks_dir`` / ``landmark_suffix`` say where
-        landmark files are looked for. Scans without one are landmarked with
-        :func:`~morphable.landmarks.run.landmark_dataset` (only when the suffix is
-        ``.pts``, the landmark stage's output).
-    group_by, tangent, n_components, outlier_fraction, evaluate, progress, dtype, expression
-        As :func:`build_models`.
-    workers, scheduler
-        Where the per-scan correspondence stages run (None/1: this process; N: a local
-        Dask cluster; ``tcp://host:port``: a running Dask scheduler), as
-        :func:`~morphable.correspond.run.correspond_dataset`. The outputs do not depend
-        on it.
-    cache : Path, optional
-        Content-addressed store of finished registrations (e.g. ``out / "cache"``): a
-        re-run skips them (:func:`~morphable.correspond.run.correspond_dataset`).
-
-    Returns
-    -------
-    BuildResult
-        With ``n_scans`` the scans found in ``dataset_dir`` and ``failures`` (also
-        ``out/failures.csv``) every scan that did not go into the model, landmarking
-        failures included.
-
-    Raises
-    ------
-    MorphableError
-        Fewer than two scans could be landmarked or registered (nothing to build).
-    """
-    from morphable.correspond.run import CorrespondConfig, correspond_dataset, landmark_path
-    from morphable.dataset import find_scans
-
-    _check_dtype(dtype)  # before the long correspondence
-    config = correspond_config or CorrespondConfig()
-    dataset = find_scans(Path(dataset_dir))
-    missing = [s for s in dataset if not landmark_path(s, config).is_file()]
-    if missing and config.landmark_suffix == ".pts":
-        from morphable.dataset import Dataset
-        from morphable.landmarks.run import landmark_dataset
-
-        def report(done: int, total: int, scan_id: str) -> None:
-            if progress is not None:
-                progress("landmark", done, total)
-
-        landmarked = landmark_dataset(
-            Dataset(dataset.root, dataset.layout, tuple(missing)),
-            out=None if config.landmarks_dir is None else Path(config.landmarks_dir),
-            progress=report,
-        )
-        landmark_failed = {s.scan_id: s.error or "no landmarks found" for s in landmarked.failed}
-    else:
-        landmark_failed = {}
-    correspond_dataset(
-        dataset,
-        Path(out) / "correspond",
-        config,
-        progress=progress,
-        workers=workers,
-        scheduler=scheduler,
-        cache=cache,
-    )
-    result = build_models(
-        Path(out) / "correspond",
-        out,
-        group_by=group_by,
-        tangent=tangent,
-        n_components=n_components,
-        outlier_fraction=outlier_fraction,
-        evaluate=evaluate,
-        progress=progress,
-        dtype=dtype,
-        expression=expression,
-    )
-    failures = _failures(result.skipped, result.dropped, landmark_failed)
-    if failures != result.failures:
-        write_failures(Path(out) / "failures.csv", failures)
-    return replace(result, n_scans=len(dataset), failures=failures)

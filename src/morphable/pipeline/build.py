@@ -1,0 +1,109 @@
+"""The build stage: landmark (where files are missing), correspond, build the models.
+
+:func:`build_dataset` runs the three stages over a dataset folder: the landmark stage
+(:func:`morphable.pipeline.landmark.landmark_dataset`) for scans without a landmark
+file, the correspondence stage into ``out/correspond``
+(:func:`~morphable.correspond.run.correspond_dataset`), and the model building
+(:func:`morphable.model.build.build_models`) into ``out``. Its own artefact is the
+``failures.csv`` that covers all three (:mod:`morphable.model.build_files`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+from morphable.correspond.run import CorrespondConfig, correspond_dataset, landmark_path
+from morphable.dataset import Dataset, find_scans
+from morphable.model.build import BuildConfig, BuildResult, build_models, failure_rows
+from morphable.model.build_files import write_failures
+from morphable.pipeline.landmark import landmark_dataset
+
+__all__ = ["build_dataset"]
+
+
+def build_dataset(
+    dataset_dir: Path,
+    out: Path,
+    config: BuildConfig | None = None,
+    *,
+    correspond_config: CorrespondConfig | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    cache: Path | None = None,
+) -> BuildResult:
+    """Landmark (where files are missing), correspond into ``out/correspond``, build.
+
+    Parameters
+    ----------
+    dataset_dir : Path
+        A dataset root (:func:`~morphable.dataset.find_scans`).
+    out : Path
+        Output folder; the correspondence goes to ``out / "correspond"``.
+    config : BuildConfig, optional
+        The model building's options (:func:`~morphable.model.build.build_models`).
+    correspond_config : CorrespondConfig, keyword-only, optional
+        Correspondence options; its ``landmarks_dir`` / ``landmark_suffix`` say where
+        landmark files are looked for. Scans without one are landmarked with
+        :func:`~morphable.pipeline.landmark.landmark_dataset` (only when the suffix is
+        ``.pts``, the landmark stage's output).
+    progress : callable, keyword-only, optional
+        ``progress(stage, done, total)`` of every stage.
+    workers, scheduler : keyword-only
+        Where the per-scan correspondence stages run (None/1: this process; N: a local
+        Dask cluster; ``tcp://host:port``: a running Dask scheduler), as
+        :func:`~morphable.correspond.run.correspond_dataset`. The outputs do not depend
+        on it.
+    cache : Path, keyword-only, optional
+        Content-addressed store of finished registrations (e.g. ``out / "cache"``): a
+        re-run skips them (:func:`~morphable.correspond.run.correspond_dataset`).
+
+    Returns
+    -------
+    BuildResult
+        With ``n_scans`` the scans found in ``dataset_dir`` and ``failures`` (also
+        ``out/failures.csv``) every scan that did not go into the model, landmarking
+        failures included.
+
+    Raises
+    ------
+    MorphableError
+        Fewer than two scans could be landmarked or registered (nothing to build).
+    """
+    config = BuildConfig() if config is None else config  # validated before the long run
+    if not isinstance(config, BuildConfig):
+        raise TypeError(f"config must be a BuildConfig, got {type(config).__name__}")
+    correspond_config = correspond_config or CorrespondConfig()
+    dataset = find_scans(Path(dataset_dir))
+    missing = [s for s in dataset if not landmark_path(s, correspond_config).is_file()]
+    if missing and correspond_config.landmark_suffix == ".pts":
+
+        def report(done: int, total: int, scan_id: str) -> None:
+            if progress is not None:
+                progress("landmark", done, total)
+
+        landmarks_dir = correspond_config.landmarks_dir
+        landmarked = landmark_dataset(
+            Dataset(dataset.root, dataset.layout, tuple(missing)),
+            out=None if landmarks_dir is None else Path(landmarks_dir),
+            progress=report,
+        )
+        landmark_failed = {s.scan_id: s.error or "no landmarks found" for s in landmarked.failed}
+    else:
+        landmark_failed = {}
+    correspond_dataset(
+        dataset,
+        Path(out) / "correspond",
+        correspond_config,
+        progress=progress,
+        workers=workers,
+        scheduler=scheduler,
+        cache=cache,
+    )
+    result = build_models(Path(out) / "correspond", out, config, progress=progress)
+    failures = failure_rows(result.skipped, result.dropped, landmark_failed)
+    if failures != result.failures:
+        write_failures(Path(out) / "failures.csv", failures)
+    return replace(result, n_scans=len(dataset), failures=failures)
