@@ -66,23 +66,28 @@ def test_build_passes_its_model_options_to_build_dataset(tmp_path, monkeypatch):
     """--components, --dtype, --plain-pca and --no-cache reach build_dataset unchanged."""
     from typer.testing import CliRunner
 
-    import morphable.model.build as build_module
+    import morphable.pipeline.build as build_module
     from morphable.cli import app
+    from morphable.model.build import BuildConfig
 
     seen = {}
 
-    def fake_build(dataset, out, **kwargs):
-        seen.update(kwargs)
+    def fake_build(dataset, out, config, **kwargs):
+        seen.update(kwargs, config=config)
         raise SystemExit(0)  # the options are what this test checks, not the build
 
     monkeypatch.setattr(build_module, "build_dataset", fake_build)
     base = ["build", str(tmp_path), "-o", str(tmp_path / "o")]
+    assert CliRunner().invoke(app, base).exit_code == 0
+    assert seen["config"] == BuildConfig() and seen["cache"] == tmp_path / "o" / "cache"
     options = ["--components", "7", "--dtype", "float32", "--plain-pca", "--no-cache"]
     assert CliRunner().invoke(app, base + options).exit_code == 0
-    assert seen["n_components"] == 7
-    assert seen["dtype"] == "float32"
-    assert seen["tangent"] is False
+    assert seen["config"] == BuildConfig(n_components=7, dtype="float32", tangent=False)
     assert seen["cache"] is None
+    assert CliRunner().invoke(app, [*base, "--cache", str(tmp_path / "c")]).exit_code == 0
+    assert seen["cache"] == tmp_path / "c"
+    assert CliRunner().invoke(app, [*base, "--mask-margin", "4"]).exit_code == 0
+    assert seen["correspond_config"].mask_margin == 4.0
     seen.clear()
     assert CliRunner().invoke(app, [*base, "--components", "0"]).exit_code != 0
     assert seen == {}
@@ -93,12 +98,12 @@ def test_refine_and_subject_flow_reach_the_correspondence_config(tmp_path, monke
     and --no-landmark-prior say otherwise."""
     from typer.testing import CliRunner
 
-    import morphable.model.build as build_module
+    import morphable.pipeline.build as build_module
     from morphable.cli import app
 
     seen = {}
 
-    def fake_build(dataset, out, **kwargs):
+    def fake_build(dataset, out, config, **kwargs):
         seen.update(kwargs)
         raise SystemExit(0)
 
@@ -370,9 +375,9 @@ def test_build_shows_one_bar_per_stage_counting_scans(tmp_path, monkeypatch, cap
     own row and unit."""
     from types import SimpleNamespace
 
-    import morphable.model.build as build_module
+    import morphable.pipeline.build as build_module
 
-    def fake_build(dataset, out, *, progress, **kwargs):
+    def fake_build(dataset, out, config, *, progress, **kwargs):
         for done in range(1, 10):
             progress("registration", done, 9)
         for done in range(1, 5):
@@ -396,3 +401,73 @@ def test_build_shows_one_bar_per_stage_counting_scans(tmp_path, monkeypatch, cap
 def test_report_with_truth_needs_a_build(tmp_path, capsys):
     code, _, err = _main(capsys, "report", str(tmp_path), "--truth", str(tmp_path))
     assert code == 1 and "build.json: not found" in err and "Traceback" not in err
+
+
+def test_config_file_sets_the_stage_configs_and_flags_override_it(tmp_path, monkeypatch):
+    """--config FILE.toml fills CorrespondConfig and BuildConfig field by field; an option
+    given on the command line wins; a key that is no field is a one-line error."""
+    from typer.testing import CliRunner
+
+    import morphable.correspond.run as correspond_module
+    import morphable.pipeline.build as build_module
+    from morphable.cli import app
+    from morphable.correspond.landmark_prior import LandmarkPriorConfig
+    from morphable.model.build import BuildConfig
+
+    seen = {}
+
+    def fake_build(dataset, out, config, **kwargs):
+        seen.update(kwargs, config=config)
+        raise SystemExit(0)
+
+    def fake_correspond(dataset, out, config, **kwargs):
+        seen.update(kwargs, correspond_config=config)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(build_module, "build_dataset", fake_build)
+    monkeypatch.setattr(correspond_module, "correspond_dataset", fake_correspond)
+    (tmp_path / "scans").mkdir()
+    (tmp_path / "scans" / "a.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    toml = tmp_path / "tuned.toml"
+    toml.write_text(
+        '[correspond]\nwarp = "pwa"\nrefine = "nicp"\nmask_margin = 3.0\n'
+        "[correspond.landmark_prior]\nshared_weight = 0.3\n"
+        '[build]\ngroup_by = "subject"\nn_components = 5\noutlier_fraction = 0.1\n'
+    )
+    base = ["build", str(tmp_path / "scans"), "-o", str(tmp_path / "o"), "--config", str(toml)]
+    result = CliRunner().invoke(app, [*base, "--components", "3", "--warp", "tps"])
+    assert result.exit_code == 0, result.output
+    assert seen["config"] == BuildConfig(group_by="subject", n_components=3, outlier_fraction=0.1)
+    config = seen["correspond_config"]
+    assert (config.warp, config.refine, config.mask_margin) == ("tps", "nicp", 3.0)
+    assert config.landmark_prior == LandmarkPriorConfig(shared_weight=0.3)
+    # --landmark-prior given keeps the file's tuning; --no-landmark-prior turns it off
+    assert CliRunner().invoke(app, [*base, "--landmark-prior"]).exit_code == 0
+    assert seen["correspond_config"].landmark_prior == LandmarkPriorConfig(shared_weight=0.3)
+    assert CliRunner().invoke(app, [*base, "--no-landmark-prior"]).exit_code == 0
+    assert seen["correspond_config"].landmark_prior is None
+    # the same file drives `correspond` ([build] is read by build only)
+    seen.clear()
+    args = ["correspond", str(tmp_path / "scans"), "-o", str(tmp_path / "c")]
+    args += ["--config", str(toml)]
+    assert CliRunner().invoke(app, args).exit_code == 0
+    assert seen["correspond_config"].warp == "pwa" and seen["cache"] is None
+    # an unknown key, a bad value: one line naming the file, the table and the key
+    toml.write_text("[build]\ngroup_bye = \"subject\"\n")
+    result = CliRunner().invoke(app, base)
+    assert result.exit_code == 1
+    assert f"{toml}: [build] unknown key 'group_bye'" in str(result.exception)
+    toml.write_text("[build]\noutlier_fraction = 2.0\n")
+    result = CliRunner().invoke(app, base)
+    assert "[build] outlier_fraction must lie in [0, 1), got 2.0" in str(result.exception)
+    toml.write_text('[correspond]\nwarp = "spline"\n')
+    result = CliRunner().invoke(app, base)
+    assert f"{toml}: [correspond] warp must be one of 'tps', 'pwa'" in str(result.exception)
+
+
+def test_config_errors_are_one_line(tmp_path):
+    toml = tmp_path / "bad.toml"
+    toml.write_text("[corespond]\nwarp = 'tps'\n")
+    result = _run("correspond", str(tmp_path), "-o", str(tmp_path / "o"), "--config", str(toml))
+    assert result.returncode == 1 and "Traceback" not in result.stderr
+    assert f"morphable: error: {toml}: unknown table [corespond]" in result.stderr

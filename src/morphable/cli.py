@@ -156,28 +156,6 @@ def _cache_report(folder: Path | None):
     )
 
 
-WorkersOption = Annotated[
-    int | None, typer.Option(help="Per-scan work on a local Dask cluster of N processes.")
-]
-SchedulerOption = Annotated[
-    str | None, typer.Option(help="Run per-scan work on this Dask scheduler (tcp://HOST:PORT).")
-]
-SubjectFlowOption = Annotated[
-    bool,
-    typer.Option(
-        help="With --refine nicp: move each subject's scans onto the same skin by texture flow."
-    ),
-]
-
-LandmarkPriorOption = Annotated[
-    bool,
-    typer.Option(
-        help="With --refine nicp: last, pull each registration along its surface towards the"
-        " shape the other subjects' registrations predict from its landmarks."
-    ),
-]
-
-
 def _check_choice(option: str, value, choices: tuple) -> None:
     """One-line error unless ``value`` is one of ``choices``."""
     if value not in choices:
@@ -197,15 +175,147 @@ def _user_input(function):
     return call
 
 
-def _correspond_config(*, warp: str, refine: str, **options):
-    """The correspondence stage's options from the command line, validated."""
+# --- options shared by `correspond` and `build`: defined once, here ---------------------
+
+WarpOption = Annotated[
+    str, typer.Option(help="tps (thin-plate spline) or pwa (piecewise affine).")
+]
+GridStepOption = Annotated[float, typer.Option(help="Reference grid spacing, mm.")]
+TextureSizeOption = Annotated[int, typer.Option(help="Registered texture width, pixels.")]
+LandmarksDirOption = Annotated[
+    Path | None,
+    typer.Option(help="Folder of <scan id> landmark files (default: beside the scans)."),
+]
+LandmarkSuffixOption = Annotated[
+    str, typer.Option(help="Landmark file suffix, e.g. .gt.pts for synthetic truth.")
+]
+MaskMarginOption = Annotated[float, typer.Option(help="Grow the face mask by this many mm.")]
+RefineOption = Annotated[str, typer.Option(help="none or nicp (non-rigid ICP onto the scan).")]
+SubjectFlowOption = Annotated[
+    bool,
+    typer.Option(
+        help="With --refine nicp: move each subject's scans onto the same skin by texture flow."
+    ),
+]
+LandmarkPriorOption = Annotated[
+    bool,
+    typer.Option(
+        help="With --refine nicp: last, pull each registration along its surface towards the"
+        " shape the other subjects' registrations predict from its landmarks."
+    ),
+]
+WorkersOption = Annotated[
+    int | None, typer.Option(help="Per-scan work on a local Dask cluster of N processes.")
+]
+SchedulerOption = Annotated[
+    str | None, typer.Option(help="Run per-scan work on this Dask scheduler (tcp://HOST:PORT).")
+]
+CacheOption = Annotated[
+    Path | None,
+    typer.Option(
+        metavar="DIR",
+        help="Folder of finished per-scan results (content-addressed): a re-run skips them."
+        " Default: none for correspond, OUT/cache for build.",
+    ),
+]
+NoCacheOption = Annotated[
+    bool, typer.Option("--no-cache", help="Keep no per-scan results (overrides --cache).")
+]
+ConfigOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--config",
+        metavar="FILE.toml",
+        help="Stage options from a TOML file: [correspond] (with [correspond.landmark_prior]"
+        " ...) and [build] tables of the configs' fields; flags given here override it.",
+    ),
+]
+
+#: command-line option -> CorrespondConfig field, for the options shared by both commands
+_CORRESPOND_FIELDS = {
+    "warp": "warp",
+    "grid_step": "grid_step",
+    "texture_size": "texture_width",
+    "landmarks": "landmarks_dir",
+    "landmark_suffix": "landmark_suffix",
+    "mask_margin": "mask_margin",
+    "refine": "refine",
+    "subject_flow": "subject_flow",
+}
+#: `build`'s model options -> BuildConfig field (and how a flag's value maps onto it)
+_BUILD_FIELDS = {
+    "group_by": ("group_by", lambda v: v),
+    "plain_pca": ("tangent", lambda v: not v),
+    "outlier_fraction": ("outlier_fraction", lambda v: v),
+    "evaluate": ("evaluate", lambda v: v),
+    "dtype": ("dtype", lambda v: v),
+    "components": ("n_components", lambda v: v),
+    "expression": ("expression", lambda v: v),
+}
+#: the tables a `--config` file may hold
+_CONFIG_TABLES = ("correspond", "build")
+
+
+def _given(ctx: typer.Context, name: str) -> bool:
+    """True when option ``name`` was given on the command line (not its default)."""
+    source = ctx.get_parameter_source(name)  # an enum of the click typer runs on
+    return getattr(source, "name", None) in ("COMMANDLINE", "ENVIRONMENT")
+
+
+def _config_tables(path: Path | None) -> dict[str, dict]:
+    from morphable.pipeline.config import read_config_file
+
+    return {} if path is None else read_config_file(path, tables=_CONFIG_TABLES)
+
+
+def _correspond_config(ctx: typer.Context, tables: dict, source: Path | None):
+    """The correspondence stage's config: the ``[correspond]`` table of ``--config`` (or the
+    defaults), with each option given on the command line in its place, validated."""
+    from dataclasses import replace
+
     from morphable.correspond.landmark_prior import LandmarkPriorConfig
     from morphable.correspond.run import CorrespondConfig
+    from morphable.pipeline.config import config_from_mapping
 
-    _check_choice("--warp", warp, ("tps", "pwa"))
-    _check_choice("--refine", refine, ("none", "nicp"))
-    prior = LandmarkPriorConfig() if options.pop("landmark_prior", True) else None
-    return CorrespondConfig(warp=warp, refine=refine, landmark_prior=prior, **options)
+    params = ctx.params
+    _check_choice("--warp", params["warp"], ("tps", "pwa"))
+    _check_choice("--refine", params["refine"], ("none", "nicp"))
+    config = config_from_mapping(
+        CorrespondConfig, tables.get("correspond", {}), source=str(source), table="correspond"
+    )
+    given = {field: params[name] for name, field in _CORRESPOND_FIELDS.items() if _given(ctx, name)}
+    if _given(ctx, "landmark_prior"):  # on: the file's tuning if it has one, else defaults
+        prior = config.landmark_prior or LandmarkPriorConfig()
+        given["landmark_prior"] = prior if params["landmark_prior"] else None
+    return _user_input(replace)(config, **given)
+
+
+def _build_config(ctx: typer.Context, tables: dict, source: Path | None):
+    """The build stage's :class:`~morphable.model.build.BuildConfig`: the ``[build]`` table
+    of ``--config`` (or the defaults), with each option given on the command line in its
+    place, validated."""
+    from dataclasses import replace
+
+    from morphable.model.build import BuildConfig
+    from morphable.pipeline.config import config_from_mapping
+
+    params = ctx.params
+    config = config_from_mapping(
+        BuildConfig, tables.get("build", {}), source=str(source), table="build"
+    )
+    given = {
+        field: convert(params[name])
+        for name, (field, convert) in _BUILD_FIELDS.items()
+        if _given(ctx, name)
+    }
+    return _user_input(replace)(config, **given)
+
+
+def _cache_folder(ctx: typer.Context, cache: Path | None, no_cache: bool, default: Path | None):
+    """``--cache DIR`` / ``--no-cache`` / the command's default: the cache folder or None."""
+    if no_cache:
+        return None
+    return cache if cache is not None else default
 
 
 def _extent_text(extent) -> str:
@@ -500,59 +610,45 @@ def landmark(
         "morphable correspond scans/ -o corr/                  # TPS warp",
         "morphable correspond scans/ -o corr/ --refine nicp    # + non-rigid ICP",
         "morphable correspond synth/ -o corr/ --landmark-suffix .gt.pts  # true landmarks",
+        "morphable correspond scans/ -o corr/ --config tuned.toml  # [correspond] options",
     )
 )
 def correspond(
+    ctx: typer.Context,
     dataset: Annotated[Path, typer.Argument(help="Dataset folder with landmark files.")],
     out: Annotated[Path, typer.Option("-o", "--out", help="Output folder.")],
-    warp: Annotated[
-        str, typer.Option(help="tps (thin-plate spline) or pwa (piecewise affine).")
-    ] = "tps",
-    grid_step: Annotated[float, typer.Option(help="Reference grid spacing, mm.")] = 1.0,
-    texture_size: Annotated[int, typer.Option(help="Registered texture width, pixels.")] = 512,
-    landmarks: Annotated[
-        Path | None, typer.Option(help="Folder of <scan id>.pts files (default: beside scans).")
-    ] = None,
-    landmark_suffix: Annotated[
-        str, typer.Option(help="Landmark file suffix, e.g. .gt.pts for synthetic truth.")
-    ] = ".pts",
-    mask_margin: Annotated[float, typer.Option(help="Grow the face mask by this many mm.")] = 0.0,
-    refine: Annotated[str, typer.Option(help="none or nicp (non-rigid ICP onto the scan).")] = (
-        "none"
-    ),
+    warp: WarpOption = "tps",
+    grid_step: GridStepOption = 1.0,
+    texture_size: TextureSizeOption = 512,
+    landmarks: LandmarksDirOption = None,
+    landmark_suffix: LandmarkSuffixOption = ".pts",
+    mask_margin: MaskMarginOption = 0.0,
+    refine: RefineOption = "none",
     subject_flow: SubjectFlowOption = True,
     landmark_prior: LandmarkPriorOption = True,
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
-    cache: Annotated[
-        Path | None, typer.Option(help="Cache folder: a re-run skips finished scans.")
-    ] = None,
+    cache: CacheOption = None,
+    no_cache: NoCacheOption = False,
+    config: ConfigOption = None,
 ) -> None:
     """Bring every scan into dense correspondence on one reference topology."""
     from morphable.correspond.run import correspond_dataset
     from morphable.dataset import find_scans
 
-    config = _correspond_config(
-        refine=refine,
-        warp=warp,
-        grid_step=grid_step,
-        texture_width=texture_size,
-        mask_margin=mask_margin,
-        landmarks_dir=landmarks,
-        landmark_suffix=landmark_suffix,
-        subject_flow=subject_flow,
-        landmark_prior=landmark_prior,
-    )
+    tables = _config_tables(config)
+    correspond_config = _correspond_config(ctx, tables, config)
+    cache_dir = _cache_folder(ctx, cache, no_cache, None)
     data = find_scans(dataset)
-    with _cache_report(cache), _stage_progress() as update:
+    with _cache_report(cache_dir), _stage_progress() as update:
         result = correspond_dataset(
             data,
             out,
-            config,
+            correspond_config,
             progress=update,
             workers=workers,
             scheduler=scheduler,
-            cache=cache,
+            cache=cache_dir,
         )
     for scan_id, reason in sorted(result.failed.items()):
         _err.print(f"skipped {scan_id}: {reason}", markup=False, highlight=False)
@@ -784,21 +880,22 @@ def evaluate_fit_command(
         "morphable build scans/ -o build/                      # mixed + per-emotion models",
         "morphable build scans/ -o build/ --refine nicp --workers 4",
         "morphable build scans/ -o build/ --no-evaluate        # models only, faster",
+        "morphable build scans/ -o build/ --config tuned.toml  # [correspond], [build] options",
     )
 )
 def build(
+    ctx: typer.Context,
     dataset: Annotated[Path, typer.Argument(help="Dataset folder.")],
     out: Annotated[Path, typer.Option("-o", "--out", help="Output folder.")],
     group_by: Annotated[
         str, typer.Option(help="emotion, subject or none: one extra model per group.")
     ] = "emotion",
-    warp: Annotated[str, typer.Option(help="tps or pwa.")] = "tps",
-    grid_step: Annotated[float, typer.Option(help="Reference grid spacing, mm.")] = 1.0,
-    texture_size: Annotated[int, typer.Option(help="Registered texture width, pixels.")] = 512,
-    landmarks: Annotated[
-        Path | None, typer.Option(help="Folder of <scan id> landmark files.")
-    ] = None,
-    landmark_suffix: Annotated[str, typer.Option(help="Landmark file suffix.")] = ".pts",
+    warp: WarpOption = "tps",
+    grid_step: GridStepOption = 1.0,
+    texture_size: TextureSizeOption = 512,
+    landmarks: LandmarksDirOption = None,
+    landmark_suffix: LandmarkSuffixOption = ".pts",
+    mask_margin: MaskMarginOption = 0.0,
     plain_pca: Annotated[
         bool, typer.Option(help="Plain PCA in mm instead of tangent-space PCA.")
     ] = False,
@@ -808,16 +905,13 @@ def build(
     evaluate: Annotated[
         bool, typer.Option(help="Quality metrics and the thesis's experiments.")
     ] = True,
-    refine: Annotated[str, typer.Option(help="none or nicp (non-rigid ICP onto the scan).")] = (
-        "none"
-    ),
+    refine: RefineOption = "none",
     subject_flow: SubjectFlowOption = True,
     landmark_prior: LandmarkPriorOption = True,
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
-    cache: Annotated[
-        bool, typer.Option(help="Keep per-scan results in OUT/cache; a re-run skips them.")
-    ] = True,
+    cache: CacheOption = None,
+    no_cache: NoCacheOption = False,
     dtype: Annotated[
         str,
         typer.Option(help="float64, or float32: faces held and PCA products in half the memory."),
@@ -835,39 +929,28 @@ def build(
             "subjects have a neutral scan; the mixed model then goes to OUT/models/mixed.h5."
         ),
     ] = True,
+    config: ConfigOption = None,
 ) -> None:
     """Landmark (where missing) -> correspond -> PCA: OUT/model.h5 and OUT/models/<group>.h5."""
-    from morphable.model.build import DTYPES, build_dataset
+    from morphable.model.build import DTYPES, GROUP_BY
+    from morphable.pipeline.build import build_dataset
 
-    _check_choice("--group-by", group_by, ("emotion", "subject", "none"))
+    _check_choice("--group-by", group_by, GROUP_BY)
     _check_choice("--dtype", dtype, DTYPES)
-    config = _correspond_config(
-        warp=warp,
-        grid_step=grid_step,
-        texture_width=texture_size,
-        landmarks_dir=landmarks,
-        landmark_suffix=landmark_suffix,
-        refine=refine,
-        subject_flow=subject_flow,
-        landmark_prior=landmark_prior,
-    )
-    cache_dir = out / "cache" if cache else None
+    tables = _config_tables(config)
+    correspond_config = _correspond_config(ctx, tables, config)
+    build_config = _build_config(ctx, tables, config)
+    cache_dir = _cache_folder(ctx, cache, no_cache, out / "cache")
     with _cache_report(cache_dir), _stage_progress() as update:
         result = build_dataset(
             dataset,
             out,
-            group_by=None if group_by == "none" else group_by,
-            correspond_config=config,
-            tangent=not plain_pca,
-            outlier_fraction=outlier_fraction,
-            evaluate=evaluate,
+            build_config,
+            correspond_config=correspond_config,
             progress=update,
             workers=workers,
             scheduler=scheduler,
             cache=cache_dir,
-            dtype=dtype,
-            n_components=components,
-            expression=expression,
         )
     groups = ", ".join(f"{name} {count}" for name, count in sorted(result.groups.items()))
     _out.print(
@@ -903,16 +986,18 @@ def report(
 
     accuracy = None
     if truth is not None:
-        import json
-
         from morphable.evaluate.correspondence import evaluate_correspondence
+        from morphable.model.build_files import BUILD_JSON, read_build_summary
 
-        summary = Path(build_dir) / "build.json"
+        summary = Path(build_dir) / BUILD_JSON
         if not summary.is_file():
             raise MorphableError(f"{summary}: not found (run `morphable build`)")
         correspond_dir = Path(build_dir) / "correspond"
         if not (correspond_dir / "correspond.json").is_file():  # `build` writes it there
-            correspond_dir = Path(json.loads(summary.read_text())["correspond_dir"])
+            recorded = read_build_summary(summary).get("correspond_dir")
+            if not isinstance(recorded, str):
+                raise MorphableError(f"{summary}: no correspond_dir recorded")
+            correspond_dir = Path(recorded)
         with _progress("measuring against the truth") as update:
             accuracy = evaluate_correspondence(correspond_dir, truth, progress=update)
     path = write_report(build_dir, out, accuracy=accuracy)
@@ -1043,7 +1128,7 @@ def demo(
     writes OUT/build/report.html.
     """
     from morphable.evaluate.correspondence import evaluate_correspondence
-    from morphable.model.build import build_dataset
+    from morphable.pipeline.build import build_dataset
     from morphable.synth import synthesise_dataset
     from morphable.viz.report import write_report
 
@@ -1062,7 +1147,7 @@ def demo(
     if bad:
         raise MorphableError(f"{bad} synthesised scan(s) could not be read back")
     with _stage_progress() as update:
-        result = build_dataset(scans, built, group_by="emotion", progress=update)
+        result = build_dataset(scans, built, progress=update)
     accuracy = evaluate_correspondence(built / "correspond", scans)
     _out.print(
         _error_table(
