@@ -226,8 +226,8 @@ ConfigOption = Annotated[
     typer.Option(
         "--config",
         metavar="FILE.toml",
-        help="Stage options from a TOML file: [correspond] (with [correspond.landmark_prior]"
-        " ...) and [build] tables of the configs' fields; flags given here override it.",
+        help="Stage options from a TOML file: tables correspond (and correspond.landmark_prior,"
+        " ...) and build, keyed by the configs' fields; options given here override it.",
     ),
 ]
 
@@ -610,7 +610,7 @@ def landmark(
         "morphable correspond scans/ -o corr/                  # TPS warp",
         "morphable correspond scans/ -o corr/ --refine nicp    # + non-rigid ICP",
         "morphable correspond synth/ -o corr/ --landmark-suffix .gt.pts  # true landmarks",
-        "morphable correspond scans/ -o corr/ --config tuned.toml  # [correspond] options",
+        "morphable correspond scans/ -o corr/ --config tuned.toml  # tuned options",
     )
 )
 def correspond(
@@ -880,7 +880,7 @@ def evaluate_fit_command(
         "morphable build scans/ -o build/                      # mixed + per-emotion models",
         "morphable build scans/ -o build/ --refine nicp --workers 4",
         "morphable build scans/ -o build/ --no-evaluate        # models only, faster",
-        "morphable build scans/ -o build/ --config tuned.toml  # [correspond], [build] options",
+        "morphable build scans/ -o build/ --config tuned.toml  # tuned options",
     )
 )
 def build(
