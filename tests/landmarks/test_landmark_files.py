@@ -44,8 +44,16 @@ def test_mesh_csv_round_trip(rng, tmp_path):
     assert header[:5] == ["index", "name", "x", "y", "z"] and "surface_px" in header
     assert path.read_text().splitlines()[1].split(",")[1] == landmark_names(68)[0]
     # written again from what was read, the file is the same
-    again = MeshLandmarking(None, back, result.triangle, result.barycentric, result.vertex,
-                            result.status, result.source, distance_px=result.distance_px)
+    again = MeshLandmarking(
+        None,
+        back,
+        result.triangle,
+        result.barycentric,
+        result.vertex,
+        result.status,
+        result.source,
+        distance_px=result.distance_px,
+    )
     assert write_mesh_landmarks(tmp_path / "t.mesh.csv", again).read_bytes() == path.read_bytes()
 
 
@@ -57,14 +65,16 @@ def test_a_scans_files_read_back_as_its_outcome(rng, tmp_path):
     write_landmarks(paths["pts"], result.texture_landmarks)
     write_mesh_landmarks(paths["mesh"], result)
     frame = ScanFrame("cm", 10.0, (0.0, 1.0, 0.0), (0.0, 0.0, 1.0), "given", "given")
-    write_frame(paths["frame"], frame, source="render", score=0.9, scheme=68,
-                coordinates="mm, scan frame")
+    write_frame(
+        paths["frame"], frame, source="render", score=0.9, scheme=68, coordinates="mm, scan frame"
+    )
     outcome = read_scan_landmarks("F001/Happy/000", paths)
     assert outcome.ok and outcome.source == "render" and outcome.unit == "cm"
     assert outcome.status == result.status and outcome.n_off_surface == 2
     assert outcome.distance_px == tuple(float(v) for v in result.distance_px)
-    np.testing.assert_allclose(outcome.texture_landmarks.points, result.texture_landmarks.points,
-                               atol=1e-3)
+    np.testing.assert_allclose(
+        outcome.texture_landmarks.points, result.texture_landmarks.points, atol=1e-3
+    )
     remove_derived(paths)
     assert paths["pts"].is_file() and not paths["mesh"].exists() and not paths["frame"].exists()
     assert read_scan_landmarks("F001/Happy/000", paths).mesh_landmarks is None

@@ -39,8 +39,8 @@ def test_defaults_and_nested_tables(tmp_path):
     path.write_text(
         '[stage]\nkind = "slow"\ncount = 7\nfolder = "lm"\nlimit = 3\nweights = [1, 0.5]\n'
         "[stage.step]\nsize = 4\n"
-        "[stage.extra]\nname = \"more\"\n"
-        "[[stage.steps]]\nsize = 2.0\n[[stage.steps]]\nname = \"b\"\n"
+        '[stage.extra]\nname = "more"\n'
+        '[[stage.steps]]\nsize = 2.0\n[[stage.steps]]\nname = "b"\n'
     )
     tables = read_config_file(path, tables=("stage", "other"))
     stage = config_from_mapping(Stage, tables["stage"], source=str(path), table="stage")
@@ -111,11 +111,40 @@ def test_stage_configs_load_from_a_file(tmp_path):
         '[build]\ngroup_by = "subject"\nn_components = 4\noutlier_fraction = 0.1\n'
     )
     tables = read_config_file(path, tables=("correspond", "build"))
-    correspond = config_from_mapping(CorrespondConfig, tables["correspond"], source=str(path),
-                                     table="correspond")
+    correspond = config_from_mapping(
+        CorrespondConfig, tables["correspond"], source=str(path), table="correspond"
+    )
     assert correspond.warp == "pwa" and correspond.landmarks_dir == Path("lm")
     assert correspond.landmark_prior == LandmarkPriorConfig(shared_weight=0.3)
     build = config_from_mapping(BuildConfig, tables["build"], source=str(path), table="build")
     assert build == BuildConfig(group_by="subject", n_components=4, outlier_fraction=0.1)
     with pytest.raises(ConfigError, match=r"\[build\] outlier_fraction must lie in \[0, 1\)"):
         config_from_mapping(BuildConfig, {"outlier_fraction": 1.0}, source="f", table="build")
+
+
+def test_nicp_and_flow_configs_load_as_tables(tmp_path):
+    """The tables [correspond.nicp] and [correspond.flow] (with [[correspond.flow.features]])
+    fill NICPConfig and FlowConfig: what CorrespondConfig's nicp and flow fields take."""
+    from morphable.correspond.nicp import NICPConfig
+    from morphable.correspond.texture_flow import FlowConfig, FlowFeature
+
+    path = tmp_path / "tuned.toml"
+    path.write_text(
+        "[correspond.nicp]\nstiffness = [20, 5, 1]\nlandmark_weight = [10.0, 10.0, 10.0]\n"
+        "max_inner = 2\n"
+        "[correspond.flow]\npixel_mm = 0.8\n"
+        '[[correspond.flow.features]]\nsignal = "luminance"\nfine_mm = 0.5\ncoarse_mm = 2.0\n'
+        "attachment = 8\n"
+    )
+    tables = read_config_file(path, tables=("correspond",))["correspond"]
+    nicp = config_from_mapping(
+        NICPConfig, tables["nicp"], source=str(path), table="correspond.nicp"
+    )
+    assert nicp == NICPConfig(stiffness=(20.0, 5.0, 1.0), landmark_weight=(10.0,) * 3, max_inner=2)
+    flow = config_from_mapping(
+        FlowConfig, tables["flow"], source=str(path), table="correspond.flow"
+    )
+    assert flow.pixel_mm == 0.8
+    assert flow.features == (FlowFeature("luminance", 0.5, 2.0, 8.0),)
+    with pytest.raises(ConfigError, match=r"\[correspond\.nicp\] unknown key 'stifness'"):
+        config_from_mapping(NICPConfig, {"stifness": [1]}, source="f", table="correspond.nicp")

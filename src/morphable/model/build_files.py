@@ -177,8 +177,9 @@ def read_outliers(path: str | os.PathLike) -> tuple[OutlierRow, ...]:
             colour_score = None if colour == "" else float(colour)
             if dropped not in ("0", "1"):
                 raise ValueError(f"dropped must be 0 or 1, got {dropped!r}")
-            row = OutlierRow(int(rank), scan, subject, emotion, shape_score, colour_score,
-                             dropped == "1")
+            row = OutlierRow(
+                int(rank), scan, subject, emotion, shape_score, colour_score, dropped == "1"
+            )
         except ValueError as error:
             raise FormatError(path, f"line {line}: {error}") from None
         if not math.isfinite(shape_score):
@@ -218,6 +219,6 @@ def read_failures(path: str | os.PathLike) -> tuple[tuple[str, str, str], ...]:
     FormatError
         Missing file, another header or a row of the wrong length.
     """
-    return tuple((scan, stage, reason) for _, (scan, stage, reason) in _rows(
-        Path(path), _FAILURE_COLUMNS
-    ))
+    return tuple(
+        (scan, stage, reason) for _, (scan, stage, reason) in _rows(Path(path), _FAILURE_COLUMNS)
+    )

@@ -95,8 +95,9 @@ def _landmark_scan(
             up=up,
         )
     except _SCAN_ERRORS as error:
-        return ScanLandmarks(scan.id, error=printable(f"{type(error).__name__}: {error}"),
-                             manual=manual)
+        return ScanLandmarks(
+            scan.id, error=printable(f"{type(error).__name__}: {error}"), manual=manual
+        )
     if result.error:
         return ScanLandmarks(scan.id, error=printable(result.error), manual=manual)
     frame = result.frame
@@ -230,9 +231,7 @@ def landmark_dataset(
     total = len(dataset)
     for done, scan in enumerate(dataset, start=1):
         results.append(
-            _landmark_scan(
-                dataset, scan, out, scheme, mapping, landmarker, render_size, unit, up
-            )
+            _landmark_scan(dataset, scan, out, scheme, mapping, landmarker, render_size, unit, up)
         )
         if progress is not None:
             progress(done, total, scan.id)
