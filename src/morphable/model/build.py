@@ -317,7 +317,8 @@ class BuildResult:
         ``n_scans`` went into the mixed model.
     failures : tuple of (str, str, str)
         ``(scan, stage, reason)`` per scan that is not in the model, sorted by scan
-        (:func:`build_dataset` fills in landmarking failures; ``failures.csv``).
+        (``failures.csv``; :func:`morphable.pipeline.build.build_dataset` adds the
+        landmarking failures).
     expression_model : Path or None
         The identity + expression model (``model.h5``) where one was built; the mixed
         model is then ``models/mixed.h5``.
