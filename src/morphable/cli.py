@@ -569,24 +569,22 @@ def landmark(
     """
     from morphable.dataset import find_scans
     from morphable.landmarks.orientation import UNITS, parse_up
-    from morphable.pipeline.landmark import landmark_dataset
+    from morphable.pipeline.landmark import LandmarkConfig, landmark_dataset
 
     _check_choice("--scheme", scheme, (68, 112))
     _check_choice("--mapping", mapping, ("barycentric", "nearest"))
     if unit is not None:
         _check_choice("--unit", unit, tuple(UNITS))
-    up_vector = None if up is None else _user_input(parse_up)(up)
+    up_vector = None if up is None else tuple(_user_input(parse_up)(up))
+    config = _user_input(LandmarkConfig)(scheme=scheme, mapping=mapping, unit=unit, up=up_vector)
     data = find_scans(dataset)
     _warn_dataset(data)
     with _progress("landmarking") as update:
         result = landmark_dataset(
             data,
+            config,
             out=out,
-            scheme=scheme,
-            mapping=mapping,
             progress=lambda done, total, _id: update(done, total),
-            unit=unit,
-            up=up_vector,
         )
     mesh_only = result.n_mesh_only
     _out.print(

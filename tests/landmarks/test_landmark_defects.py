@@ -16,7 +16,7 @@ from morphable.io import write_mesh
 from morphable.io.landmarks import write_landmarks
 from morphable.landmarks.qa import ScanLandmarks, qa_report
 from morphable.landmarks.run import MANUAL_SUFFIX, printable
-from morphable.pipeline.landmark import landmark_dataset
+from morphable.pipeline.landmark import LandmarkConfig, landmark_dataset
 
 
 def face_points(width: float, height: float, *, flip: bool = False) -> np.ndarray:
@@ -139,7 +139,7 @@ def test_untextured_scans_get_mesh_landmarks_and_a_frame(tmp_path):
     for k in range(2):
         write_mesh(root / f"P{k}" / "000.obj", TexturedMesh(base.points, base.triangles))
     result = landmark_dataset(
-        find_scans(root), landmarker=FakeLandmarker(), up=np.array([0.0, 1.0, 0.0])
+        find_scans(root), LandmarkConfig(up=(0.0, 1.0, 0.0)), landmarker=FakeLandmarker()
     )
     assert result.n_landmarked == 2 and result.n_mesh_only == 2
     for scan in result.scans:

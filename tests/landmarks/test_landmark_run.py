@@ -21,7 +21,7 @@ from morphable.landmarks.run import (
     read_mesh_landmarks,
 )
 from morphable.landmarks.texture_to_mesh import texture_to_mesh
-from morphable.pipeline.landmark import landmark_dataset
+from morphable.pipeline.landmark import LandmarkConfig, landmark_dataset
 
 TEX_W, TEX_H = 96, 128
 
@@ -119,7 +119,8 @@ def test_run_never_overwrites_a_hand_corrected_file(dataset_root):
     pts.with_name("000.pts.manual").write_text("")
     before = pts.read_bytes()
     assert is_manual(pts)
-    result = landmark_dataset(dataset, landmarker=FakeLandmarker(), mapping="nearest")
+    nearest = LandmarkConfig(mapping="nearest")
+    result = landmark_dataset(dataset, nearest, landmarker=FakeLandmarker())
     assert pts.read_bytes() == before  # untouched
     by_id = {s.scan_id: s for s in result.scans}
     assert by_id["A/000"].source == "manual" and pts not in by_id["A/000"].files
@@ -178,3 +179,21 @@ def test_bad_options():
         landmark_mesh(face_mesh(), scheme=83, landmarker=FakeLandmarker())
     with pytest.raises(ValueError, match="mapping"):
         landmark_mesh(face_mesh(), mapping="closest", landmarker=FakeLandmarker())
+
+
+def test_landmark_config_is_validated_when_made():
+    import pytest
+
+    from morphable.pipeline.landmark import LandmarkConfig
+
+    assert LandmarkConfig() == LandmarkConfig(scheme=68, mapping="barycentric")
+    for options, name in (
+        ({"scheme": 70}, "scheme"),
+        ({"mapping": "closest"}, "mapping"),
+        ({"render_size": 8}, "render_size"),
+        ({"unit": "ft"}, "unit"),
+        ({"up": (0.0, 0.0, 0.0)}, "up"),
+        ({"up": (1.0, 2.0)}, "up"),
+    ):
+        with pytest.raises(ValueError, match=name):
+            LandmarkConfig(**options)

@@ -185,7 +185,7 @@ def test_save_writes_pts_marker_and_mesh_landmarks_only(served_copy, server_for)
 
 def test_morphable_landmark_keeps_the_hand_corrected_file(served_copy, server_for):
     from morphable.dataset import find_scans
-    from morphable.pipeline.landmark import landmark_dataset
+    from morphable.pipeline.landmark import LandmarkConfig, landmark_dataset
 
     url = server_for(served_copy)
     pts = served_copy / f"{SCAN}.pts"
@@ -198,7 +198,9 @@ def test_morphable_landmark_keeps_the_hand_corrected_file(served_copy, server_fo
             raise RuntimeError("no detector in this test")
 
     data = find_scans(served_copy / "scans").select(subjects={"F001"})
-    result = landmark_dataset(data, scheme=112, landmarker=NoDetector(), write_report=False)
+    result = landmark_dataset(
+        data, LandmarkConfig(scheme=112), landmarker=NoDetector(), write_report=False
+    )
     by_id = {s.scan_id: s for s in result.scans}
     assert by_id["F001/Happy/000"].source == "manual" and pts.read_bytes() == saved
 

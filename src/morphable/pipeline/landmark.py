@@ -29,7 +29,7 @@ from morphable.errors import FormatError, MorphableError
 from morphable.geometry.landmarks import Landmarks
 from morphable.io.landmarks import read_landmarks, write_landmarks
 from morphable.landmarks.detect import DlibLandmarker, default_landmarker
-from morphable.landmarks.orientation import write_frame
+from morphable.landmarks.orientation import UNITS, write_frame
 from morphable.landmarks.qa import (
     QA_CSV,
     QA_JSON,
@@ -56,15 +56,77 @@ from morphable.landmarks.run import (
 from morphable.landmarks.schemes import SCHEME_112_GROUPS
 from morphable.landmarks.texture_to_mesh import MAPPINGS
 
-__all__ = ["LandmarkRunResult", "landmark_dataset"]
+__all__ = ["LandmarkConfig", "LandmarkRunResult", "landmark_dataset"]
 
 #: Errors a bad scan can raise that must not stop the batch (unreadable files, invalid
 #: geometry, dlib refusing an image); programming errors still propagate.
 _SCAN_ERRORS = (MorphableError, ValueError, OSError, RuntimeError)
+#: Smallest fallback render (pixels of its longer side) a face can be detected in.
+MIN_RENDER_SIZE = 64
+
+
+@dataclass(frozen=True)
+class LandmarkConfig:
+    """Options of the landmark stage (:func:`landmark_dataset`), validated when made.
+
+    Attributes
+    ----------
+    scheme : {68, 112}
+        68 iBUG points, or 112 (iBUG + 44 eye and lip points).
+    mapping : {"barycentric", "nearest"}
+        Texture-to-mesh mapping (thesis 3.4,
+        :func:`~morphable.landmarks.texture_to_mesh.texture_to_mesh`).
+    render_size : int
+        Longer side of the fallback render, pixels (at least :data:`MIN_RENDER_SIZE`).
+    unit : {"mm", "cm", "m", "in"} or None
+        Every scan's unit (``--unit``); None: estimated per scan.
+    up : (3,) tuple of float or None
+        Every scan's up direction, scan frame (``--up``); None: estimated per scan.
+
+    Raises
+    ------
+    ValueError
+        An option out of its range; the message names the option.
+
+    Examples
+    --------
+    >>> LandmarkConfig(scheme=112).mapping
+    'barycentric'
+    >>> LandmarkConfig(unit="ft")
+    Traceback (most recent call last):
+    ...
+    ValueError: unit must be one of mm, cm, m, in or None, got 'ft'
+    """
+
+    scheme: int = 68
+    mapping: str = "barycentric"
+    render_size: int = DEFAULT_SIZE
+    unit: str | None = None
+    up: tuple[float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.scheme not in SCHEMES:
+            raise ValueError(f"scheme must be one of {SCHEMES}, got {self.scheme!r}")
+        if self.mapping not in MAPPINGS:
+            raise ValueError(f"mapping must be one of {MAPPINGS}, got {self.mapping!r}")
+        if (
+            isinstance(self.render_size, bool)
+            or not isinstance(self.render_size, int)
+            or self.render_size < MIN_RENDER_SIZE
+        ):
+            raise ValueError(
+                f"render_size must be a whole number >= {MIN_RENDER_SIZE}, got {self.render_size!r}"
+            )
+        if self.unit is not None and self.unit not in UNITS:
+            raise ValueError(f"unit must be one of {', '.join(UNITS)} or None, got {self.unit!r}")
+        if self.up is not None:
+            up = np.asarray(self.up, dtype=np.float64)
+            if up.shape != (3,) or not np.isfinite(up).all() or not up.any():
+                raise ValueError(f"up must be 3 finite numbers, not all 0, got {self.up!r}")
 
 
 def _landmark_scan(
-    dataset: Dataset, scan: Scan, out, scheme, mapping, landmarker, render_size, unit, up
+    dataset: Dataset, scan: Scan, out, config: LandmarkConfig, landmarker
 ) -> ScanLandmarks:
     paths = landmark_paths(dataset, scan, out)
     manual = is_manual(paths["pts"])
@@ -86,13 +148,13 @@ def _landmark_scan(
                 given = Landmarks(given.points, "image", SCHEME_112_GROUPS)
         result = landmark_mesh(
             mesh,
-            scheme=scheme,
-            mapping=mapping,
+            scheme=config.scheme,
+            mapping=config.mapping,
             landmarker=landmarker,
-            render_size=render_size,
+            render_size=config.render_size,
             texture_landmarks=given,
-            unit=unit,
-            up=up,
+            unit=config.unit,
+            up=None if config.up is None else np.asarray(config.up),
         )
     except _SCAN_ERRORS as error:
         return ScanLandmarks(
@@ -184,37 +246,28 @@ class LandmarkRunResult:
 
 def landmark_dataset(
     dataset: Dataset,
+    config: LandmarkConfig | None = None,
     *,
     out: Path | None = None,
-    scheme: int = 68,
-    mapping: str = "barycentric",
     progress: Callable[[int, int, str], None] | None = None,
     landmarker: DlibLandmarker | None = None,
-    render_size: int = DEFAULT_SIZE,
     write_report: bool = True,
-    unit: str | None = None,
-    up: np.ndarray | None = None,
 ) -> LandmarkRunResult:
     """Landmark every scan of a dataset and write the landmark files and QA report.
 
     Parameters
     ----------
     dataset : morphable.dataset.Dataset
+    config : LandmarkConfig, optional
+        Scheme, mapping, render size, unit and up direction (default ``LandmarkConfig()``).
     out : Path, keyword-only, optional
         Output root; files go to ``out / <scan id>.*``. Default: beside each scan.
-    scheme : {68, 112}, keyword-only
-    mapping : {"barycentric", "nearest"}, keyword-only
     progress : callable, keyword-only, optional
         Called as ``progress(done, total, scan_id)`` after each scan.
     landmarker : DlibLandmarker, keyword-only, optional
-    render_size : int, keyword-only
     write_report : bool, keyword-only
         Write ``landmarks_qa.csv`` and ``landmarks_qa.json`` (default True), merged
         with the scans of an existing report that this run did not landmark.
-    unit : str, keyword-only, optional
-        Every scan's unit (``--unit``); default estimated per scan.
-    up : (3,) float, keyword-only, optional
-        Every scan's up direction (``--up``); default estimated per scan.
 
     Returns
     -------
@@ -222,17 +275,14 @@ def landmark_dataset(
         A scan that cannot be read or has no detectable face is recorded (its
         ``error``) and the batch goes on.
     """
-    if scheme not in SCHEMES:
-        raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
-    if mapping not in MAPPINGS:
-        raise ValueError(f"mapping must be one of {MAPPINGS}, got {mapping!r}")
+    config = LandmarkConfig() if config is None else config
+    if not isinstance(config, LandmarkConfig):
+        raise TypeError(f"config must be a LandmarkConfig, got {type(config).__name__}")
     landmarker = landmarker or default_landmarker()
     results = []
     total = len(dataset)
     for done, scan in enumerate(dataset, start=1):
-        results.append(
-            _landmark_scan(dataset, scan, out, scheme, mapping, landmarker, render_size, unit, up)
-        )
+        results.append(_landmark_scan(dataset, scan, out, config, landmarker))
         if progress is not None:
             progress(done, total, scan.id)
     root = Path(out) if out is not None else Path(dataset.root)
