@@ -179,7 +179,7 @@ class BuildConfig:
         :mod:`morphable.correspond.completion`), or re-estimated here from the observed
         entries (``"reestimate"``: :mod:`morphable.model.missing`). ``"keep"`` is the
         default: on the demo's faces the re-estimate made training faces and the
-        ±3 sd faces implausible (docs/model-quality.md). ``build.json`` records which.
+        ±3 sd faces implausible (docs/correspondence.md). ``build.json`` records which.
 
     Raises
     ------
