@@ -185,7 +185,7 @@ def test_save_writes_pts_marker_and_mesh_landmarks_only(served_copy, server_for)
 
 def test_morphable_landmark_keeps_the_hand_corrected_file(served_copy, server_for):
     from morphable.dataset import find_scans
-    from morphable.landmarks.run import landmark_dataset
+    from morphable.pipeline.landmark import LandmarkConfig, landmark_dataset
 
     url = server_for(served_copy)
     pts = served_copy / f"{SCAN}.pts"
@@ -198,7 +198,9 @@ def test_morphable_landmark_keeps_the_hand_corrected_file(served_copy, server_fo
             raise RuntimeError("no detector in this test")
 
     data = find_scans(served_copy / "scans").select(subjects={"F001"})
-    result = landmark_dataset(data, scheme=112, landmarker=NoDetector(), write_report=False)
+    result = landmark_dataset(
+        data, LandmarkConfig(scheme=112), landmarker=NoDetector(), write_report=False
+    )
     by_id = {s.scan_id: s for s in result.scans}
     assert by_id["F001/Happy/000"].source == "manual" and pts.read_bytes() == saved
 
@@ -401,7 +403,7 @@ def test_renders_are_pngs_of_the_requested_size(served, server_for):
 
 
 def test_model_info_emotion_directions_and_mahalanobis(served, server_for):
-    from morphable.io.model_h5 import read_model_h5
+    from morphable.model.h5 import read_model_h5
 
     url = server_for(served)
     status, info, _ = call(url, "/api/model?path=build/model.h5")
@@ -434,7 +436,7 @@ def test_model_info_emotion_directions_and_mahalanobis(served, server_for):
 
 def test_export_is_the_face_of_the_sliders(served, server_for, tmp_path):
     from morphable.io import read_mesh
-    from morphable.io.model_h5 import read_model_h5
+    from morphable.model.h5 import read_model_h5
 
     url = server_for(served)
     model = read_model_h5(served / "build" / "model.h5")

@@ -22,14 +22,13 @@ then shows the reason and goes on.
 
 from __future__ import annotations
 
-import csv
 import datetime
 import json
 from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from morphable.landmarks.run import QA_CSV
+from morphable.landmarks.qa import QA_CSV, read_qa_report
 
 __all__ = [
     "correspondence_folder",
@@ -45,10 +44,6 @@ __all__ = [
     "reference_record",
 ]
 
-#: Columns of ``landmarks_qa.csv`` the review list needs.
-_QA_COLUMNS = {"scan_id", "flagged", "reasons"}
-#: Separator of the reasons in one ``landmarks_qa.csv`` cell.
-_QA_REASONS = "; "
 
 
 # -- landmark stage ------------------------------------------------------------------------
@@ -69,24 +64,14 @@ def read_qa_order(path: Path) -> list[dict]:
     Raises
     ------
     ValueError
-        Unreadable, not UTF-8, malformed CSV, or without the ``scan_id``, ``flagged`` and
-        ``reasons`` columns (the message says which).
+        :class:`~morphable.errors.FormatError` from
+        :func:`~morphable.landmarks.qa.read_qa_report`: unreadable, or a required column
+        missing or of the wrong kind (the message says which).
     """
-    try:
-        with path.open(newline="", encoding="utf-8") as handle:
-            rows = list(csv.DictReader(handle))
-        if rows and not _QA_COLUMNS <= set(rows[0]):
-            raise ValueError("lacks the scan_id, flagged and reasons columns")
-        return [
-            {
-                "id": row["scan_id"],
-                "flagged": row["flagged"].strip().lower() == "true",
-                "reasons": [r for r in (row["reasons"] or "").split(_QA_REASONS) if r],
-            }
-            for row in rows
-        ]
-    except (OSError, UnicodeDecodeError, csv.Error, KeyError) as error:
-        raise ValueError(str(error)) from None
+    return [
+        {"id": e.scan_id, "flagged": e.flagged, "reasons": list(e.reasons)}
+        for e in read_qa_report(path)  # FormatError is a ValueError
+    ]
 
 
 def landmark_files_beside(path: Path) -> tuple[Path, Path]:

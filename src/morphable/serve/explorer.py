@@ -113,13 +113,13 @@ class Explorer:
         return Response.json({"models": rows})
 
     def _read_model(self, path: Path):
-        from morphable.io.model_h5 import read_model_h5
+        from morphable.model.h5 import read_model_h5
 
         return self.folder.models.get(path, lambda: read_model_h5(path), ("raw",))
 
     def _emotion_models(self, path: Path, model) -> tuple[EmotionDirections, str]:
         """The emotion directions of the model at ``path``, and what the sliders say of them."""
-        from morphable.io.model_h5 import read_model_h5
+        from morphable.model.h5 import read_model_h5
 
         labels = emotion_labels(model)
         if len(labels) < 2:
