@@ -328,7 +328,7 @@ def test_reports_of_two_landmarked_folders_list_the_flagged_of_both_first(served
     assert ids[:3] == ["more/M002/Sad/000", "scans/F001/Happy/000", "scans/F001/Neutral/000"]
     assert listing["qa_source"] == (
         "more/landmarks_qa.csv, scans/landmarks_qa.csv; scans/M001/landmarks_qa.csv unreadable "
-        "(lacks the scan_id, flagged and reasons columns)"
+        '(scans/M001/landmarks_qa.csv: line 2: "no \'flagged\' column")'
     )
     assert "scans/M001/Neutral/000" in ids[3:]  # in no report: listed after, unflagged
 

@@ -37,7 +37,7 @@ def test_the_qa_order_is_read_back_from_the_landmark_stage_s_report(tmp_path):
 @pytest.mark.parametrize(
     "content, problem",
     [
-        (b"scan_id,flagged\nF001,true\n", "lacks the scan_id, flagged and reasons columns"),
+        (b"scan_id,flagged\nF001,true\n", "no 'reasons' column"),
         (b"scan_id,flagged,reasons\n\xff\xfe,true,\n", "codec can't decode"),
     ],
 )
