@@ -31,7 +31,8 @@ import numpy as np
 from morphable.alignment.incomplete import gpa_incomplete
 from morphable.correspond.dense import register_scan
 from morphable.correspond.reference import build_reference
-from morphable.correspond.run import CorrespondConfig, correspond_dataset, scan_landmarks
+from morphable.correspond.inputs import scan_landmarks
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.evaluate.correspondence import evaluate_correspondence
 from morphable.flatten.unwrap import fit_cylindrical_unwrap

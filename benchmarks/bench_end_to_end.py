@@ -121,7 +121,7 @@ def _child(
     reference before the registrations, the template fill and writing before the
     build reads the faces back).
     """
-    from morphable.correspond.run import CorrespondConfig
+    from morphable.correspond.config import CorrespondConfig
     from morphable.model.build import build_dataset
 
     start = time.perf_counter()

@@ -120,7 +120,7 @@ def main() -> int:
         print(f"skipped: ICT-FaceKit model not found at {ICT}")
         return 0
 
-    from morphable.correspond.run import CorrespondConfig, correspond_dataset
+    from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
     from morphable.dataset import find_scans
     from morphable.model.build import build_models, load_training_set
     from morphable.model.experiments import expression_basis, expression_differences

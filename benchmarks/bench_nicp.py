@@ -55,7 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from morphable.correspond.nicp import NICPConfig, refine_registration
-from morphable.correspond.run import CorrespondConfig, correspond_dataset
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.evaluate.correspondence import evaluate_correspondence
 from morphable.geometry import TexturedMesh

@@ -42,7 +42,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from morphable.correspond.run import CorrespondConfig, correspond_dataset
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.errors import MorphableError
 from morphable.evaluate.correspondence import CorrespondenceEvaluation, evaluate_correspondence

@@ -200,7 +200,7 @@ def _user_input(function):
 def _correspond_config(*, warp: str, refine: str, **options):
     """The correspondence stage's options from the command line, validated."""
     from morphable.correspond.landmark_prior import LandmarkPriorConfig
-    from morphable.correspond.run import CorrespondConfig
+    from morphable.correspond.config import CorrespondConfig
 
     _check_choice("--warp", warp, ("tps", "pwa"))
     _check_choice("--refine", refine, ("none", "nicp"))
@@ -529,7 +529,7 @@ def correspond(
     ] = None,
 ) -> None:
     """Bring every scan into dense correspondence on one reference topology."""
-    from morphable.correspond.run import correspond_dataset
+    from morphable.pipeline.correspond import correspond_dataset
     from morphable.dataset import find_scans
 
     config = _correspond_config(

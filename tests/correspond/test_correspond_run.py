@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from morphable.correspond.landmark_prior import LandmarkPriorConfig
-from morphable.correspond.run import CorrespondConfig, correspond_dataset
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.evaluate.correspondence import evaluate_correspondence
 from morphable.geometry.closest import closest_points_on_mesh

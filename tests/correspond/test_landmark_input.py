@@ -9,13 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from morphable.correspond.run import (
-    CorrespondConfig,
-    check_landmarks,
-    correspond_dataset,
-    landmark_shortfall,
-    scan_landmarks,
-)
+from morphable.correspond.checks import check_landmarks, landmark_shortfall
+from morphable.correspond.inputs import scan_landmarks
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.dataset import Scan, find_scans
 from morphable.errors import MorphableError
 from morphable.geometry import Landmarks, TexturedMesh
@@ -237,7 +233,7 @@ def test_a_batch_fails_only_when_fewer_than_two_scans_remain(small_synthetic, tm
 
 def test_a_landmark_far_from_the_mean_is_an_outlier_even_when_many_scans_share_it(rng):
     from morphable.alignment.incomplete import gpa_incomplete
-    from morphable.correspond.run import MAX_LANDMARK_DEVIATION_MM, landmark_outliers
+    from morphable.correspond.checks import MAX_LANDMARK_DEVIATION_MM, landmark_outliers
 
     base = surface(*face_pixels().T) * 2.0  # a ~100 mm face
     shapes = base[None] + rng.normal(scale=1.0, size=(20, 68, 3))

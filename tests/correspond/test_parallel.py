@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from morphable.correspond.run import CorrespondConfig, correspond_dataset
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.pipeline import map_items
 
@@ -97,7 +97,7 @@ def test_workers_must_be_positive():
 def test_cache_skips_finished_registrations_with_identical_outputs(
     small_dataset, tmp_path, monkeypatch
 ):
-    import morphable.correspond.run as run
+    import morphable.pipeline.correspond as run
 
     dataset, config = small_dataset
     cache = tmp_path / "cache"
@@ -131,7 +131,7 @@ def test_nicp_refinement_on_two_workers_and_from_cache_writes_identical_bytes(
 ):
     from dataclasses import replace
 
-    import morphable.correspond.nicp as nicp
+    import morphable.pipeline.steps as steps
 
     dataset, config = small_dataset
     config = replace(config, refine="nicp")
@@ -151,7 +151,7 @@ def test_nicp_refinement_on_two_workers_and_from_cache_writes_identical_bytes(
     def refuse(*args, **kwargs):
         raise AssertionError("refinement should come from the cache")
 
-    monkeypatch.setattr(nicp, "refine_registration", refuse)
+    monkeypatch.setattr(steps, "refine_registration", refuse)
     correspond_dataset(dataset, tmp_path / "w3", config, cache=tmp_path / "cache")
     one, two, three = (_files(tmp_path / n) for n in ("w1", "w2", "w3"))
     assert sorted(one) == sorted(two) == sorted(three)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from morphable.correspond.dense import Registration
-from morphable.correspond.run import _SPILL_PREFIX, _OrderedSums, _Spill
 from morphable.pipeline import iter_items
+from morphable.pipeline.spill import SPILL_PREFIX, OrderedSums, RegistrationSpill
 from morphable.transforms.similarity import Similarity
 
 
@@ -55,7 +55,7 @@ def test_ordered_sums_equal_list_sums_bit_for_bit_whatever_the_arrival_order(rng
         total[c] += a[c]
         count += c
     for arrival in (range(7), [3, 0, 6, 1, 2, 5, 4], range(6, -1, -1)):
-        sums = _OrderedSums(50)
+        sums = OrderedSums(50)
         for i in arrival:
             sums.add(i, None if i == 2 else regs[i])  # scan 2 failed
         kept = [a for i, a in enumerate(aligned) if i != 2]
@@ -71,7 +71,7 @@ def test_ordered_sums_equal_list_sums_bit_for_bit_whatever_the_arrival_order(rng
 
 def test_spill_round_trip_keeps_every_array(rng, tmp_path):
     reg = _registrations(rng, k=1)[0]
-    spill = _Spill(tmp_path)
+    spill = RegistrationSpill(tmp_path)
     spill.save("F001/Happy/000", reg)
     back = spill.load("F001/Happy/000", reg.to_aligned)
     for name in ("points", "colours", "texture", "covered"):
@@ -81,7 +81,7 @@ def test_spill_round_trip_keeps_every_array(rng, tmp_path):
 
 
 def test_correspond_leaves_no_spill_and_clears_a_stale_one(tmp_path):
-    from morphable.correspond.run import CorrespondConfig, correspond_dataset
+    from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
     from morphable.dataset import find_scans
     from morphable.synth import synthesise_dataset, write_truth_landmarks
     from morphable.synth.scanner import ScannerConfig
@@ -91,7 +91,7 @@ def test_correspond_leaves_no_spill_and_clears_a_stale_one(tmp_path):
     dataset = find_scans(tmp_path / "scans")
     write_truth_landmarks(dataset, tmp_path / "lm")
     out = tmp_path / "out"
-    stale = out / f"{_SPILL_PREFIX}killed"
+    stale = out / f"{SPILL_PREFIX}killed"
     stale.mkdir(parents=True)
     (stale / "x.npz").write_bytes(b"torn")
     config = CorrespondConfig(
@@ -99,4 +99,4 @@ def test_correspond_leaves_no_spill_and_clears_a_stale_one(tmp_path):
     )
     result = correspond_dataset(dataset, out, config)
     assert len(result.registered) == 3
-    assert not list(out.glob(f"{_SPILL_PREFIX}*"))
+    assert not list(out.glob(f"{SPILL_PREFIX}*"))

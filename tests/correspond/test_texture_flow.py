@@ -173,7 +173,9 @@ def test_reference_raster_maps_the_layout_onto_the_image(reference):
 def test_run_task_leaves_a_scan_without_colour_alone_and_moves_the_others(reference, tmp_path):
     """The correspondence run's task: scans read from files, a colourless one skipped."""
     from morphable.correspond.dense import Registration
-    from morphable.correspond.run import _consensus_task
+    from morphable.correspond.texture_flow import FlowConfig
+    from morphable.pipeline.items import ScanRef, SubjectItem
+    from morphable.pipeline.steps import consensus_task
     from morphable.io import write_mesh
     from morphable.transforms.similarity import Similarity
 
@@ -200,8 +202,9 @@ def test_run_task_leaves_a_scan_without_colour_alone_and_moves_the_others(refere
         )
         for p in points
     ]
-    fields = [(f.stem, f, "S1", "neutral" if f.stem == "a" else "happy") for f in files]
-    out = _consensus_task((fields, registrations, 0), reference=reference)
+    scans = tuple(ScanRef(f.stem, f, "S1", "neutral" if f.stem == "a" else "happy") for f in files)
+    item = SubjectItem(scans, tuple(registrations), 0)
+    out = consensus_task(item, reference=reference, config=FlowConfig())
     assert out[2] is None  # no colour: left as it was
     before = np.linalg.norm(points[0] - points[1], axis=1).mean()
     after = np.linalg.norm(out[0].points - out[1].points, axis=1).mean()

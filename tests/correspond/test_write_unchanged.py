@@ -10,8 +10,8 @@ import numpy as np
 
 from morphable.correspond.dense import Registration
 from morphable.correspond.reference import build_reference
-from morphable.correspond.run import _write_registered
 from morphable.io import read_mesh
+from morphable.pipeline.correspond import write_registration
 from morphable.transforms.similarity import Similarity
 
 
@@ -53,20 +53,20 @@ RECORD = {
 
 def test_unchanged_registration_is_not_rewritten_a_changed_one_is(tmp_path):
     reference = build_reference(_landmarks(), step=8.0)
-    _write_registered(tmp_path, _registration(reference), reference, RECORD)
+    write_registration(tmp_path, _registration(reference), reference, RECORD)
     ply = tmp_path / "registered" / "S1" / "Neutral" / "000.ply"
     png = ply.with_suffix(".png")
     old = 10**9  # 2001: any rewrite moves the times on
     for path in (ply, png):
         os.utime(path, ns=(old, old))
-    _write_registered(tmp_path, _registration(reference), reference, RECORD)
+    write_registration(tmp_path, _registration(reference), reference, RECORD)
     assert ply.stat().st_mtime_ns == old and png.stat().st_mtime_ns == old
     assert json.loads(ply.with_suffix(".json").read_text())["content_sha256"]
 
-    _write_registered(tmp_path, _registration(reference, shift=1.0), reference, RECORD)
+    write_registration(tmp_path, _registration(reference, shift=1.0), reference, RECORD)
     assert ply.stat().st_mtime_ns != old
     np.testing.assert_allclose(read_mesh(ply).points[:, 2], 1.0)
 
     png.unlink()  # a missing texture is written again
-    _write_registered(tmp_path, _registration(reference, shift=1.0), reference, RECORD)
+    write_registration(tmp_path, _registration(reference, shift=1.0), reference, RECORD)
     assert png.is_file()

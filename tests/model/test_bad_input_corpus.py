@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from morphable.correspond.run import CorrespondConfig
+from morphable.correspond.config import CorrespondConfig
 from morphable.dataset import find_scans
 from morphable.geometry import Landmarks, TexturedMesh
 from morphable.io import write_mesh

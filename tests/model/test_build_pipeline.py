@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from morphable.correspond.run import CorrespondConfig, correspond_dataset
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.errors import MorphableError
 from morphable.io import read_mesh

@@ -32,32 +32,27 @@ overlays the raw scan.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Literal
 
 import numpy as np
 import scipy.ndimage
 import scipy.sparse.linalg
 
 from morphable.correspond.reference import ReferenceGrid
+from morphable.correspond.warps import Warp, fit_warp
 from morphable.geometry import TexturedMesh
 from morphable.raster import interpolate, rasterise, sample_texture
 from morphable.transforms.cylindrical import CylindricalUnwrap
-from morphable.transforms.piecewise_affine import PiecewiseAffine
 from morphable.transforms.similarity import Similarity
-from morphable.transforms.tps import ThinPlateSpline
 
 __all__ = [
     "ObservationConfig",
     "Registration",
     "fill_from_template",
-    "fit_warp",
     "harmonic_fill",
     "observed_vertices",
     "register_scan",
     "suspect_triangles",
 ]
-
-Warp = Literal["tps", "pwa"]
 
 #: Triangles whose flattened u-extent exceeds this fraction of the circumference
 #: straddle the cut behind the head; they are dropped before rasterising.
@@ -303,15 +298,6 @@ class Registration:
             texture=self.texture,
             colours=colours,
         )
-
-
-def fit_warp(source: np.ndarray, target: np.ndarray, kind: Warp = "tps"):
-    """The 2D warp taking ``source`` (l, 2) landmarks to ``target`` (l, 2), in mm."""
-    if kind == "tps":
-        return ThinPlateSpline.fit(source, target)
-    if kind == "pwa":
-        return PiecewiseAffine.fit(source, target, extrapolate=False)
-    raise ValueError(f"warp must be 'tps' or 'pwa', got {kind!r}")
 
 
 def harmonic_fill(laplacian, values: np.ndarray, known: np.ndarray) -> np.ndarray:

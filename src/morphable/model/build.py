@@ -991,7 +991,9 @@ def build_dataset(
     MorphableError
         Fewer than two scans could be landmarked or registered (nothing to build).
     """
-    from morphable.correspond.run import CorrespondConfig, correspond_dataset, landmark_path
+    from morphable.correspond.config import CorrespondConfig
+    from morphable.correspond.inputs import landmark_path
+    from morphable.pipeline.correspond import correspond_dataset
     from morphable.dataset import find_scans
 
     _check_dtype(dtype)  # before the long correspondence

@@ -14,9 +14,10 @@ import io
 import json
 import os
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -25,6 +26,7 @@ from morphable.io.atomic import atomic_write
 __all__ = [
     "CACHE_VERSION",
     "CacheCount",
+    "Cached",
     "NpzStore",
     "count_entries",
     "digest",
@@ -124,6 +126,50 @@ class NpzStore:
         np.savez(buffer, **arrays)
         with atomic_write(self.path(key), "wb") as handle:
             handle.write(buffer.getvalue())
+
+
+@dataclass(frozen=True)
+class Cached:
+    """A per-item task whose results are kept in an :class:`NpzStore` under the content
+    key of their inputs: the one cache wrapper of the stages' tasks.
+
+    Calling it as ``cached(item, **shared)`` returns ``task(item, **shared)``, taken from
+    ``folder`` when an entry of key ``digest(stage_key, key(item))`` is there (and stored
+    there when not). Picklable when its functions are module-level (Dask sends it).
+
+    Attributes
+    ----------
+    task : callable
+        ``task(item, **shared) -> value``.
+    key : callable
+        ``key(item) -> parts`` for :func:`digest`: everything of the item the value
+        depends on (``shared`` is covered by ``stage_key``).
+    encode : callable
+        ``encode(value) -> mapping of str to array``: the entry stored.
+    decode : callable
+        ``decode(entry, item) -> value``: the value of a stored entry.
+    folder : str
+        The store's folder.
+    stage_key : str
+        Digest of what every item of the run shares (the stage's options, shared arrays).
+    """
+
+    task: Callable[..., Any]
+    key: Callable[[Any], Any]
+    encode: Callable[[Any], Mapping[str, np.ndarray]]
+    decode: Callable[[Mapping[str, np.ndarray], Any], Any]
+    folder: str
+    stage_key: str
+
+    def __call__(self, item, **shared):
+        key = digest(self.stage_key, self.key(item))
+        store = NpzStore(self.folder)
+        entry = store.load(key)
+        if entry is not None:
+            return self.decode(entry, item)
+        value = self.task(item, **shared)
+        store.save(key, self.encode(value))
+        return value
 
 
 @dataclass(frozen=True)

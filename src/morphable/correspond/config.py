@@ -1,0 +1,159 @@
+"""The correspondence stage's options, validated when built (:class:`CorrespondConfig`).
+
+It composes the configs of the algorithms the stage runs (:class:`NICPConfig`,
+:class:`FlowConfig`, :class:`LandmarkPriorConfig`), so their tuning reaches the stage from
+the Python API and from a config file (``[correspond]``, ``[correspond.nicp]``,
+``[correspond.flow]``, ``[correspond.landmark_prior]``). Every field is a plain value or
+one of these frozen dataclasses.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from morphable.correspond.landmark_prior import LandmarkPriorConfig
+from morphable.correspond.nicp import NICPConfig
+from morphable.correspond.texture_flow import FlowConfig
+from morphable.correspond.warps import WARPS, Warp
+from morphable.landmarks.texture_to_mesh import SNAP_TOLERANCE_MM, SNAP_TOLERANCE_PX
+
+__all__ = ["FILLS", "REFINES", "CorrespondConfig"]
+
+#: How unobserved vertices can be filled (:attr:`CorrespondConfig.fill`)
+FILLS = ("predict", "template", "harmonic")
+#: The refinements (:attr:`CorrespondConfig.refine`); ``"nicp"`` runs the stage's
+#: refinement steps (non-rigid ICP, then the subject flow and the landmark prior)
+REFINES = ("none", "nicp")
+
+
+@dataclass(frozen=True)
+class CorrespondConfig:
+    """Options of the correspondence stage.
+
+    Attributes
+    ----------
+    warp : str
+        A name of :data:`~morphable.correspond.warps.WARPS` (``"tps"``, ``"pwa"``).
+    grid_step : float
+        Reference grid spacing, mm.
+    texture_width : int
+        Width of each registered texture in the reference layout, pixels.
+    mask_margin : float
+        Grow the face mask by this many mm beyond the perimeter landmarks.
+    landmarks_dir : Path or None
+        Folder holding ``<scan id><landmark_suffix>`` files; None: beside each scan.
+    landmark_suffix : str
+        ``.pts`` (the landmark stage's output) or e.g. ``.gt.pts`` for synthetic truth.
+    snap_tolerance_px, snap_tolerance_mm : float
+        A 2D texture landmark on no textured triangle but within this many texture
+        pixels of one, and this many mm measured on its surface, is snapped onto it;
+        farther off it is missing (:func:`scan_landmarks`,
+        :func:`~morphable.landmarks.texture_to_mesh.texture_to_mesh`).
+    fill : {"predict", "template", "harmonic"}
+        How unobserved vertices (:func:`~morphable.correspond.dense.observed_vertices`)
+        get their position and colour: predicted from the observed part of the same face
+        by the other registrations' statistics
+        (:mod:`morphable.correspond.completion`; with too few registrations, the
+        template fill), from the mean registered face
+        (:func:`~morphable.correspond.dense.fill_from_template`), or by a harmonic
+        membrane from the surrounding data. Each scan's JSON records the method.
+    outlier_z : float or None
+        Landmarks whose aligned distance from the mean exceeds the landmark's median by
+        this many robust standard deviations are treated as missing
+        (:func:`landmark_outliers`); None keeps every landmark on the surface.
+    refine : {"none", "nicp"}
+        Refine every registration by optimal-step non-rigid ICP onto its raw scan
+        (:mod:`morphable.correspond.nicp`; the reference-layout texture stays the TPS
+        one, the per-vertex colours are resampled).
+    subject_flow : bool
+        With ``refine="nicp"``: then move each subject's registrations onto the same
+        skin by optical flow between their textures
+        (:mod:`morphable.correspond.texture_flow`). Subjects with one scan, and scans
+        without a texture or vertex colours, are left as NICP put them.
+    landmark_prior : LandmarkPriorConfig or None
+        With ``refine="nicp"``: last, pull every registration along its surface towards
+        the shape the other subjects' registrations predict from its landmarks
+        (:mod:`morphable.correspond.landmark_prior`); None skips it. A subject with too
+        few scans of other subjects (``min_training``) is left alone.
+    nicp : NICPConfig
+        The non-rigid ICP of ``refine="nicp"`` (:class:`~morphable.correspond.nicp.NICPConfig`).
+    flow : FlowConfig
+        The subject flow's optical flow
+        (:class:`~morphable.correspond.texture_flow.FlowConfig`).
+
+    Raises
+    ------
+    ValueError
+        At construction, naming the option: an unknown ``warp``, ``fill`` or ``refine``,
+        a non-positive ``grid_step``, ``texture_width`` or ``outlier_z``, a negative snap
+        tolerance, an empty ``landmark_suffix``, or an algorithm config of the wrong type.
+    """
+
+    warp: Warp = "tps"
+    grid_step: float = 1.0
+    texture_width: int = 512
+    mask_margin: float = 0.0
+    landmarks_dir: Path | None = None
+    landmark_suffix: str = ".pts"
+    snap_tolerance_px: float = SNAP_TOLERANCE_PX
+    snap_tolerance_mm: float = SNAP_TOLERANCE_MM
+    fill: Literal["predict", "template", "harmonic"] = "predict"
+    outlier_z: float | None = 3.5
+    refine: Literal["none", "nicp"] = "none"
+    subject_flow: bool = True
+    landmark_prior: LandmarkPriorConfig | None = LandmarkPriorConfig()
+    nicp: NICPConfig = NICPConfig()
+    flow: FlowConfig = FlowConfig()
+
+    def __post_init__(self) -> None:
+        def bad(name: str, problem: str) -> ValueError:
+            return ValueError(f"CorrespondConfig: {name} {problem}, got {getattr(self, name)!r}")
+
+        if self.warp not in WARPS:
+            raise bad("warp", "must be one of " + ", ".join(WARPS))
+        if self.fill not in FILLS:
+            raise bad("fill", "must be one of " + ", ".join(FILLS))
+        if self.refine not in REFINES:
+            raise bad("refine", "must be one of " + ", ".join(REFINES))
+        if not _positive(self.grid_step):
+            raise bad("grid_step", "must be a positive number of mm")
+        if isinstance(self.texture_width, bool) or not isinstance(
+            self.texture_width, numbers.Integral
+        ):
+            raise bad("texture_width", "must be a whole number of pixels")
+        if self.texture_width < 1:
+            raise bad("texture_width", "must be positive")
+        if not _finite(self.mask_margin):
+            raise bad("mask_margin", "must be a finite number of mm")
+        for name in ("snap_tolerance_px", "snap_tolerance_mm"):
+            value = getattr(self, name)
+            if not (_finite(value) and value >= 0):
+                raise bad(name, "must be a non-negative number")
+        if self.outlier_z is not None and not _positive(self.outlier_z):
+            raise bad("outlier_z", "must be positive or None")
+        if not isinstance(self.landmark_suffix, str) or not self.landmark_suffix:
+            raise bad("landmark_suffix", "must be a non-empty file name ending")
+        if self.landmarks_dir is not None and not isinstance(self.landmarks_dir, (str, Path)):
+            raise bad("landmarks_dir", "must be a folder or None")
+        if not isinstance(self.subject_flow, bool):
+            raise bad("subject_flow", "must be true or false")
+        for name, kind in (("nicp", NICPConfig), ("flow", FlowConfig)):
+            if not isinstance(getattr(self, name), kind):
+                raise bad(name, f"must be a {kind.__name__}")
+        if self.landmark_prior is not None and not isinstance(
+            self.landmark_prior, LandmarkPriorConfig
+        ):
+            raise bad("landmark_prior", "must be a LandmarkPriorConfig or None")
+
+
+def _finite(value) -> bool:
+    """A real number (not a bool) that is finite."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _positive(value) -> bool:
+    return _finite(value) and value > 0

@@ -1,0 +1,148 @@
+"""A scan's 3D landmarks as correspondence takes them (:func:`scan_landmarks`).
+
+The landmark stage's ``<base>.mesh.csv`` (read through :mod:`morphable.io.landmarks`,
+its owner) when present and current, else the landmark file itself: 3D files as given,
+2D texture landmarks mapped onto the surface.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from morphable.correspond.config import CorrespondConfig
+from morphable.dataset import Scan
+from morphable.errors import MorphableError
+from morphable.geometry import TexturedMesh
+from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE, STATUS_SNAPPED
+
+__all__ = ["ScanLandmarks", "landmark_path", "mesh_landmark_path", "scan_landmarks"]
+
+#: The landmark stage's mesh landmarks beside its ``<base>.pts``: ``<base>.mesh.csv``
+_MESH_CSV = ".mesh.csv"
+#: A ``.pts`` with ``<name>.manual`` beside it was corrected by hand (morphable.landmarks.run)
+_MANUAL_SUFFIX = ".manual"
+
+
+def landmark_path(scan: Scan, config: CorrespondConfig) -> Path:
+    """Where the landmark file of ``scan`` is expected."""
+    if config.landmarks_dir is None:
+        return scan.path.with_name(scan.path.stem + config.landmark_suffix)
+    return Path(config.landmarks_dir) / (scan.id + config.landmark_suffix)
+
+
+def mesh_landmark_path(path: Path) -> Path | None:
+    """The landmark stage's ``<base>.mesh.csv`` beside a ``<base>.pts``; None otherwise."""
+    if not path.name.lower().endswith(".pts"):
+        return None
+    return path.with_name(path.name[: -len(".pts")] + _MESH_CSV)
+
+
+@dataclass(frozen=True, eq=False)
+class ScanLandmarks:
+    """A scan's landmarks as correspondence takes them (:func:`scan_landmarks`).
+
+    Attributes
+    ----------
+    points : (l, 3) float64
+        mm, scan frame; a missing point holds the nearest surface point.
+    valid : (l,) bool
+        False for missing points: those the later stages ignore.
+    status : tuple of str
+        Per point: ``ok``, ``ambiguous`` or ``snapped`` (from the texture mapping or the
+        ``.mesh.csv``), ``given`` (a 3D file), or ``off_surface`` (missing).
+    source : tuple of str
+        Per point: ``texture``, ``render`` or ``manual`` (the ``.mesh.csv``'s source
+        column; ``manual`` also for a ``.pts`` marked as corrected by hand), else
+        ``file`` (a landmark file read as given, or a 2D file mapped here).
+    path : Path
+        The file read.
+    """
+
+    points: np.ndarray
+    valid: np.ndarray
+    status: tuple[str, ...]
+    source: tuple[str, ...]
+    path: Path
+
+    def summary(self) -> dict:
+        """JSON-ready: the file, points per source, snapped and off-surface points."""
+        sources = {name: self.source.count(name) for name in sorted(set(self.source))}
+        return {
+            "file": str(self.path),
+            "sources": sources,
+            "snapped": [i for i, s in enumerate(self.status) if s == STATUS_SNAPPED],
+            "off_surface": [i for i, s in enumerate(self.status) if s == STATUS_OFF_SURFACE],
+        }
+
+
+def scan_landmarks(scan: Scan, mesh: TexturedMesh, config: CorrespondConfig) -> ScanLandmarks:
+    """The scan's 3D landmarks, from the first of these that exists:
+
+    1. The landmark stage's ``<base>.mesh.csv`` beside a ``<base>.pts`` landmark file
+       (``morphable landmark``: its ``--mapping``, its render fallback and hand
+       corrections made in ``morphable serve``), unless the ``.pts`` is newer (edited
+       since): each point as the file's status says (``off_surface`` is missing).
+    2. The landmark file itself: 3D files (CSV ``x,y,z``, BU-3DFE ``.bnd``, 3D
+       ``.ljson``) are taken as given; 2D texture landmarks (``.pts``, 2D ``.ljson``
+       or CSV) are mapped onto the surface
+       (:func:`~morphable.landmarks.texture_to_mesh.texture_to_mesh`, ``barycentric``):
+       a point off the textured surface by at most ``config.snap_tolerance_px``
+       texture pixels and ``config.snap_tolerance_mm`` is snapped onto it, one farther
+       off is missing.
+
+    Whether enough remain is :func:`check_landmarks`'s question.
+
+    Returns
+    -------
+    ScanLandmarks
+
+    Raises
+    ------
+    MorphableError
+        The landmark file is missing or malformed, has the wrong number of points, or
+        is 2D and the scan has no texture coordinates.
+    """
+    from morphable.io.landmarks import read_landmarks, read_mesh_csv
+    from morphable.landmarks.texture_to_mesh import texture_to_mesh
+
+    path = landmark_path(scan, config)
+    mesh_csv = mesh_landmark_path(path)
+    if mesh_csv is not None and mesh_csv.is_file() and not _newer(path, mesh_csv):
+        stage = read_mesh_csv(mesh_csv)
+        points = stage.landmarks.points
+        valid = np.array([s != STATUS_OFF_SURFACE for s in stage.status], dtype=bool)
+        return ScanLandmarks(points, valid, stage.status, stage.source, mesh_csv)
+    if not path.is_file():
+        raise MorphableError(f"{path}: landmark file not found (run `morphable landmark`)")
+    landmarks = read_landmarks(path)
+    n = len(landmarks)
+    if landmarks.space == "mesh":
+        return ScanLandmarks(
+            landmarks.points, np.ones(n, dtype=bool), ("given",) * n, ("file",) * n, path
+        )
+    if n not in (68, 112):
+        raise MorphableError(f"{path}: expected 68 or 112 landmarks, found {n}")
+    if mesh.uv is None:
+        raise MorphableError(f"{scan.path}: scan has no texture coordinates to place landmarks")
+    mapping = texture_to_mesh(
+        mesh,
+        landmarks,
+        method="barycentric",
+        snap_tolerance_px=config.snap_tolerance_px,
+        snap_tolerance_mm=config.snap_tolerance_mm,
+    )
+    source = "manual" if path.with_name(path.name + _MANUAL_SUFFIX).exists() else "file"
+    return ScanLandmarks(
+        mapping.landmarks.points, ~mapping.off_surface, mapping.status, (source,) * n, path
+    )
+
+
+def _newer(path: Path, than: Path) -> bool:
+    """True when ``path`` exists and was modified after ``than``."""
+    try:
+        return path.stat().st_mtime_ns > than.stat().st_mtime_ns
+    except OSError:
+        return False

@@ -1,0 +1,86 @@
+"""The table of 2D warps that take a scan's flattened landmarks onto the reference's.
+
+One registry (:data:`WARPS`, after scikit-image's ``TRANSFORMS`` /
+``estimate_transform``) answers "which warps are there?" for :func:`fit_warp`, the
+correspondence config's validation and the command line's ``--warp`` choices. Adding a
+warp is one entry here plus its transform module.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Literal
+
+import numpy as np
+
+from morphable.transforms.piecewise_affine import PiecewiseAffine
+from morphable.transforms.tps import ThinPlateSpline
+
+__all__ = ["WARPS", "Warp", "WarpSpec", "fit_warp", "warp_names"]
+
+#: A warp's name: a key of :data:`WARPS`.
+Warp = Literal["tps", "pwa"]
+
+
+@dataclass(frozen=True)
+class WarpSpec:
+    """One warp of :data:`WARPS`.
+
+    Attributes
+    ----------
+    fit : callable
+        ``fit(source (l, 2), target (l, 2)) -> transform`` with ``apply((p, 2))``; mm,
+        flattened frame.
+    description : str
+        A few words for help texts.
+    """
+
+    fit: Callable[[np.ndarray, np.ndarray], object]
+    description: str
+
+
+def _fit_pwa(source: np.ndarray, target: np.ndarray) -> PiecewiseAffine:
+    """Piecewise affine on the landmarks' Delaunay triangles; NaN outside them."""
+    return PiecewiseAffine.fit(source, target, extrapolate=False)
+
+
+#: Warp name -> :class:`WarpSpec`, in the order help texts list them.
+WARPS = MappingProxyType(
+    {
+        "tps": WarpSpec(ThinPlateSpline.fit, "thin-plate spline"),
+        "pwa": WarpSpec(_fit_pwa, "piecewise affine"),
+    }
+)
+
+
+def warp_names() -> tuple[str, ...]:
+    """The names of :data:`WARPS`, in order.
+
+    Examples
+    --------
+    >>> warp_names()
+    ('tps', 'pwa')
+    """
+    return tuple(WARPS)
+
+
+def fit_warp(source: np.ndarray, target: np.ndarray, kind: Warp = "tps"):
+    """The 2D warp taking ``source`` (l, 2) landmarks to ``target`` (l, 2), in mm.
+
+    Raises
+    ------
+    ValueError
+        ``kind`` is not a key of :data:`WARPS`.
+    """
+    spec = WARPS.get(kind)
+    if spec is None:
+        raise ValueError(f"warp must be {_choices()}, got {kind!r}")
+    return spec.fit(source, target)
+
+
+def _choices() -> str:
+    """``'tps' or 'pwa'``: the names for a message."""
+    names = [repr(name) for name in WARPS]
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " or " + names[-1]
