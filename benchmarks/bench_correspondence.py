@@ -30,12 +30,12 @@ import numpy as np
 
 from morphable.alignment.incomplete import gpa_incomplete
 from morphable.correspond.dense import register_scan
-from morphable.correspond.reference import build_reference
 from morphable.correspond.inputs import scan_landmarks
-from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
+from morphable.correspond.reference import build_reference
 from morphable.dataset import find_scans
 from morphable.evaluate.correspondence import evaluate_correspondence
 from morphable.flatten.unwrap import fit_cylindrical_unwrap
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.synth import synthesise_dataset, write_truth_landmarks
 
 ICT = Path(__file__).resolve().parents[2] / "shared/data/ict-facekit/ict_face_model.npz"

@@ -36,13 +36,13 @@ from pathlib import Path
 
 import numpy as np
 
-from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.evaluate.correspondence import evaluate_correspondence
 from morphable.geometry import Landmarks
 from morphable.io import write_mesh
 from morphable.io.landmarks import write_landmarks
 from morphable.landmarks.texture_to_mesh import SNAP_TOLERANCE_PX, texture_to_mesh
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.synth import write_truth_landmarks
 
 #: Landmarks that lie on a hole's rim here: both eyes and the inner lips (iBUG 68).

@@ -120,12 +120,13 @@ def main() -> int:
         print(f"skipped: ICT-FaceKit model not found at {ICT}")
         return 0
 
-    from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
     from morphable.dataset import find_scans
-    from morphable.model.build import build_models, load_training_set
+    from morphable.model.build import build_models
     from morphable.model.experiments import expression_basis, expression_differences
     from morphable.model.metrics import generalisation
     from morphable.model.pca import fit_pca
+    from morphable.model.training import load_training_set
+    from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
     from morphable.synth import synthesise_dataset, write_truth_landmarks
 
     with tempfile.TemporaryDirectory() as tmp:

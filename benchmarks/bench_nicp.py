@@ -27,7 +27,7 @@ and >= 40 % below TPS, surface distance mean <= 0.3 mm (scan noise 0.2 mm + 0.1 
 <= 5 s per scan.
 
 ``--generalisation`` also builds tangent-space PCA models from the TPS and the final
-correspondences (the aligned-frame shapes :func:`morphable.model.build.load_training_set`
+correspondences (the aligned-frame shapes :func:`morphable.model.training.load_training_set`
 reads) and prints both leave-one-subject-out generalisation curves
 (:func:`subject_generalisation`: every face of a held-out subject rebuilt by a model of
 the other subjects' faces, mean per-vertex error in mm against K); the final one must be
@@ -55,11 +55,11 @@ from pathlib import Path
 import numpy as np
 
 from morphable.correspond.nicp import NICPConfig, refine_registration
-from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.evaluate.correspondence import evaluate_correspondence
 from morphable.geometry import TexturedMesh
 from morphable.io import read_mesh, write_mesh
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.synth import synthesise_dataset, write_truth_landmarks
 from morphable.transforms.similarity import Similarity
 
@@ -274,7 +274,7 @@ def subject_generalisation(
 def generalisation_table(runs: dict[str, Path]) -> bool:
     """Print the runs' leave-one-subject-out curves side by side (the first is TPS, the
     last the final correspondence); True when the last is below the first at every K."""
-    from morphable.model.build import load_training_set
+    from morphable.model.training import load_training_set
 
     data = {name: load_training_set(run)[0] for name, run in runs.items()}
     first = next(iter(data.values()))

@@ -42,11 +42,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.errors import MorphableError
 from morphable.evaluate.correspondence import CorrespondenceEvaluation, evaluate_correspondence
 from morphable.geometry.plausibility import MAX_FOLD_SHARE
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.synth import synthesise_dataset, write_truth_landmarks
 from morphable.synth.conditions import ScanConditions
 

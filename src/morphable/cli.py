@@ -199,8 +199,8 @@ def _user_input(function):
 
 def _correspond_config(*, warp: str, refine: str, **options):
     """The correspondence stage's options from the command line, validated."""
-    from morphable.correspond.landmark_prior import LandmarkPriorConfig
     from morphable.correspond.config import CorrespondConfig
+    from morphable.correspond.landmark_prior import LandmarkPriorConfig
 
     _check_choice("--warp", warp, ("tps", "pwa"))
     _check_choice("--refine", refine, ("none", "nicp"))
@@ -529,8 +529,8 @@ def correspond(
     ] = None,
 ) -> None:
     """Bring every scan into dense correspondence on one reference topology."""
-    from morphable.pipeline.correspond import correspond_dataset
     from morphable.dataset import find_scans
+    from morphable.pipeline.correspond import correspond_dataset
 
     config = _correspond_config(
         refine=refine,

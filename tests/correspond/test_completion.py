@@ -148,8 +148,8 @@ def test_smoothing_removes_noise_of_the_unobserved_part_only():
 def test_each_scans_json_records_its_unobserved_vertices_and_method(tmp_path):
     import json
 
-    from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
     from morphable.dataset import find_scans
+    from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
     from morphable.synth import synthesise_dataset, write_truth_landmarks
     from morphable.synth.scanner import ScannerConfig
 

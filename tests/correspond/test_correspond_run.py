@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from morphable.correspond.landmark_prior import LandmarkPriorConfig
-from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.evaluate.correspondence import evaluate_correspondence
 from morphable.geometry.closest import closest_points_on_mesh
 from morphable.io import read_mesh
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.synth import synthesise_dataset, write_truth_landmarks
 
 

@@ -11,13 +11,13 @@ import pytest
 
 from morphable.correspond.checks import check_landmarks, landmark_shortfall
 from morphable.correspond.inputs import scan_landmarks
-from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.dataset import Scan, find_scans
 from morphable.errors import MorphableError
 from morphable.geometry import Landmarks, TexturedMesh
 from morphable.geometry.conventions import pixel_to_uv
 from morphable.io.landmarks import write_landmarks
 from morphable.landmarks.run import MeshLandmarking, write_mesh_landmarks
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.synth import synthesise_dataset
 
 SIZE = 96  # grid vertices per side; the texture is SIZE x SIZE pixels, 1 px ~ 0.5 mm

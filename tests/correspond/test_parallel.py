@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.pipeline import map_items
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 
 pytest.importorskip("distributed")
 

@@ -81,8 +81,8 @@ def test_spill_round_trip_keeps_every_array(rng, tmp_path):
 
 
 def test_correspond_leaves_no_spill_and_clears_a_stale_one(tmp_path):
-    from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
     from morphable.dataset import find_scans
+    from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
     from morphable.synth import synthesise_dataset, write_truth_landmarks
     from morphable.synth.scanner import ScannerConfig
 

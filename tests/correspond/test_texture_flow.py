@@ -174,9 +174,9 @@ def test_run_task_leaves_a_scan_without_colour_alone_and_moves_the_others(refere
     """The correspondence run's task: scans read from files, a colourless one skipped."""
     from morphable.correspond.dense import Registration
     from morphable.correspond.texture_flow import FlowConfig
+    from morphable.io import write_mesh
     from morphable.pipeline.items import ScanRef, SubjectItem
     from morphable.pipeline.steps import consensus_task
-    from morphable.io import write_mesh
     from morphable.transforms.similarity import Similarity
 
     textured = sheet(skin_texture(3))

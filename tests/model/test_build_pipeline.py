@@ -10,18 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.dataset import find_scans
 from morphable.errors import MorphableError
 from morphable.io import read_mesh
 from morphable.io.images import read_image
 from morphable.io.model_h5 import read_model_h5
-from morphable.model.build import (
-    build_dataset,
-    build_models,
-    component_grid,
-    load_training_set,
-)
+from morphable.model.build import build_dataset, build_models, component_grid
+from morphable.model.training import load_training_set
+from morphable.pipeline.correspond import CorrespondConfig, correspond_dataset
 from morphable.transforms.similarity import Similarity
 
 

@@ -10,7 +10,8 @@ import numpy as np
 from morphable.geometry import TexturedMesh
 from morphable.io import write_mesh
 from morphable.io.model_h5 import read_model_h5
-from morphable.model.build import build_models, load_training_set
+from morphable.model.build import build_models
+from morphable.model.training import load_training_set
 from morphable.transforms.similarity import Similarity
 
 

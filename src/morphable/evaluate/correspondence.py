@@ -27,17 +27,21 @@ measured against) with the reference's triangles: the truth, edge for edge.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from morphable.correspond.folder import (
+    CorrespondFolder,
+    read_registered,
+    read_registered_mesh,
+    read_summary,
+)
 from morphable.errors import MorphableError
 from morphable.geometry.closest import closest_points_on_mesh
 from morphable.geometry.plausibility import Plausibility, PlausibilityCheck
-from morphable.io import read_mesh
 
 __all__ = [
     "REGIONS",
@@ -218,11 +222,11 @@ def evaluate_correspondence(
         A file is missing, or the run registered no scan with ground truth.
     """
     run, truth = Path(run), Path(truth)
-    summary_path, prior_path = run / "correspond.json", truth / "prior.npz"
+    summary_path, prior_path = CorrespondFolder(run).summary, truth / "prior.npz"
     for path in (summary_path, prior_path):
         if not path.is_file():
             raise MorphableError(f"{path}: not found")
-    registered = json.loads(summary_path.read_text())["registered"]
+    registered = read_summary(run).registered
     if not registered:
         raise MorphableError(f"{summary_path}: no registered scans")
     with np.load(prior_path) as prior:
@@ -239,7 +243,7 @@ def evaluate_correspondence(
         with np.load(gt_path) as gt:
             true_points = gt["points"].astype(np.float64)
             rotation, translation = gt["rotation"], gt["translation"]
-        mesh = read_mesh(run / "registered" / f"{scan_id}.ply")
+        mesh = read_registered_mesh(run, scan_id)
         hit = closest_points_on_mesh(true_points, prior_triangles, mesh.points)
         covered = _covered(run, scan_id, mesh.n_points)
         surface.append(hit.distances)
@@ -302,9 +306,8 @@ def evaluate_correspondence(
 def _covered(run: Path, scan_id: str, n_points: int) -> np.ndarray:
     """Vertices that had scan data: all but the registration's ``filled_vertices``."""
     covered = np.ones(n_points, dtype=bool)
-    path = run / "registered" / f"{scan_id}.json"
-    if path.is_file():
-        covered[np.asarray(json.loads(path.read_text()).get("filled_vertices", []), int)] = False
+    if CorrespondFolder(run).registered_record(scan_id).is_file():
+        covered[read_registered(run, scan_id).filled_vertices] = False
     return covered
 
 

@@ -69,7 +69,6 @@ import numpy as np
 
 from morphable.errors import MorphableError
 from morphable.geometry.plausibility import PlausibilityCheck
-from morphable.io import read_mesh
 from morphable.io.atomic import atomic_write
 from morphable.io.coefficients import write_coefficients_csv
 from morphable.io.images import read_image, write_image
@@ -92,15 +91,14 @@ from morphable.model.model import MorphableModel, build_model, submodel_from_pca
 from morphable.model.outliers import OutlierRanking, _default_components, screen_outliers
 from morphable.model.pca import fit_pca
 from morphable.model.plausibility import model_plausibility
-from morphable.transforms.similarity import Similarity
+from morphable.model.training import CORRESPONDENCE_FAILED as _CORRESPONDENCE_FAILED
+from morphable.model.training import TrainingSet, load_training_set
 
 __all__ = [
     "BuildResult",
-    "TrainingSet",
     "build_dataset",
     "build_models",
     "component_grid",
-    "load_training_set",
     "write_failures",
 ]
 
@@ -123,63 +121,6 @@ _GROUP_KEYS = ("emotion", "subject")
 #: unobserved vertices (:mod:`morphable.model.missing`): registration error and noise.
 MISSING_SHAPE_NOISE_MM2 = 1.0
 MISSING_COLOUR_NOISE = 1e-3
-
-
-@dataclass(frozen=True, eq=False)
-class TrainingSet:
-    """Registered faces read from a correspondence folder, sorted by scan id.
-
-    Attributes
-    ----------
-    ids, subjects, emotions : tuple of str
-        Per face.
-    shapes : (k, N, 3) float64
-        mm, aligned frame.
-    colours : (k, N, 3) float64 in [0, 1]
-        Per-vertex RGB.
-    triangles : (M, 3) int64
-        Reference topology.
-    landmark_indices : (L,) int64
-        Reference vertex nearest to each mean landmark.
-    texture_uv : (N, 2) float64 or None
-        Reference texture coordinates (from ``reference.ply``).
-    texture_paths : tuple of (Path or None)
-        Each face's texture image in the reference layout.
-    observed : (k, N) bool or None
-        Vertices each face observed (the rest were predicted by correspondence:
-        ``filled_vertices`` of ``registered/<id>.json``); None when all were observed.
-    """
-
-    ids: tuple[str, ...]
-    subjects: tuple[str, ...]
-    emotions: tuple[str, ...]
-    shapes: np.ndarray
-    colours: np.ndarray
-    triangles: np.ndarray
-    landmark_indices: np.ndarray
-    texture_uv: np.ndarray | None
-    texture_paths: tuple[Path | None, ...]
-    observed: np.ndarray | None = None
-
-    def __len__(self) -> int:
-        return len(self.ids)
-
-    def subset(self, indices: np.ndarray) -> TrainingSet:
-        """The faces at ``indices`` (in that order)."""
-        idx = np.asarray(indices, dtype=np.int64)
-        pick = [int(i) for i in idx]
-        return TrainingSet(
-            tuple(self.ids[i] for i in pick),
-            tuple(self.subjects[i] for i in pick),
-            tuple(self.emotions[i] for i in pick),
-            self.shapes[idx],
-            self.colours[idx],
-            self.triangles,
-            self.landmark_indices,
-            self.texture_uv,
-            tuple(self.texture_paths[i] for i in pick),
-            None if self.observed is None else self.observed[idx],
-        )
 
 
 @dataclass(frozen=True)
@@ -219,125 +160,6 @@ class BuildResult:
     n_scans: int = 0
     failures: tuple[tuple[str, str, str], ...] = ()
     expression_model: Path | None = None
-
-
-#: Prefix of the skip reasons :func:`load_training_set` gives scans correspondence failed on.
-_CORRESPONDENCE_FAILED = "correspondence failed: "
-
-
-def _read_json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise MorphableError(f"{path}: file not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise MorphableError(f"{path}: unreadable JSON ({error})") from None
-
-
-def _load_face(folder: Path, scan_id: str, n_points: int):
-    ply = folder / "registered" / f"{scan_id}.ply"
-    record = _read_json(ply.with_suffix(".json"))
-    try:
-        to_aligned = Similarity.from_dict(record["to_aligned"])
-    except (KeyError, TypeError, ValueError) as error:
-        raise MorphableError(f"{ply.with_suffix('.json')}: bad to_aligned ({error})") from None
-    mesh = read_mesh(ply)
-    if mesh.n_points != n_points:
-        raise MorphableError(f"{ply}: {mesh.n_points} vertices, the reference has {n_points}")
-    if mesh.colours is None:
-        raise MorphableError(f"{ply}: no per-vertex colours")
-    aligned = to_aligned.apply(mesh.points)
-    if not np.isfinite(aligned).all():
-        raise MorphableError(f"{ply}: non-finite aligned points")
-    texture = ply.with_suffix(".png")
-    try:
-        unobserved = np.asarray(record.get("filled_vertices", []), dtype=np.int64)
-    except (TypeError, ValueError) as error:
-        raise MorphableError(f"{ply.with_suffix('.json')}: bad filled_vertices ({error})") from None
-    if unobserved.size and (unobserved.min() < 0 or unobserved.max() >= n_points):
-        raise MorphableError(f"{ply.with_suffix('.json')}: filled_vertices out of range")
-    colours = mesh.colours.astype(np.float64) / 255.0
-    return aligned, colours, texture if texture.is_file() else None, unobserved
-
-
-def load_training_set(
-    correspond_dir: Path,
-    *,
-    progress: Callable[[str, int, int], None] | None = None,
-    dtype: str = "float64",
-) -> tuple[TrainingSet, dict[str, str]]:
-    """Read every registered face of a correspondence folder (module docstring).
-
-    The faces go straight into two preallocated ``(k, N, 3)`` arrays of ``dtype``
-    (``"float64"`` or ``"float32"``, half the memory); nothing else holds them.
-
-    Returns
-    -------
-    training : TrainingSet
-    skipped : dict of str to str
-        Scan id -> reason, for scans correspondence failed on and for registered scans
-        whose files are missing or bad.
-
-    Raises
-    ------
-    MorphableError
-        ``correspond.json``, ``reference.json`` or ``reference.ply`` is missing or bad,
-        or fewer than two faces could be read.
-    """
-    folder = Path(correspond_dir)
-    summary = _read_json(folder / "correspond.json")
-    reference = _read_json(folder / "reference.json")
-    ref_mesh = read_mesh(folder / "reference.ply")
-    try:
-        landmarks = np.asarray(reference["landmark_vertices"], dtype=np.int64)
-        records = sorted(summary["registered"], key=lambda r: r["scan"])
-        failed = {str(r["scan"]): str(r["reason"]) for r in summary.get("failed", [])}
-    except (KeyError, TypeError, ValueError) as error:
-        raise MorphableError(f"{folder}: bad correspond.json / reference.json ({error})") from None
-    n = ref_mesh.n_points
-    skipped = {k: f"{_CORRESPONDENCE_FAILED}{v}" for k, v in failed.items()}
-    ids, subjects, emotions, textures, unobserved = [], [], [], [], []
-    shapes = np.empty((len(records), n, 3), dtype=_check_dtype(dtype))
-    colours = np.empty_like(shapes)
-    for done, record in enumerate(records, start=1):
-        scan_id = str(record["scan"])
-        try:
-            points, rgb, texture, holes = _load_face(folder, scan_id, n)
-        except (MorphableError, ValueError) as error:  # FormatError is both
-            skipped[scan_id] = str(error)
-        else:
-            shapes[len(ids)] = points
-            colours[len(ids)] = rgb
-            ids.append(scan_id)
-            subjects.append(str(record.get("subject", "unknown")))
-            emotions.append(str(record.get("emotion", "unknown")))
-            textures.append(texture)
-            unobserved.append(holes)
-        if progress is not None:
-            progress("read", done, len(records))
-    if len(ids) < 2:
-        raise MorphableError(
-            f"{folder}: need at least 2 readable registered faces, have {len(ids)}"
-        )
-    uv = ref_mesh.per_vertex_uv() if ref_mesh.uv is not None else None
-    observed = None
-    if any(len(h) for h in unobserved):
-        observed = np.ones((len(ids), n), dtype=bool)
-        for row, holes in enumerate(unobserved):
-            observed[row, holes] = False
-    training = TrainingSet(
-        tuple(ids),
-        tuple(subjects),
-        tuple(emotions),
-        shapes[: len(ids)],  # a view: the unused rows of failed faces are never touched
-        colours[: len(ids)],
-        ref_mesh.triangles,
-        landmarks,
-        uv,
-        tuple(textures),
-        observed,
-    )
-    return training, dict(sorted(skipped.items()))
 
 
 #: Precisions of the faces held for the build (``morphable build --dtype``).
@@ -993,8 +815,8 @@ def build_dataset(
     """
     from morphable.correspond.config import CorrespondConfig
     from morphable.correspond.inputs import landmark_path
-    from morphable.pipeline.correspond import correspond_dataset
     from morphable.dataset import find_scans
+    from morphable.pipeline.correspond import correspond_dataset
 
     _check_dtype(dtype)  # before the long correspondence
     config = correspond_config or CorrespondConfig()
