@@ -1,0 +1,57 @@
+"""The correspondence stage's config: validated once when built, tuning reachable."""
+
+from __future__ import annotations
+
+from dataclasses import fields, is_dataclass, replace
+
+import pytest
+
+from morphable.correspond.config import CorrespondConfig
+from morphable.correspond.landmark_prior import LandmarkPriorConfig
+from morphable.correspond.nicp import NICPConfig
+from morphable.correspond.texture_flow import FlowConfig
+from morphable.correspond.warps import WARPS, fit_warp, warp_names
+
+
+@pytest.mark.parametrize(
+    ("options", "option"),
+    [
+        ({"warp": "spline"}, "warp"),
+        ({"refine": "icp"}, "refine"),
+        ({"fill": "zeros"}, "fill"),
+        ({"grid_step": 0.0}, "grid_step"),
+        ({"grid_step": float("nan")}, "grid_step"),
+        ({"texture_width": 0}, "texture_width"),
+        ({"texture_width": 12.5}, "texture_width"),
+        ({"outlier_z": -1.0}, "outlier_z"),
+        ({"snap_tolerance_px": -1.0}, "snap_tolerance_px"),
+        ({"landmark_suffix": ""}, "landmark_suffix"),
+        ({"nicp": FlowConfig()}, "nicp"),
+        ({"landmark_prior": NICPConfig()}, "landmark_prior"),
+    ],
+)
+def test_a_bad_option_is_refused_at_construction_naming_it(options, option):
+    with pytest.raises(ValueError, match=f"CorrespondConfig: {option} "):
+        CorrespondConfig(**options)
+
+
+def test_the_algorithm_configs_are_fields_of_plain_values_or_nested_configs():
+    config = CorrespondConfig()
+    assert config.nicp == NICPConfig() and config.flow == FlowConfig()
+    assert config.landmark_prior == LandmarkPriorConfig()
+    tuned = replace(config, refine="nicp", nicp=NICPConfig(gamma=2.0), landmark_prior=None)
+    assert tuned.nicp.gamma == 2.0 and tuned.landmark_prior is None
+    for f in fields(CorrespondConfig):
+        value = getattr(config, f.name)
+        assert value is None or is_dataclass(value) or isinstance(value, (str, int, float, bool))
+
+
+def test_warps_table_is_the_one_list(rng):
+    assert warp_names() == tuple(WARPS) == ("tps", "pwa")
+    source = rng.uniform(-50, 50, (12, 2))
+    for name in WARPS:
+        assert CorrespondConfig(warp=name).warp == name
+        warped = fit_warp(source, source + 1.0, name).apply(source)
+        assert abs(warped - (source + 1.0)).max() < 1e-6
+    with pytest.raises(ValueError, match="warp must be 'tps' or 'pwa', got 'x'"):
+        fit_warp(source, source, "x")
