@@ -59,6 +59,7 @@ __all__ = [
     "fit_completion",
     "posterior_mean",
     "smooth_unobserved",
+    "training_rows",
 ]
 
 #: The unobserved vertices were predicted by the posterior of the population model.
@@ -385,7 +386,7 @@ def _left_out_gram(gram: np.ndarray, keep: np.ndarray) -> np.ndarray:
     return g - row[:, None] - row[None, :] + row.mean()
 
 
-def _training_rows(n: int, max_training: int) -> np.ndarray:
+def training_rows(n: int, max_training: int) -> np.ndarray:
     """Indices of at most ``max_training`` of ``n`` items, evenly spaced, in order."""
     if n <= max_training:
         return np.arange(n)
@@ -418,7 +419,7 @@ def fit_completion(
     """
     if len(ids) != len(registrations):
         raise ValueError(f"{len(ids)} ids for {len(registrations)} registrations")
-    rows = _training_rows(len(ids), config.max_training)
+    rows = training_rows(len(ids), config.max_training)
     chosen = [registrations[i] for i in rows]
     train_ids = tuple(ids[i] for i in rows)
     filled = [fill_from_template(r, template, reference) for r in chosen]

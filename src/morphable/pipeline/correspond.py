@@ -38,6 +38,7 @@ from morphable.correspond.checks import (
     landmark_outliers,
     landmark_shortfall,
 )
+from morphable.correspond.completion import CompletionConfig, fit_completion, training_rows
 from morphable.correspond.config import CorrespondConfig
 from morphable.correspond.dense import (
     ObservationConfig,
@@ -382,10 +383,8 @@ def _fit_completion(registered, load, template, reference):
     """The population model predicting unobserved vertices (correspond.completion), from
     at most ``max_training`` of the spilled registrations, read one at a time by
     ``load(scan_id)``."""
-    from morphable.correspond.completion import CompletionConfig, _training_rows, fit_completion
-
     config = CompletionConfig()
-    chosen = [registered[i] for i in _training_rows(len(registered), config.max_training)]
+    chosen = [registered[i] for i in training_rows(len(registered), config.max_training)]
     registrations = [load(k) for k in chosen]
     return fit_completion(chosen, registrations, template, reference, config)
 
