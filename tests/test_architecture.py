@@ -29,7 +29,7 @@ ROOT = "morphable"
 
 #: Floors, lowest first: a package may import only from its own floor or a lower one.
 #: ``morphable`` itself (its ``__init__``) re-exports floor-0 names. ``imaging`` is the
-#: image-formation layer being introduced.
+#: image-formation layer (docs/imaging.md).
 FLOORS: dict[str, int] = {
     "morphable": 0,
     "errors": 0,
@@ -54,41 +54,12 @@ FLOORS: dict[str, int] = {
     "__main__": 7,
 }
 
-#: Violations that exist today, each to be removed by the restructuring under way.
+#: Violations allowed to exist: none since the restructuring of issue 16 landed. The test
+#: fails on a violation not listed here *and* on a listed one that no longer occurs, so an
+#: entry added to get a change through must be removed again with the import it excuses.
 #: Floor violations are ``(importing module, imported package)``; loops are the package
-#: edges on a cycle, ``("loop", importer, imported)``. The lead empties this list at
-#: merge; an entry that no longer occurs fails the test.
-KNOWN_VIOLATIONS: frozenset[tuple[str, ...]] = frozenset(
-    {
-        # --- floor violations -----------------------------------------------------------
-        # orchestration inside an algorithm package: the correspondence driver runs its
-        # tasks through pipeline/ (floor 6) from correspond/ (floor 3)
-        ("morphable.correspond.run", "pipeline"),
-        # io (floor 1) builds and reads model objects (floor 4): the model file, the
-        # exporters and the coefficient files
-        ("morphable.io.coefficients", "model"),
-        ("morphable.io.model_export", "model"),
-        ("morphable.io.model_h5", "model"),
-        # --- loops: package edges on a cycle --------------------------------------------
-        # io -> model closes io -> model -> {correspond, landmarks, dataset} -> io
-        ("loop", "io", "model"),
-        ("loop", "model", "io"),
-        ("loop", "dataset", "io"),
-        ("loop", "landmarks", "io"),
-        ("loop", "correspond", "io"),
-        ("loop", "pipeline", "io"),
-        # the build driver in model/ runs correspondence and landmarking
-        ("loop", "model", "correspond"),
-        ("loop", "model", "landmarks"),
-        ("loop", "model", "dataset"),
-        ("loop", "correspond", "dataset"),
-        ("loop", "correspond", "landmarks"),
-        ("loop", "landmarks", "dataset"),
-        # correspond -> pipeline -> model -> correspond
-        ("loop", "correspond", "pipeline"),
-        ("loop", "pipeline", "model"),
-    }
-)
+#: edges on a cycle, ``("loop", importer, imported)``.
+KNOWN_VIOLATIONS: frozenset[tuple[str, ...]] = frozenset()
 
 
 def module_name(path: Path) -> str:

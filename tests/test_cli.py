@@ -408,8 +408,8 @@ def test_config_file_sets_the_stage_configs_and_flags_override_it(tmp_path, monk
     given on the command line wins; a key that is no field is a one-line error."""
     from typer.testing import CliRunner
 
-    import morphable.correspond.run as correspond_module
     import morphable.pipeline.build as build_module
+    import morphable.pipeline.correspond as correspond_module
     from morphable.cli import app
     from morphable.correspond.landmark_prior import LandmarkPriorConfig
     from morphable.model.build import BuildConfig

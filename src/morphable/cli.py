@@ -273,12 +273,13 @@ def _correspond_config(ctx: typer.Context, tables: dict, source: Path | None):
     defaults), with each option given on the command line in its place, validated."""
     from dataclasses import replace
 
+    from morphable.correspond.config import CorrespondConfig
     from morphable.correspond.landmark_prior import LandmarkPriorConfig
-    from morphable.correspond.run import CorrespondConfig
+    from morphable.correspond.warps import warp_names
     from morphable.pipeline.config import config_from_mapping
 
     params = ctx.params
-    _check_choice("--warp", params["warp"], ("tps", "pwa"))
+    _check_choice("--warp", params["warp"], warp_names())
     _check_choice("--refine", params["refine"], ("none", "nicp"))
     config = config_from_mapping(
         CorrespondConfig, tables.get("correspond", {}), source=str(source), table="correspond"
@@ -631,8 +632,8 @@ def correspond(
     config: ConfigOption = None,
 ) -> None:
     """Bring every scan into dense correspondence on one reference topology."""
-    from morphable.correspond.run import correspond_dataset
     from morphable.dataset import find_scans
+    from morphable.pipeline.correspond import correspond_dataset
 
     tables = _config_tables(config)
     correspond_config = _correspond_config(ctx, tables, config)

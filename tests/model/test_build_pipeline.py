@@ -10,19 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from morphable.correspond.run import CorrespondConfig, correspond_dataset
+from morphable.correspond.config import CorrespondConfig
 from morphable.dataset import find_scans
 from morphable.errors import MorphableError
 from morphable.io import read_mesh
 from morphable.io.images import read_image
-from morphable.model.build import (
-    BuildConfig,
-    build_models,
-    component_grid,
-    load_training_set,
-)
+from morphable.model.build import BuildConfig, build_models, component_grid
 from morphable.model.h5 import read_model_h5
+from morphable.model.training import load_training_set
 from morphable.pipeline.build import build_dataset
+from morphable.pipeline.correspond import correspond_dataset
 from morphable.transforms.similarity import Similarity
 
 

@@ -9,8 +9,9 @@ import numpy as np
 
 from morphable.geometry import TexturedMesh
 from morphable.io import write_mesh
-from morphable.model.build import BuildConfig, build_models, load_training_set
+from morphable.model.build import BuildConfig, build_models
 from morphable.model.h5 import read_model_h5
+from morphable.model.training import load_training_set
 from morphable.transforms.similarity import Similarity
 
 

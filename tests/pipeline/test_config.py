@@ -100,8 +100,8 @@ def test_the_file_reader_refuses_other_tables_and_bad_toml(tmp_path):
 
 def test_stage_configs_load_from_a_file(tmp_path):
     """The project's own stage configs: [correspond] with its landmark prior, [build]."""
+    from morphable.correspond.config import CorrespondConfig
     from morphable.correspond.landmark_prior import LandmarkPriorConfig
-    from morphable.correspond.run import CorrespondConfig
     from morphable.model.build import BuildConfig
 
     path = tmp_path / "morphable.toml"

@@ -55,7 +55,7 @@ OUTLIERS_CSV = "outliers.csv"
 FAILURES_CSV = "failures.csv"
 #: The ``format`` of ``build.json``.
 BUILD_FORMAT = "morphable-build/1"
-_OUTLIER_COLUMNS = ("rank", "scan", "subject", "emotion", "shape_score", "colour_score", "dropped")
+OUTLIER_COLUMNS = ("rank", "scan", "subject", "emotion", "shape_score", "colour_score", "dropped")
 _FAILURE_COLUMNS = ("scan", "stage", "reason")
 
 
@@ -121,7 +121,7 @@ def write_outliers(path: str | os.PathLike, rows: Iterable[OutlierRow]) -> Path:
     path = Path(path)
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(list(_OUTLIER_COLUMNS))
+    writer.writerow(list(OUTLIER_COLUMNS))
     for row in rows:
         writer.writerow(
             [
@@ -170,7 +170,7 @@ def read_outliers(path: str | os.PathLike) -> tuple[OutlierRow, ...]:
     path = Path(path)
     found = []
     for line, (rank, scan, subject, emotion, shape, colour, dropped) in _rows(
-        path, _OUTLIER_COLUMNS
+        path, OUTLIER_COLUMNS
     ):
         try:
             shape_score = float(shape)

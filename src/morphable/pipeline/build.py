@@ -3,7 +3,7 @@
 :func:`build_dataset` runs the three stages over a dataset folder: the landmark stage
 (:func:`morphable.pipeline.landmark.landmark_dataset`) for scans without a landmark
 file, the correspondence stage into ``out/correspond``
-(:func:`~morphable.correspond.run.correspond_dataset`), and the model building
+(:func:`~morphable.pipeline.correspond.correspond_dataset`), and the model building
 (:func:`morphable.model.build.build_models`) into ``out``. Its own artefact is the
 ``failures.csv`` that covers all three (:mod:`morphable.model.build_files`).
 """
@@ -14,10 +14,12 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
-from morphable.correspond.run import CorrespondConfig, correspond_dataset, landmark_path
+from morphable.correspond.config import CorrespondConfig
+from morphable.correspond.inputs import landmark_path
 from morphable.dataset import Dataset, find_scans
 from morphable.model.build import BuildConfig, BuildResult, build_models, failure_rows
 from morphable.model.build_files import write_failures
+from morphable.pipeline.correspond import correspond_dataset
 from morphable.pipeline.landmark import landmark_dataset
 
 __all__ = ["build_dataset"]
@@ -54,11 +56,11 @@ def build_dataset(
     workers, scheduler : keyword-only
         Where the per-scan correspondence stages run (None/1: this process; N: a local
         Dask cluster; ``tcp://host:port``: a running Dask scheduler), as
-        :func:`~morphable.correspond.run.correspond_dataset`. The outputs do not depend
+        :func:`~morphable.pipeline.correspond.correspond_dataset`. The outputs do not depend
         on it.
     cache : Path, keyword-only, optional
         Content-addressed store of finished registrations (e.g. ``out / "cache"``): a
-        re-run skips them (:func:`~morphable.correspond.run.correspond_dataset`).
+        re-run skips them (:func:`~morphable.pipeline.correspond.correspond_dataset`).
 
     Returns
     -------

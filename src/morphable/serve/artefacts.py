@@ -23,12 +23,19 @@ then shows the reason and goes on.
 from __future__ import annotations
 
 import datetime
-import json
 from pathlib import Path, PurePosixPath
 
 import numpy as np
 
+from morphable.correspond.folder import (
+    CorrespondFolder,
+    find_correspond_folder,
+    is_correspond_folder,
+    read_reference,
+)
+from morphable.errors import MorphableError
 from morphable.landmarks.qa import QA_CSV, read_qa_report
+from morphable.model.build_files import BUILD_JSON
 
 __all__ = [
     "correspondence_folder",
@@ -112,7 +119,7 @@ def mark_manual(path: Path) -> None:
 # -- correspondence and build --------------------------------------------------------------
 def is_stage_output(folder: Path) -> bool:
     """True when ``folder`` holds ``morphable correspond`` or ``build`` outputs (its record)."""
-    return (folder / "correspond.json").is_file() or (folder / "build.json").is_file()
+    return is_correspond_folder(folder) or (folder / BUILD_JSON).is_file()
 
 
 def mesh_kind(name: str) -> str:
@@ -136,20 +143,22 @@ def mesh_kind(name: str) -> str:
 def correspondence_folder(path: Path, root: Path) -> Path | None:
     """The ``morphable correspond`` output folder of a reference or registered mesh.
 
-    ``reference.*`` lies in it, registered faces under its ``registered/``; None for
-    any other mesh, or a folder outside ``root``.
+    ``reference.*`` lies in it, registered faces under its ``registered/``
+    (:func:`~morphable.correspond.folder.find_correspond_folder`); None for any other
+    mesh, or a folder outside ``root``.
     """
-    if path.stem == "reference":
-        return path.parent
-    below = [p for p in path.parents if p.name == "registered" and p != root]
-    if not below or not below[0].is_relative_to(root):
+    found = find_correspond_folder(path)
+    if found is None or path.stem == "reference":
+        return None if found is None else found.root
+    registered = found.registered_dir
+    if registered == root or not registered.is_relative_to(root):
         return None
-    return below[0].parent
+    return found.root
 
 
 def reference_record(folder: Path) -> Path:
     """The reference's record (``reference.json``) in a correspondence folder."""
-    return folder / "reference.json"
+    return CorrespondFolder(folder).reference_json
 
 
 def read_reference_landmarks(record: Path) -> np.ndarray | None:
@@ -159,10 +168,10 @@ def read_reference_landmarks(record: Path) -> np.ndarray | None:
     landmarks too. None also for an empty list or a negative index.
     """
     try:
-        indices = np.asarray(json.loads(record.read_text())["landmark_vertices"], int)
-    except (OSError, ValueError, KeyError, TypeError):
+        indices = read_reference(CorrespondFolder(record.parent)).landmark_vertices
+    except MorphableError:
         return None
-    if indices.ndim != 1 or not len(indices) or indices.min() < 0:
+    if not len(indices) or indices.min() < 0:
         return None
     return indices
 

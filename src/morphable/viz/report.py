@@ -25,8 +25,22 @@ from pathlib import Path
 
 import numpy as np
 
+from morphable.correspond.folder import (
+    CorrespondFolder,
+    is_correspond_folder,
+    read_registered,
+    read_registered_mesh,
+    read_summary,
+)
 from morphable.errors import MorphableError
 from morphable.io.atomic import atomic_write
+from morphable.model.build_files import (
+    BUILD_JSON,
+    OUTLIER_COLUMNS,
+    OUTLIERS_CSV,
+    read_build_summary,
+    read_outliers,
+)
 from morphable.model.h5 import read_model_h5
 from morphable.viz.figures import (
     FACE_SIZE,
@@ -357,31 +371,29 @@ def _separation_section(experiments: Mapping | None) -> str:
 
 
 def _outliers_section(build_dir: Path, build: Mapping) -> str:
-    path = build_dir / "outliers.csv"
+    path = build_dir / OUTLIERS_CSV
     if not path.is_file():
         return "<p>No outlier ranking (fewer than four faces).</p>"
-    with path.open(newline="") as handle:
-        rows = list(csv.reader(handle))
+    rows = read_outliers(path)
     dropped = build.get("dropped_outliers", [])
     body = (
         '<p class="note">Faces ranked by the norm of their whitened coefficients in the '
         "leading subspace of a model of all faces (LSFM's screening); worst first. "
         f"Dropped: {len(dropped)}.</p>"
     )
-    parsed = []
-    for row in rows[1:]:
-        parsed.append(
-            [
-                int(row[0]),
-                row[1],
-                row[2],
-                row[3],
-                float(row[4]),
-                float(row[5]) if row[5] else float("nan"),
-                "yes" if row[6] == "1" else "",
-            ]
-        )
-    return body + _table(rows[0], parsed)
+    parsed = [
+        [
+            r.rank,
+            r.scan,
+            r.subject,
+            r.emotion,
+            r.shape_score,
+            float("nan") if r.colour_score is None else r.colour_score,
+            "yes" if r.dropped else "",
+        ]
+        for r in rows
+    ]
+    return body + _table(list(OUTLIER_COLUMNS), parsed)
 
 
 def _robust_z(values: np.ndarray) -> np.ndarray:
@@ -417,23 +429,23 @@ def _unobserved_share(record: Mapping, n_points: int) -> float:
 
 def _correspondence_records(build: Mapping) -> tuple[Path, list[dict]]:
     folder = Path(build.get("correspond_dir", ""))
-    summary = _load_json(folder / "correspond.json") if folder.name else None
-    if not summary:
+    if not folder.name or not is_correspond_folder(folder):
         return folder, []
     records = []
-    for entry in summary.get("registered", []):
-        detail = _load_json(folder / "registered" / f"{entry['scan']}.json") or {}
+    for entry in read_summary(folder).registered:
+        scan = entry["scan"]
+        present = CorrespondFolder(folder).registered_record(scan).is_file()
+        detail = read_registered(folder, scan).as_dict() if present else {}
         records.append({**detail, **entry})
     return folder, records
 
 
 def _thumbnail(folder: Path, record: Mapping, size: int) -> np.ndarray | None:
     """The registered face of a record, frontal in the aligned frame (None if unreadable)."""
-    from morphable.io import read_mesh
     from morphable.transforms.similarity import Similarity
 
     try:
-        mesh = read_mesh(folder / "registered" / f"{record['scan']}.ply")
+        mesh = read_registered_mesh(folder, record["scan"])
     except (MorphableError, OSError, ValueError):
         return None
     if "to_aligned" in record:
@@ -545,15 +557,10 @@ def _finite_stat(statistic, values: np.ndarray) -> float:
 
 
 def _outlier_scores(build_dir: Path) -> dict[str, float]:
-    path = build_dir / "outliers.csv"
+    path = build_dir / OUTLIERS_CSV
     if not path.is_file():
         return {}
-    with path.open(newline="") as handle:
-        return {
-            row["scan"]: float(row["shape_score"])
-            for row in csv.DictReader(handle)
-            if row.get("shape_score")
-        }
+    return {row.scan: row.shape_score for row in read_outliers(path)}
 
 
 def _accuracy_section(models: Mapping, accuracy, size: int) -> str:
@@ -665,9 +672,7 @@ def write_report(
         ``build.json`` is missing or unreadable, or a model file is bad.
     """
     build_dir = Path(build_dir)
-    build = _load_json(build_dir / "build.json")
-    if build is None:
-        raise MorphableError(f"{build_dir / 'build.json'}: not found (run `morphable build`)")
+    build = read_build_summary(build_dir / BUILD_JSON)
     target = Path(out_html) if out_html is not None else build_dir / "report.html"
     models = {name: read_model_h5(build_dir / m["file"]) for name, m in build["models"].items()}
     quality = _load_json(build_dir / "quality.json")
