@@ -243,7 +243,6 @@ class BuildConfig:
         return None if self.group_by == "none" else self.group_by
 
 
-@dataclass(frozen=True, eq=False)
 @dataclass(frozen=True)
 class BuildResult:
     """What :func:`build_models` wrote.
