@@ -78,7 +78,7 @@ def _fake_correspond(folder: Path, subjects: int = 6) -> None:
                 "procrustes_distance_mm": 1.0 + 0.01 * s,
                 "missing_landmarks": [],
             }
-            detail = {**record, "filled_vertices": [], "unobserved": [0, 1, 2]}
+            detail = {**record, "filled_vertices": [0, 1, 2]}
             target.with_suffix(".json").write_text(json.dumps(detail))
             records.append(record)
     write_mesh(folder / "reference.ply", TexturedMesh(base, tris, uv=uv))
@@ -212,7 +212,7 @@ def test_correspondence_section_flags_scans_with_thumbnails(build_dir):
     assert "vertex coverage 0.40 &lt; 0.7" in section  # the barely covered scan, and why
     assert "S01/Sad/000: vertex coverage" in section  # its thumbnail's caption
     assert len(_images(section)) >= 1
-    # unobserved share read from the registered JSON ("unobserved": 3 vertices)
+    # unobserved share read from the registered JSON (3 filled vertices)
     n_points = json.loads((build_dir / "build.json").read_text())["n_points"]
     assert f"{3 / n_points:.4g}" in section
 

@@ -409,22 +409,12 @@ def _robust_z(values: np.ndarray) -> np.ndarray:
 
 
 def _unobserved_share(record: Mapping, n_points: int) -> float:
-    """Share of the face no scan data was observed under, from a registered JSON record.
-
-    Read from ``unobserved`` (a share, or a list of vertex indices), ``observed_fraction``
-    or ``unobserved_fraction`` where the correspondence stage recorded one; NaN when it
-    did not.
-    """
-    if "unobserved_fraction" in record:
-        return float(record["unobserved_fraction"])
-    if "observed_fraction" in record:
-        return 1.0 - float(record["observed_fraction"])
-    value = record.get("unobserved")
-    if isinstance(value, list):
-        return len(value) / max(n_points, 1)
-    if isinstance(value, int | float):
-        return float(value) if value <= 1 else float(value) / max(n_points, 1)
-    return float("nan")
+    """Share of the face no scan data was observed under: the registered record's
+    ``filled_vertices`` (:class:`~morphable.correspond.folder.RegisteredRecord`) over the
+    reference's ``n_points``; NaN for a record without them."""
+    if "filled_vertices" not in record:
+        return float("nan")
+    return len(record["filled_vertices"]) / max(n_points, 1)
 
 
 def _correspondence_records(build: Mapping) -> tuple[Path, list[dict]]:
