@@ -4,9 +4,15 @@ from __future__ import annotations
 
 from dataclasses import fields, is_dataclass, replace
 
+import numpy as np
 import pytest
 
 from morphable.correspond.config import CorrespondConfig
+from morphable.correspond.inputs import (
+    CONTOUR_SEMILANDMARKS,
+    contour_semilandmarks,
+    landmark_smoothing,
+)
 from morphable.correspond.landmark_prior import LandmarkPriorConfig
 from morphable.correspond.nicp import NICPConfig
 from morphable.correspond.texture_flow import FlowConfig
@@ -28,6 +34,8 @@ from morphable.correspond.warps import WARPS, fit_warp, warp_names
         ({"landmark_suffix": ""}, "landmark_suffix"),
         ({"nicp": FlowConfig()}, "nicp"),
         ({"landmark_prior": NICPConfig()}, "landmark_prior"),
+        ({"contour": "free"}, "contour"),
+        ({"landmark_smoothing": -0.1}, "landmark_smoothing"),
     ],
 )
 def test_a_bad_option_is_refused_at_construction_naming_it(options, option):
@@ -55,3 +63,27 @@ def test_warps_table_is_the_one_list(rng):
         assert abs(warped - (source + 1.0)).max() < 1e-6
     with pytest.raises(ValueError, match="warp must be 'tps' or 'pwa', got 'x'"):
         fit_warp(source, source, "x")
+
+
+def test_a_smoothing_warp_approximates_and_one_that_cannot_refuses(rng):
+    source = rng.uniform(-50, 50, (12, 2))
+    target = source + rng.normal(0, 2.0, source.shape)
+    exact = fit_warp(source, target, "tps").apply(source)
+    smooth = fit_warp(source, target, "tps", smoothing=0.1).apply(source)
+    assert abs(exact - target).max() < 1e-6 < abs(smooth - target).max()
+    with pytest.raises(ValueError, match="'pwa' warp interpolates"):
+        fit_warp(source, target, "pwa", smoothing=0.1)
+
+
+def test_only_the_cheek_contour_of_2d_landmarks_slides_and_is_smoothed():
+    from_image = ("ok",) * 60 + ("snapped",) * 8
+    from_file = ("given",) * 68
+    config = CorrespondConfig()
+    sliding = contour_semilandmarks(from_image, config)
+    assert np.flatnonzero(sliding).tolist() == list(CONTOUR_SEMILANDMARKS)
+    assert not contour_semilandmarks(from_file, config).any()
+    assert not contour_semilandmarks(from_image, CorrespondConfig(contour="fixed")).any()
+    assert len(contour_semilandmarks(("ok",) * 112, config)) == 112
+    assert landmark_smoothing(from_image, config) == config.landmark_smoothing > 0
+    assert landmark_smoothing(from_file, config) == 0.0
+    assert landmark_smoothing(from_image, CorrespondConfig(warp="pwa")) == 0.0

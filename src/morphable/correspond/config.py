@@ -21,13 +21,15 @@ from morphable.correspond.texture_flow import FlowConfig
 from morphable.correspond.warps import WARPS, Warp
 from morphable.landmarks.texture_to_mesh import SNAP_TOLERANCE_MM, SNAP_TOLERANCE_PX
 
-__all__ = ["FILLS", "REFINES", "CorrespondConfig"]
+__all__ = ["CONTOURS", "FILLS", "REFINES", "CorrespondConfig"]
 
 #: How unobserved vertices can be filled (:attr:`CorrespondConfig.fill`)
 FILLS = ("predict", "template", "harmonic")
 #: The refinements (:attr:`CorrespondConfig.refine`); ``"nicp"`` runs the stage's
 #: refinement steps (non-rigid ICP, then the subject flow and the landmark prior)
 REFINES = ("none", "nicp")
+#: How the jaw-contour points of 2D landmarks are taken (:attr:`CorrespondConfig.contour`)
+CONTOURS = ("slide", "fixed")
 
 
 @dataclass(frozen=True)
@@ -79,6 +81,18 @@ class CorrespondConfig:
         the shape the other subjects' registrations predict from its landmarks
         (:mod:`morphable.correspond.landmark_prior`); None skips it. A subject with too
         few scans of other subjects (``min_training``) is left alone.
+    contour : {"slide", "fixed"}
+        Landmarks from 2D images (texture clicks or detections, not 3D files): their cheek
+        contour points (:data:`~morphable.correspond.inputs.CONTOUR_SEMILANDMARKS`) lie on
+        the outline the image shows, which moves around the face as the head turns, so
+        ``"slide"`` lets each slide around the face (along u of the flattened space, at
+        its height) to where the warp bends least
+        (:func:`~morphable.transforms.semilandmarks.slide_semilandmarks`); ``"fixed"``
+        takes them where they were clicked. 3D landmark files never slide.
+    landmark_smoothing : float
+        Landmarks from 2D images: the thin-plate spline approximates them with this
+        ``lambda`` (its normalised frame) instead of interpolating every click; 0
+        interpolates. 3D landmark files, and warps that cannot smooth, use 0.
     nicp : NICPConfig
         The non-rigid ICP of ``refine="nicp"`` (:class:`~morphable.correspond.nicp.NICPConfig`).
     flow : FlowConfig
@@ -88,7 +102,8 @@ class CorrespondConfig:
     Raises
     ------
     ValueError
-        At construction, naming the option: an unknown ``warp``, ``fill`` or ``refine``,
+        At construction, naming the option: an unknown ``warp``, ``fill``, ``refine`` or
+        ``contour``, a negative ``landmark_smoothing``,
         a non-positive ``grid_step``, ``texture_width`` or ``outlier_z``, a negative snap
         tolerance, an empty ``landmark_suffix``, or an algorithm config of the wrong type.
     """
@@ -106,6 +121,8 @@ class CorrespondConfig:
     refine: Literal["none", "nicp"] = "none"
     subject_flow: bool = True
     landmark_prior: LandmarkPriorConfig | None = LandmarkPriorConfig()
+    contour: Literal["slide", "fixed"] = "slide"
+    landmark_smoothing: float = 0.01
     nicp: NICPConfig = NICPConfig()
     flow: FlowConfig = FlowConfig()
 
@@ -119,6 +136,10 @@ class CorrespondConfig:
             raise bad("fill", "must be one of " + ", ".join(FILLS))
         if self.refine not in REFINES:
             raise bad("refine", "must be one of " + ", ".join(REFINES))
+        if self.contour not in CONTOURS:
+            raise bad("contour", "must be one of " + ", ".join(CONTOURS))
+        if not (_finite(self.landmark_smoothing) and self.landmark_smoothing >= 0):
+            raise bad("landmark_smoothing", "must be a non-negative number")
         if not _positive(self.grid_step):
             raise bad("grid_step", "must be a positive number of mm")
         if isinstance(self.texture_width, bool) or not isinstance(

@@ -43,6 +43,7 @@ from morphable.geometry import TexturedMesh
 from morphable.geometry.topology import boundary_vertices
 from morphable.raster import interpolate, rasterise, sample_texture
 from morphable.transforms.cylindrical import CylindricalUnwrap
+from morphable.transforms.semilandmarks import slide_semilandmarks
 from morphable.transforms.similarity import Similarity
 
 __all__ = [
@@ -55,6 +56,8 @@ __all__ = [
     "suspect_triangles",
 ]
 
+#: No semilandmark slides farther than this, mm (a third of a face's width).
+MAX_CONTOUR_SLIDE_MM = 30.0
 #: Triangles whose flattened u-extent exceeds this fraction of the circumference
 #: straddle the cut behind the head; they are dropped before rasterising.
 CUT_FRACTION = 0.5
@@ -378,6 +381,8 @@ def register_scan(
     warp: Warp = "tps",
     texture_width: int | None = 512,
     observation: ObservationConfig = ObservationConfig(),
+    sliding: np.ndarray | None = None,
+    smoothing: float = 0.0,
 ) -> Registration:
     """Bring one scan into dense correspondence with the reference (module docstring).
 
@@ -402,6 +407,15 @@ def register_scan(
         Width in pixels of the resampled texture; None skips the texture.
     observation : ObservationConfig
         When a resampled vertex counts as observed (:func:`suspect_triangles`).
+    sliding : (l,) bool, optional
+        Semilandmarks: each slides along u of the flattened space (around the face, at
+        its height), by at most :data:`MAX_CONTOUR_SLIDE_MM`,
+        to where the warp from the mean bends least
+        (:func:`~morphable.transforms.semilandmarks.slide_semilandmarks`), before the
+        warp is fitted. Default: none.
+    smoothing : float
+        The warp approximates the landmarks with this smoothing
+        (:func:`~morphable.correspond.warps.fit_warp`); 0 interpolates them.
 
     Returns
     -------
@@ -417,7 +431,14 @@ def register_scan(
     use &= ~_coincident(all_flat_landmarks, use)
     lip_polygon = _lip_gap(all_flat_landmarks, landmarks, use, observation.lip_gap_mm)
     flat_landmarks = all_flat_landmarks[use]
-    warped = fit_warp(flat_landmarks, mean_landmarks_uv[use], warp).apply(flat[:, :2])
+    if sliding is not None and np.any(np.asarray(sliding, dtype=bool)[use]):
+        directions = np.zeros_like(flat_landmarks)
+        directions[np.asarray(sliding, dtype=bool)[use], 0] = 1.0  # along u
+        flat_landmarks, _ = slide_semilandmarks(
+            flat_landmarks, mean_landmarks_uv[use], directions, max_slide=MAX_CONTOUR_SLIDE_MM
+        )
+    fitted = fit_warp(flat_landmarks, mean_landmarks_uv[use], warp, smoothing=smoothing)
+    warped = fitted.apply(flat[:, :2])
 
     triangles = mesh.triangles
     u = flat[triangles, 0]

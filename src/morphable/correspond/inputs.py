@@ -18,7 +18,23 @@ from morphable.errors import MorphableError
 from morphable.geometry import TexturedMesh
 from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE, STATUS_SNAPPED
 
-__all__ = ["ScanLandmarks", "landmark_path", "mesh_landmark_path", "scan_landmarks"]
+__all__ = [
+    "CONTOUR_SEMILANDMARKS",
+    "ScanLandmarks",
+    "contour_semilandmarks",
+    "landmark_path",
+    "landmark_smoothing",
+    "mesh_landmark_path",
+    "scan_landmarks",
+]
+
+#: iBUG-68 cheek-contour points (jaw 0-4 and 12-16): in a photograph a person or a
+#: detector puts them on the face's outline along horizontal lines ("landmark marching",
+#: Zhu et al., CVPR 2016), not on fixed points of the jaw. The lower jaw and chin (5-11)
+#: face the camera for the usual head turns and are measured as they are.
+CONTOUR_SEMILANDMARKS = (0, 1, 2, 3, 4, 12, 13, 14, 15, 16)
+#: The status of a landmark read from a 3D file (measured on the surface as given).
+STATUS_GIVEN = "given"
 
 #: The landmark stage's mesh landmarks beside its ``<base>.pts``: ``<base>.mesh.csv``
 _MESH_CSV = ".mesh.csv"
@@ -121,7 +137,7 @@ def scan_landmarks(scan: Scan, mesh: TexturedMesh, config: CorrespondConfig) -> 
     n = len(landmarks)
     if landmarks.space == "mesh":
         return ScanLandmarks(
-            landmarks.points, np.ones(n, dtype=bool), ("given",) * n, ("file",) * n, path
+            landmarks.points, np.ones(n, dtype=bool), (STATUS_GIVEN,) * n, ("file",) * n, path
         )
     if n not in (68, 112):
         raise MorphableError(f"{path}: expected 68 or 112 landmarks, found {n}")
@@ -138,6 +154,36 @@ def scan_landmarks(scan: Scan, mesh: TexturedMesh, config: CorrespondConfig) -> 
     return ScanLandmarks(
         mapping.landmarks.points, ~mapping.off_surface, mapping.status, (source,) * n, path
     )
+
+
+def contour_semilandmarks(status: tuple[str, ...], config: CorrespondConfig) -> np.ndarray:
+    """Which landmarks slide (:attr:`CorrespondConfig.contour`): the cheek contour
+    (:data:`CONTOUR_SEMILANDMARKS`) of landmarks that come from a 2D image.
+
+    Parameters
+    ----------
+    status : tuple of str
+        :attr:`ScanLandmarks.status`, one per landmark (68 or 112, iBUG order first).
+    config : CorrespondConfig
+
+    Returns
+    -------
+    (l,) bool
+    """
+    sliding = np.zeros(len(status), dtype=bool)
+    if config.contour == "slide" and len(status) >= 68:
+        index = np.array(CONTOUR_SEMILANDMARKS)
+        sliding[index] = [status[i] != STATUS_GIVEN for i in index]
+    return sliding
+
+
+def landmark_smoothing(status: tuple[str, ...], config: CorrespondConfig) -> float:
+    """The warp's smoothing for these landmarks (:attr:`CorrespondConfig.landmark_smoothing`):
+    0 when every landmark comes from a 3D file or the warp cannot smooth."""
+    from morphable.correspond.warps import WARPS
+
+    from_images = any(s != STATUS_GIVEN for s in status)
+    return config.landmark_smoothing if from_images and WARPS[config.warp].smooths else 0.0
 
 
 def _newer(path: Path, than: Path) -> bool:

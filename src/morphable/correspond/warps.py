@@ -31,17 +31,26 @@ class WarpSpec:
     Attributes
     ----------
     fit : callable
-        ``fit(source (l, 2), target (l, 2)) -> transform`` with ``apply((p, 2))``; mm,
-        flattened frame.
+        ``fit(source (l, 2), target (l, 2), smoothing) -> transform`` with
+        ``apply((p, 2))``; mm, flattened frame.
     description : str
         A few words for help texts.
+    smooths : bool
+        Whether the warp can approximate its landmarks (``smoothing > 0``) rather than
+        interpolate them.
     """
 
-    fit: Callable[[np.ndarray, np.ndarray], object]
+    fit: Callable[[np.ndarray, np.ndarray, float], object]
     description: str
+    smooths: bool = False
 
 
-def _fit_pwa(source: np.ndarray, target: np.ndarray) -> PiecewiseAffine:
+def _fit_tps(source: np.ndarray, target: np.ndarray, smoothing: float) -> ThinPlateSpline:
+    """Thin-plate spline; ``smoothing`` is its ``lambda`` (0 interpolates exactly)."""
+    return ThinPlateSpline.fit(source, target, regularisation=smoothing)
+
+
+def _fit_pwa(source: np.ndarray, target: np.ndarray, smoothing: float) -> PiecewiseAffine:
     """Piecewise affine on the landmarks' Delaunay triangles; NaN outside them."""
     return PiecewiseAffine.fit(source, target, extrapolate=False)
 
@@ -49,7 +58,7 @@ def _fit_pwa(source: np.ndarray, target: np.ndarray) -> PiecewiseAffine:
 #: Warp name -> :class:`WarpSpec`, in the order help texts list them.
 WARPS = MappingProxyType(
     {
-        "tps": WarpSpec(ThinPlateSpline.fit, "thin-plate spline"),
+        "tps": WarpSpec(_fit_tps, "thin-plate spline", smooths=True),
         "pwa": WarpSpec(_fit_pwa, "piecewise affine"),
     }
 )
@@ -66,18 +75,27 @@ def warp_names() -> tuple[str, ...]:
     return tuple(WARPS)
 
 
-def fit_warp(source: np.ndarray, target: np.ndarray, kind: Warp = "tps"):
+def fit_warp(
+    source: np.ndarray, target: np.ndarray, kind: Warp = "tps", *, smoothing: float = 0.0
+):
     """The 2D warp taking ``source`` (l, 2) landmarks to ``target`` (l, 2), in mm.
+
+    ``smoothing > 0`` approximates the landmarks instead of interpolating them, for a
+    warp that can (:attr:`WarpSpec.smooths`; the thin-plate spline's ``lambda``, in its
+    normalised frame).
 
     Raises
     ------
     ValueError
-        ``kind`` is not a key of :data:`WARPS`.
+        ``kind`` is not a key of :data:`WARPS`, or ``smoothing > 0`` for a warp that
+        cannot smooth.
     """
     spec = WARPS.get(kind)
     if spec is None:
         raise ValueError(f"warp must be {_choices()}, got {kind!r}")
-    return spec.fit(source, target)
+    if smoothing and not spec.smooths:
+        raise ValueError(f"the {kind!r} warp interpolates its landmarks: it cannot smooth")
+    return spec.fit(source, target, smoothing)
 
 
 def _choices() -> str:

@@ -54,7 +54,12 @@ from morphable.correspond.folder import (
     write_registered,
     write_summary,
 )
-from morphable.correspond.inputs import landmark_path, scan_landmarks
+from morphable.correspond.inputs import (
+    contour_semilandmarks,
+    landmark_path,
+    landmark_smoothing,
+    scan_landmarks,
+)
 from morphable.correspond.reference import ReferenceGrid, build_reference
 from morphable.dataset import Dataset
 from morphable.errors import MorphableError
@@ -162,7 +167,7 @@ def landmark_task(ref: ScanRef, *, config: CorrespondConfig, content: bool = Fal
     check_landmarks(found.points, found.valid, found.path)
     keep_mesh(ref, mesh)
     key = digest("scan-mesh", mesh_content(mesh)) if content else None
-    return LandmarkResult(found.points, found.valid, found.summary(), key)
+    return LandmarkResult(found.points, found.valid, found.summary(), key, found.status)
 
 
 def _landmark_stage(dataset, config, refs, failed, progress, run, cache):
@@ -271,17 +276,22 @@ def register_task(item: RegisterItem, *, unwrap, mean_uv, reference, warp, textu
         reference=reference,
         warp=warp,
         texture_width=texture_width,
+        sliding=item.sliding,
+        smoothing=item.smoothing,
     )
 
 
 def _register_key(item: RegisterItem) -> tuple:
     """Everything of one registration's item its result depends on."""
-    return (
+    key = (
         item.scan.content,
         np.asarray(item.points, dtype=np.float64),
         np.asarray(item.valid, dtype=bool),
         item.to_aligned.to_dict(),
     )
+    if item.sliding is None or not np.any(item.sliding):
+        return key if not item.smoothing else (*key, item.smoothing)
+    return (*key, np.asarray(item.sliding, dtype=bool), item.smoothing)
 
 
 def _registration_from(entry, item: RegisterItem) -> Registration:
@@ -324,7 +334,14 @@ def _register_stage(ids, refs, landmarks, frame, config, spill, failed, progress
         "texture_width": config.texture_width,
     }
     items = [
-        RegisterItem(refs[k], landmarks[k].points, landmarks[k].valid, transform)
+        RegisterItem(
+            refs[k],
+            landmarks[k].points,
+            landmarks[k].valid,
+            transform,
+            contour_semilandmarks(landmarks[k].status, config),
+            landmark_smoothing(landmarks[k].status, config),
+        )
         for k, transform in zip(ids, frame.alignment.transforms, strict=True)
     ]
     sums = OrderedSums(frame.reference.n_points)

@@ -131,23 +131,29 @@ class LandmarkResult:
         :meth:`~morphable.correspond.inputs.ScanLandmarks.summary`.
     content : str or None
         Digest of the parsed scan's arrays (:func:`mesh_content`) when the stage caches.
+    status : tuple of str
+        :attr:`~morphable.correspond.inputs.ScanLandmarks.status`.
     """
 
     points: np.ndarray
     valid: np.ndarray
     summary: dict
     content: str | None = None
+    status: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
 class RegisterItem:
     """One scan to register: its landmarks (mm, scan frame), which are present, and its
-    similarity to the aligned frame."""
+    similarity to the aligned frame; which landmarks slide, and the warp's smoothing
+    (:func:`~morphable.correspond.dense.register_scan`)."""
 
     scan: ScanRef
     points: np.ndarray
     valid: np.ndarray
     to_aligned: Similarity
+    sliding: np.ndarray | None = None
+    smoothing: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
