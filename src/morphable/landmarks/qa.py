@@ -81,6 +81,7 @@ __all__ = [
     "QAEntry",
     "ScanLandmarks",
     "nose_tip_offset",
+    "qa_csv_cells",
     "qa_report",
     "read_qa_report",
     "shape_residuals",
@@ -755,6 +756,15 @@ def _row(entry: QAEntry) -> dict:
 _NUMERIC = ("residual", "robust_z", "worst_point_mm", "rotation_deg")
 
 
+def qa_csv_cells(entry: QAEntry) -> dict[str, str]:
+    """One entry as the cells of its ``landmarks_qa.csv`` row, column -> text, in column
+    order (:func:`write_qa_report`): reasons joined by ``"; "``, empty for NaN."""
+    row = _row(entry)
+    cells = {**row, **{k: "" if row[k] is None else row[k] for k in _NUMERIC}}
+    cells["reasons"] = "; ".join(row["reasons"])
+    return {k: str(v) for k, v in cells.items()}
+
+
 def write_qa_report(path: str | Path, entries: Sequence[QAEntry]) -> Path:
     """Write a QA report as CSV (``.csv``) or JSON (``.json``), atomically.
 
@@ -784,14 +794,8 @@ def write_qa_report(path: str | Path, entries: Sequence[QAEntry]) -> Path:
         buffer = io.StringIO()
         writer = csv.DictWriter(buffer, fieldnames=list(_row(QAEntry("", False, (), 0, 0, 0, ""))))
         writer.writeheader()
-        for row in rows:
-            writer.writerow(
-                {
-                    **row,
-                    **{k: "" if row[k] is None else row[k] for k in _NUMERIC},
-                    "reasons": "; ".join(row["reasons"]),
-                }
-            )
+        for entry in entries:
+            writer.writerow(qa_csv_cells(entry))
         text = buffer.getvalue()
     else:
         raise ValueError(f"{path}: QA report must be .csv or .json")

@@ -17,7 +17,6 @@ HTML grid with a caption under each. A model built from fewer than
 from __future__ import annotations
 
 import base64
-import csv
 import html
 import json
 from collections.abc import Iterable, Mapping, Sequence
@@ -34,6 +33,7 @@ from morphable.correspond.folder import (
 )
 from morphable.errors import MorphableError
 from morphable.io.atomic import atomic_write
+from morphable.landmarks.qa import qa_csv_cells, read_qa_report
 from morphable.model.build_files import (
     BUILD_JSON,
     OUTLIER_COLUMNS,
@@ -608,10 +608,13 @@ def _landmarks_section(build: Mapping, records: Sequence[Mapping]) -> str:
     path = _find_landmark_qa(build, records)
     if path is None:
         return "<p>No landmark QA report (landmarks_qa.csv) found beside the scans.</p>"
-    with path.open(newline="") as handle:
-        reader = csv.DictReader(handle)
-        header, rows = list(reader.fieldnames or []), list(reader)
-    flagged = [r for r in rows if str(r.get("flagged", "")).lower() in ("true", "1", "yes")]
+    try:
+        entries = read_qa_report(path)
+    except MorphableError as error:  # FormatError: named file, row and column
+        return f"<p>Landmark QA report unreadable: {_esc(error)}</p>"
+    rows = [qa_csv_cells(e) for e in entries]
+    header = list(rows[0]) if rows else []
+    flagged = [e for e in entries if e.flagged]
     body = (
         f'<p class="note">{_esc(path)}: the landmark stage\'s ranking, worst first, as '
         "written (what is flagged and why is the landmark stage's; review flagged scans "
