@@ -148,3 +148,25 @@ def test_nicp_and_flow_configs_load_as_tables(tmp_path):
     assert flow.features == (FlowFeature("luminance", 0.5, 2.0, 8.0),)
     with pytest.raises(ConfigError, match=r"\[correspond\.nicp\] unknown key 'stifness'"):
         config_from_mapping(NICPConfig, {"stifness": [1]}, source="f", table="correspond.nicp")
+
+
+def test_the_correspond_table_reaches_the_algorithm_configs_it_composes(tmp_path):
+    """[correspond.nicp] and [correspond.flow] land in CorrespondConfig.nicp / .flow, the
+    configs the refinement steps run with; the untouched fields keep their defaults."""
+    from morphable.correspond.config import CorrespondConfig
+    from morphable.correspond.nicp import NICPConfig
+    from morphable.correspond.texture_flow import FlowConfig
+    from morphable.pipeline.config import config_from_mapping, read_config_file
+
+    path = tmp_path / "stage.toml"
+    path.write_text(
+        '[correspond]\nrefine = "nicp"\ncontour = "fixed"\n'
+        "[correspond.nicp]\ngamma = 2.0\n[correspond.flow]\npixel_mm = 0.8\n"
+    )
+    tables = read_config_file(path, tables=("correspond", "build"))
+    config = config_from_mapping(
+        CorrespondConfig, tables["correspond"], source=str(path), table="correspond"
+    )
+    assert config.refine == "nicp" and config.contour == "fixed"
+    assert config.nicp == NICPConfig(gamma=2.0)
+    assert config.flow == FlowConfig(pixel_mm=0.8)
