@@ -94,10 +94,21 @@ def test_reference_and_summary_round_trip(rng, tmp_path):
         landmark_vertices=np.array([0, 2, 4, 5, 1]),
         gpa={"converged": True, "n_iter": 4},
         scans=("a", "b"),
+        contour="slide",
+        landmark_smoothing=0.01,
     )
     write_reference(tmp_path, record, mesh)
     back = read_reference(tmp_path)
     assert back.as_dict() == record.as_dict()
+    assert (back.contour, back.landmark_smoothing) == ("slide", 0.01)
+    # a reference.json written before the option: its 2D landmarks were taken as clicked
+    old = {k: v for k, v in record.as_dict().items() if k not in ("contour", "landmark_smoothing")}
+    (tmp_path / "reference.json").write_text(json.dumps(old))
+    assert (read_reference(tmp_path).contour, read_reference(tmp_path).landmark_smoothing) == (
+        "fixed",
+        0.0,
+    )
+    write_reference(tmp_path, record, mesh)
     np.testing.assert_array_equal(back.mean_landmarks_aligned_mm, record.mean_landmarks_aligned_mm)
     assert read_reference_mesh(tmp_path).n_points == mesh.n_points
 

@@ -131,6 +131,12 @@ class ReferenceRecord:
         ``converged`` and ``n_iter`` of the landmarks' alignment.
     scans : tuple of str
         The registered scans, sorted.
+    contour : str
+        :attr:`~morphable.correspond.config.CorrespondConfig.contour`: whether the cheek
+        contour of 2D landmarks slid (``"slide"``) or was taken as clicked (``"fixed"``,
+        also for files written before the option existed).
+    landmark_smoothing : float
+        The warp's smoothing of 2D landmarks (0: interpolated).
     format : str
     """
 
@@ -146,6 +152,8 @@ class ReferenceRecord:
     landmark_vertices: np.ndarray
     gpa: Mapping
     scans: tuple[str, ...]
+    contour: str = "fixed"
+    landmark_smoothing: float = 0.0
     format: str = REFERENCE_FORMAT
 
     def as_dict(self) -> dict:
@@ -156,6 +164,8 @@ class ReferenceRecord:
             "refine": self.refine,
             "subject_flow": self.subject_flow,
             "landmark_prior": self.landmark_prior,
+            "contour": self.contour,
+            "landmark_smoothing": self.landmark_smoothing,
             "grid": dict(self.grid),
             "texture_width": self.texture_width,
             "cylinder": dict(self.cylinder),
@@ -190,6 +200,8 @@ class ReferenceRecord:
                 landmark_vertices=vertices,
                 gpa=MappingProxyType(dict(data.get("gpa", {}))),
                 scans=tuple(str(s) for s in data.get("scans", [])),
+                contour=str(data.get("contour", "fixed")),
+                landmark_smoothing=float(data.get("landmark_smoothing", 0.0)),
                 format=str(data.get("format", REFERENCE_FORMAT)),
             )
         except (KeyError, TypeError, ValueError) as error:

@@ -501,6 +501,8 @@ def _write_outputs(out, frame, config, mean_shape, result) -> None:
             landmark_vertices=frame.landmark_vertices,
             gpa={"converged": alignment.converged, "n_iter": alignment.n_iter},
             scans=tuple(sorted(result.registered)),
+            contour=config.contour,
+            landmark_smoothing=config.landmark_smoothing,
         ),
         TexturedMesh(mean_shape, frame.reference.triangles, uv=frame.reference.texture_uv),
     )
