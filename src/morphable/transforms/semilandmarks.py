@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from morphable.transforms.base import as_points
-from morphable.transforms.tps import _kernel
+from morphable.transforms.tps import tps_system
 
 __all__ = ["bending_energy_matrix", "slide_semilandmarks"]
 
@@ -51,19 +51,13 @@ def bending_energy_matrix(reference: np.ndarray) -> np.ndarray:
     True
     """
     reference = as_points(reference, "reference landmarks")
-    n, d = reference.shape
+    n = len(reference)
     centred = reference - reference.mean(axis=0)
     scale = float(np.sqrt((centred**2).sum(axis=1).mean()))
     if scale == 0:
         raise ValueError("reference landmarks coincide")
-    q = centred / scale
-    system = np.zeros((n + d + 1, n + d + 1))
-    system[:n, :n] = _kernel(((q[:, None, :] - q[None, :, :]) ** 2).sum(axis=-1))
-    system[:n, n] = system[n, :n] = 1.0
-    system[:n, n + 1 :] = q
-    system[n + 1 :, :n] = q.T
     try:
-        inverse = np.linalg.inv(system)
+        inverse = np.linalg.inv(tps_system(centred / scale))
     except np.linalg.LinAlgError:
         raise ValueError("reference landmarks are collinear (2D) / coplanar (3D)") from None
     block = inverse[:n, :n]

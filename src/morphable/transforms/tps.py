@@ -20,7 +20,7 @@ import scipy.linalg
 
 from morphable.transforms.base import as_points, find_coincident_pair
 
-__all__ = ["ThinPlateSpline"]
+__all__ = ["ThinPlateSpline", "tps_system"]
 
 #: Singular values of the centred source below this fraction of the largest mean the
 #: landmarks are collinear (2D) / coplanar (3D): the affine part is then undetermined.
@@ -33,6 +33,20 @@ def _kernel(d2: np.ndarray) -> np.ndarray:
     positive = d2 > 0
     out[positive] = d2[positive] * np.log(d2[positive])
     return out
+
+
+def tps_system(q: np.ndarray, regularisation: float = 0.0) -> np.ndarray:
+    """The ``(n + d + 1)``-square TPS system ``[[K + lambda I, P], [P^T, 0]]`` (module
+    docstring) of landmarks ``q`` (n, d), in the normalised frame they are given in."""
+    n, d = q.shape
+    d2 = ((q[:, None, :] - q[None, :, :]) ** 2).sum(axis=-1)
+    system = np.zeros((n + d + 1, n + d + 1))
+    system[:n, :n] = _kernel(d2) + regularisation * np.eye(n)
+    system[:n, n] = 1.0
+    system[:n, n + 1 :] = q
+    system[n, :n] = 1.0
+    system[n + 1 :, :n] = q.T
+    return system
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
@@ -162,13 +176,7 @@ class ThinPlateSpline:
                     "a thin-plate spline needs distinct landmarks (or regularisation > 0)"
                 )
         q = centred / scale
-        d2 = ((q[:, None, :] - q[None, :, :]) ** 2).sum(axis=-1)
-        system = np.zeros((n + d + 1, n + d + 1))
-        system[:n, :n] = _kernel(d2) + regularisation * np.eye(n)
-        system[:n, n] = 1.0
-        system[:n, n + 1 :] = q
-        system[n, :n] = 1.0
-        system[n + 1 :, :n] = q.T
+        system = tps_system(q, regularisation)
         rhs = np.zeros((n + d + 1, d))
         rhs[:n] = target
         try:

@@ -422,10 +422,10 @@ def _correspondence_records(build: Mapping) -> tuple[Path, list[dict]]:
     if not folder.name or not is_correspond_folder(folder):
         return folder, []
     records = []
-    for entry in read_summary(folder).registered:
-        scan = entry["scan"]
-        present = CorrespondFolder(folder).registered_record(scan).is_file()
-        detail = read_registered(folder, scan).as_dict() if present else {}
+    paths = CorrespondFolder(folder)
+    for entry in read_summary(paths).registered:
+        present = paths.registered_record(entry["scan"]).is_file()
+        detail = read_registered(paths, entry["scan"]).as_dict() if present else {}
         records.append({**detail, **entry})
     return folder, records
 
