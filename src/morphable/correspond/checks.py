@@ -199,8 +199,9 @@ def landmark_outliers(
     if max_mm is not None:
         # from the landmark's median aligned position: the mean moves towards a corruption
         # that many scans share, the median does not
-        aligned = np.where(valid[..., None], result.aligned, np.nan)
-        median_shape = np.nanmedian(aligned, axis=0)  # (l, 3); every landmark is present
-        far = np.linalg.norm(result.aligned - median_shape[None], axis=2) > max_mm
-        outliers |= valid & far
+        seen = valid.any(axis=0)  # a landmark no scan has (its mean is its mirror image)
+        aligned = np.where(valid[:, seen, None], result.aligned[:, seen], np.nan)
+        median_shape = np.nanmedian(aligned, axis=0)  # (l', 3)
+        far = np.linalg.norm(result.aligned[:, seen] - median_shape[None], axis=2) > max_mm
+        outliers[:, seen] |= valid[:, seen] & far
     return outliers

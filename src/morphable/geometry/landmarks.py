@@ -11,7 +11,7 @@ import numpy as np
 
 from morphable.geometry.validation import as_frozen, check_indices, frozen
 
-__all__ = ["BU3DFE_83_GROUPS", "IBUG_68_GROUPS", "Landmarks"]
+__all__ = ["BU3DFE_83_GROUPS", "IBUG_68_GROUPS", "IBUG_68_MIRROR", "Landmarks"]
 
 Space = Literal["image", "mesh"]
 
@@ -36,6 +36,26 @@ IBUG_68_GROUPS: Mapping[str, np.ndarray] = MappingProxyType(
         }
     )
 )
+
+
+def _ibug_mirror() -> np.ndarray:
+    pairs = [(j, 16 - j) for j in range(8)]  # jaw
+    pairs += [(17 + j, 26 - j) for j in range(5)]  # brows
+    pairs += [(31, 35), (32, 34)]  # nostrils
+    pairs += [(36, 45), (37, 44), (38, 43), (39, 42), (40, 47), (41, 46)]  # eyes
+    pairs += [(48, 54), (49, 53), (50, 52), (55, 59), (56, 58)]  # outer lips
+    pairs += [(60, 64), (61, 63), (65, 67)]  # inner lips
+    mirror = np.arange(68)
+    for a, b in pairs:
+        mirror[a], mirror[b] = b, a
+    mirror.flags.writeable = False
+    return mirror
+
+
+#: ``IBUG_68_MIRROR[j]`` is the iBUG point that ``j`` becomes in the mirrored face (the
+#: subject's left and right swapped); the midline points (8, 27-30, 33, 51, 57, 62, 66)
+#: map to themselves.
+IBUG_68_MIRROR: np.ndarray = _ibug_mirror()
 
 #: The 83 feature points of BU-3DFE ``.bnd`` files (Yin et al., FG 2006), 0-based.
 BU3DFE_83_GROUPS: Mapping[str, np.ndarray] = MappingProxyType(

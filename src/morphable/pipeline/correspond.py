@@ -31,7 +31,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from morphable.alignment.gpa import post_align
 from morphable.alignment.incomplete import IncompleteGPAResult, gpa_incomplete
+from morphable.alignment.symmetry import symmetric_mean
 from morphable.correspond.checks import (
     check_landmarks,
     check_scan_mesh,
@@ -65,6 +67,7 @@ from morphable.dataset import Dataset
 from morphable.errors import MorphableError
 from morphable.flatten.unwrap import fit_cylindrical_unwrap
 from morphable.geometry import TexturedMesh
+from morphable.geometry.landmarks import IBUG_68_MIRROR
 from morphable.geometry.plausibility import PlausibilityCheck
 from morphable.pipeline.cache import Cached, digest
 from morphable.pipeline.executor import iter_items, map_items
@@ -230,26 +233,60 @@ def _align(landmarks: dict[str, LandmarkResult], config) -> tuple[IncompleteGPAR
     ids = list(landmarks)
     shapes = np.stack([landmarks[i].points for i in ids])
     mask = np.stack([landmarks[i].valid for i in ids])
-    # A landmark on the surface of fewer than two scans (the jaw outline of a scanner
-    # that misses grazing surfaces) is taken at its nearest surface point on every scan:
-    # without it the face mask and the warp would lose that stretch of outline.
-    rare = mask.sum(axis=0) < 2
+    support = mask.sum(axis=0)
+    # A landmark on the surface of fewer than two scans (the far cheek of heads the
+    # scanner saw turned, the jaw outline of a scanner that misses grazing surfaces) has
+    # no mean of its own. With its mirror partner seen, its mean is the partner's mirror
+    # image and no scan uses it; otherwise it is taken at its nearest surface point on
+    # every scan, so that the face mask and the warp keep that stretch of outline.
+    mirrored = (support < 2) & _mirror_seen(support)
+    rare = (support < 2) & ~mirrored
     mask[:, rare] = True
-    completion = gpa_incomplete(shapes, mask, post_align=True, rescale_to_input=True)
+    completion = _symmetric_gpa(shapes, mask, mirrored)
     if config.outlier_z is not None:
         # A landmark far from where the others put it (e.g. a jaw point that a turned
         # head hides, mapped onto the cheek in front of it) is treated as missing.
+        mask = completion.valid.copy()
         outliers = landmark_outliers(completion, z=config.outlier_z)
         # never leave a landmark in fewer than two scans or a scan short of landmarks
-        outliers[:, rare | ((mask & ~outliers).sum(axis=0) < 2)] = False
+        outliers[:, rare | mirrored | ((mask & ~outliers).sum(axis=0) < 2)] = False
         for k, kept in enumerate(mask & ~outliers):
             if landmark_shortfall(kept):
                 outliers[k] = False
         if outliers.any():
-            mask &= ~outliers
-            completion = gpa_incomplete(shapes, mask, post_align=True, rescale_to_input=True)
-    final = {i: replace(landmarks[i], valid=mask[k]) for k, i in enumerate(ids)}
+            completion = _symmetric_gpa(shapes, mask & ~outliers, mirrored)
+    final = {i: replace(landmarks[i], valid=completion.valid[k]) for k, i in enumerate(ids)}
     return completion, final
+
+
+def _mirror_seen(support: np.ndarray) -> np.ndarray:
+    """(l,) bool: iBUG landmarks whose mirror partner is on at least two scans."""
+    seen = np.zeros(len(support), dtype=bool)
+    if len(support) in (68, 112):  # the first 68 follow iBUG
+        seen[:68] = support[IBUG_68_MIRROR] >= 2
+    return seen
+
+
+def _symmetric_gpa(shapes: np.ndarray, mask: np.ndarray, unseen: np.ndarray) -> IncompleteGPAResult:
+    """:func:`gpa_incomplete` of the landmarks but ``unseen`` (made missing on every scan),
+    its mean pooled with its mirror image (:func:`~morphable.alignment.symmetry.symmetric_mean`,
+    iBUG schemes only), which also gives the ``unseen`` landmarks their mean."""
+    keep = ~unseen
+    # oriented after the unseen landmarks are back: the face frame reads the iBUG indices
+    part = gpa_incomplete(shapes[:, keep], mask[:, keep], rescale_to_input=True)
+    result = part.result
+    k, n, d = shapes.shape
+    mean = np.full((n, d), np.nan)
+    mean[keep] = result.mean
+    valid = mask & keep
+    if n in (68, 112):
+        mean[:68] = symmetric_mean(mean[:68], valid[:, :68].sum(axis=0), IBUG_68_MIRROR)
+    aligned = np.repeat(mean[None], k, axis=0)
+    aligned[:, keep] = result.aligned
+    result = post_align(replace(result, aligned=aligned, mean=mean))
+    completed = np.stack([t.inverse().apply(result.mean) for t in result.transforms])
+    completed[:, keep] = part.completed
+    return replace(part, result=result, completed=completed, valid=valid)
 
 
 def _frame(completion: IncompleteGPAResult, config: CorrespondConfig) -> _Frame:
