@@ -35,6 +35,38 @@ def _model_faces(points, rng, k: int = 8):
     return np.stack(shapes), np.stack(colours)
 
 
+def _expression_faces(points, rng, n_subjects: int = 5):
+    """Neutral, happy and sad faces of ``n_subjects`` subjects on ``points``.
+
+    Returns shapes (3 n, N, 3) mm, colours, subjects and emotions. Happy lifts and widens
+    the lower half (a smile-like smooth field of up to ~6 mm), sad lowers it and pushes it
+    back; each subject's expression varies by ±20 % and a small smooth field of its own.
+    """
+    neutral, colours = _model_faces(points, rng, n_subjects)
+    centre = points.mean(axis=0)
+    span = np.ptp(points, axis=0)
+    u = (points - centre) / span
+    lower = np.clip(-u[:, 1:2] * 2.0 + 0.2, 0.0, None)  # 0 above, growing below the middle
+    fields = {
+        "happy": np.concatenate([6.0 * u[:, :1], 4.0 + 0 * u[:, :1], 2.0 + 0 * u[:, :1]], 1)
+        * lower,
+        "sad": np.concatenate([-2.0 * u[:, :1], -4.0 + 0 * u[:, :1], -3.0 + 0 * u[:, :1]], 1)
+        * lower,
+    }
+    shapes, cols, subjects, emotions = [], [], [], []
+    for s in range(n_subjects):
+        for emotion in ("neutral", "happy", "sad"):
+            face = neutral[s].copy()
+            if emotion != "neutral":
+                own = (u @ rng.normal(size=(3, 3)).T) * 0.6
+                face = face + fields[emotion] * (1.0 + 0.2 * rng.normal()) + own * lower
+            shapes.append(face)
+            cols.append(colours[s])
+            subjects.append(f"S{s + 1}")
+            emotions.append(emotion)
+    return np.stack(shapes), np.stack(cols), subjects, emotions
+
+
 @pytest.fixture(scope="session")
 def served(tmp_path_factory) -> Path:
     """A folder with three synthetic scans (two with 112-point .pts), models and bad files.
@@ -44,8 +76,12 @@ def served(tmp_path_factory) -> Path:
         scans/F001/Happy/000.obj (+ .png texture, .pts), F001/Neutral/000.obj (+ .pts),
         scans/M001/Neutral/000.obj (no .pts)
         build/model.h5 (labels neutral/happy), build/models/{neutral,happy}.h5
+        expr/model.h5 (identity + expression, blendshapes happy and sad),
+        expr/coefficients.csv, expr/models/happy.h5 (single-emotion, as build writes)
         plain.h5 (no emotion labels), bad/broken.obj, bad/not_a_model.h5
     """
+    from morphable.model.coefficients import write_coefficients_csv
+    from morphable.model.expression import build_expression_model, training_coefficients
     from morphable.io import read_mesh
     from morphable.io.landmarks import read_landmarks, write_landmarks
     from morphable.landmarks.schemes import propose_112
@@ -89,6 +125,21 @@ def served(tmp_path_factory) -> Path:
             build_time="2026-01-01T00:00:00+00:00",
         )  # fmt: skip
     write_model_h5(root / "plain.h5", build_model(shapes, colours, **common))
+    shapes, colours, subjects, emotions = _expression_faces(points, rng)
+    ids = [f"{s}/{e}" for s, e in zip(subjects, emotions, strict=True)]
+    built = build_expression_model(shapes, colours, triangles, subjects, emotions,
+                                   tangent=False, sample_ids=ids)  # fmt: skip
+    write_model_h5(root / "expr" / "model.h5", built.model)
+    write_coefficients_csv(
+        root / "expr" / "coefficients.csv",
+        training_coefficients(built.model, shapes, ids, subjects, emotions),
+    )
+    happy = [i for i, e in enumerate(emotions) if e == "happy"]
+    write_model_h5(
+        root / "expr" / "models" / "happy.h5",
+        build_model(shapes[happy], colours[happy], sample_emotions=["happy"] * len(happy),
+                    **common),
+    )  # fmt: skip
     (root / "bad").mkdir()
     (root / "bad" / "broken.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 9\n")
     (root / "bad" / "not_a_model.h5").write_bytes(b"this is not HDF5\n")

@@ -4,7 +4,22 @@ Routes ``/api/models``, ``/api/model``, ``/api/model/data``, ``/api/model/face``
 ``/api/model/sample`` and ``/api/model/export`` (:class:`Explorer`). Exports of model
 faces are built in a temporary folder outside the served one and sent as a download.
 
-Emotion directions
+Identity and expression
+    A model with an expression part (``model.h5`` of ``morphable build``,
+    :mod:`morphable.model.expression`) is explored as
+    ``identity(shape) + expression.vector(expression) + sum_b w_b blendshape_b``, the face
+    of :meth:`~morphable.model.model.MorphableModel.instance` with ``expression=`` and
+    ``blendshape_weights=``: requests carry ``expression`` (sigma-unit coefficients of the
+    expression model, its mean included, as BFM 2017 and eos count them) and
+    ``blendshapes`` (``{name: weight}``, :data:`BLENDSHAPE_RANGE`). The neutral face (no
+    offset from the identity) has the expression coefficients
+    ``expression.project(0)`` (``expression_neutral`` of ``/api/model``); the page's
+    sliders move from there. The training scans' identity and expression coefficients,
+    for expression transfer, come from ``coefficients.csv`` beside the model
+    (:func:`~morphable.model.coefficients.read_coefficients_csv`) when its column counts
+    are the model's.
+
+Emotion directions (models without an expression part)
     A model file stores its training faces' emotion labels but not their coefficients.
     Where it has two or more labels and single-emotion models of the same topology lie
     beside it (``morphable build`` writes ``model.h5`` and ``models/<emotion>.h5``;
@@ -14,7 +29,10 @@ Emotion directions
     projected onto this model's components (sigma units, shape and colour separately).
     A slider weight ``w`` adds ``w`` times that direction to the face
     (:func:`~morphable.model.directions.apply_emotions`). Without labels or such models
-    the sliders are hidden and the reason is given.
+    the sliders are hidden and the reason is given. A model with an expression part gets
+    none: its shape is the identity of neutral faces, onto which the emotion models'
+    means would project as arbitrary identity changes; its named blendshapes are the
+    emotions.
 """
 
 from __future__ import annotations
@@ -50,8 +68,8 @@ from morphable.serve.binary import CONTENT_TYPE, pack_arrays
 from morphable.serve.folder import ServedFolder
 from morphable.serve.scene import render_view
 
-__all__ = ["EMOTION_RANGE", "MAX_BASIS_BYTES", "MAX_COEFFICIENT", "N_SLIDERS", "SIGMA_RANGE",
-           "Explorer"]  # fmt: skip
+__all__ = ["BLENDSHAPE_RANGE", "EMOTION_RANGE", "MAX_BASIS_BYTES", "MAX_COEFFICIENT",
+           "MAX_SCANS", "N_SLIDERS", "SIGMA_RANGE", "Explorer"]  # fmt: skip
 
 _MODEL_SUFFIXES = (".h5",)
 #: Sliders shown per sub-model, and their range in sigma units.
@@ -61,6 +79,12 @@ SIGMA_RANGE = 3.0
 MAX_COEFFICIENT = 10.0
 #: Range of an emotion slider's weight.
 EMOTION_RANGE = (-1.0, 2.0)
+#: Range of a named blendshape's weight (1: the emotion's mean offset from neutral).
+BLENDSHAPE_RANGE = (-1.0, 1.0)
+#: Training scans of ``coefficients.csv`` offered for expression transfer, at most.
+MAX_SCANS = 1000
+#: ``coefficients.csv`` beside a model with an expression part (``morphable build``).
+COEFFICIENTS_CSV = "coefficients.csv"
 #: Most bytes of one sub-model's basis sent to the model explorer (float32): the leading
 #: components that fit are sent (all of them for models of ordinary size: at 25k vertices
 #: 32 MiB holds 111 components).
@@ -83,11 +107,47 @@ def _coefficients(data: dict, key: str, n_max: int) -> np.ndarray:
     return out
 
 
+def _weights(data: dict, key: str, names, bounds: tuple[float, float], what: str) -> dict:
+    weights = request_field(data, key, dict, {})
+    for name, weight in weights.items():
+        if name not in names:
+            raise ApiError(400, f"the model has no {what} {name!r}")
+        if (
+            isinstance(weight, bool)
+            or not isinstance(weight, int | float)
+            or not (bounds[0] <= weight <= bounds[1])
+        ):
+            raise ApiError(400, f"{what} weight must be a number in {list(bounds)}")
+    return weights
+
+
 @dataclass(frozen=True, eq=False)
 class _LoadedModel:
     model: object  # MorphableModel
     emotions: EmotionDirections
     emotion_note: str
+    scans: list  # training scans' coefficients for expression transfer (dicts)
+    scans_note: str
+
+
+@dataclass(frozen=True, eq=False)
+class _Face:
+    """A face request: sigma-unit coefficients and blendshape weights."""
+
+    path: Path
+    model: object  # MorphableModel
+    shape: np.ndarray
+    colour: np.ndarray | None
+    expression: np.ndarray | None
+    blendshapes: dict
+
+    def mesh(self):
+        return self.model.instance(
+            self.shape,
+            self.colour,
+            expression=self.expression,
+            blendshape_weights=self.blendshapes or None,
+        )
 
 
 class Explorer:
@@ -121,6 +181,13 @@ class Explorer:
         """The emotion directions of the model at ``path``, and what the sliders say of them."""
         from morphable.model.h5 import read_model_h5
 
+        if model.has_expression:
+            names = ", ".join(model.blendshape_names) or "none"
+            return EmotionDirections(), (
+                "the model has an expression part: its expression components and named "
+                f"blendshapes ({names}) are the emotions, not directions of the "
+                "per-emotion models (their means would project onto the identity model)"
+            )
         labels = emotion_labels(model)
         if len(labels) < 2:
             why = "no emotion labels" if not labels else f"one emotion label ({labels[0]})"
@@ -150,6 +217,40 @@ class Explorer:
         names = ", ".join(found.directions) or "none"
         return found, f"directions ({names}): each emotion model's mean minus {ref_name}"
 
+    def _training_scans(self, path: Path, model) -> tuple[list, str]:
+        """The training scans' coefficients beside a model with an expression part."""
+        from morphable.model.coefficients import read_coefficients_csv
+
+        if not model.has_expression:
+            return [], "the model has no expression part"
+        csv = path.parent / COEFFICIENTS_CSV
+        name = self.folder.name(csv) if csv.is_relative_to(self.folder.root) else csv.name
+        if not csv.is_file():
+            return [], f"no {COEFFICIENTS_CSV} beside the model: random faces only"
+        try:
+            table = read_coefficients_csv(csv)
+        except MorphableError as error:
+            return [], f"{name} is not readable: {error}"
+        k, m = table.identity.shape[1], table.expression.shape[1]
+        if k != model.shape.n_components or m != model.expression.n_components:
+            return [], (
+                f"{name} has {k} identity and {m} expression coefficients, the model "
+                f"{model.shape.n_components} and {model.expression.n_components}: not used"
+            )
+        rows = [
+            {
+                "scan": table.ids[j],
+                "subject": table.subjects[j],
+                "emotion": table.emotions[j],
+                "identity": table.identity[j],
+                "expression": table.expression[j],
+                "residual_mm": float(table.residual_mm[j]),
+            }
+            for j in range(min(len(table), MAX_SCANS))
+        ]
+        more = f" (the first {MAX_SCANS} of {len(table)})" if len(table) > MAX_SCANS else ""
+        return rows, f"{len(rows)} training scans from {name}{more}"
+
     def _model(self, data: dict) -> tuple[Path, _LoadedModel]:
         path = self.folder.path(data)
         if path.suffix.lower() not in _MODEL_SUFFIXES:
@@ -158,7 +259,8 @@ class Explorer:
         def load():
             model = self._read_model(path)
             directions, note = self._emotion_models(path, model)
-            return _LoadedModel(model, directions, note)
+            scans, scans_note = self._training_scans(path, model)
+            return _LoadedModel(model, directions, note, scans, scans_note)
 
         return path, self.folder.models.get(path, load, ("explorer",))
 
@@ -168,6 +270,19 @@ class Explorer:
         model = loaded.model
         colour = model.colour
         directions = loaded.emotions.directions
+        expression = model.expression
+        expression_info = {"expression_components": 0}
+        if expression is not None:
+            expression_info = {
+                "expression_components": expression.n_components,
+                "expression_sigma_mm": expression.stddevs[:N_SLIDERS] / np.sqrt(model.n_points),
+                # the coefficients of the neutral face (zero offset from the identity)
+                "expression_neutral": expression.project(np.zeros(3 * model.n_points)),
+                "blendshapes": list(model.blendshape_names),
+                "blendshape_range": BLENDSHAPE_RANGE,
+                "scans": loaded.scans,
+                "scans_note": loaded.scans_note,
+            }
         return Response.json(
             {
                 "path": self.folder.name(path),
@@ -191,6 +306,7 @@ class Explorer:
                 "emotion_range": EMOTION_RANGE,
                 "emotion_note": loaded.emotion_note,
                 "landmarks": 0 if model.landmark_indices is None else len(model.landmark_indices),
+                **expression_info,
             }
         )
 
@@ -202,12 +318,17 @@ class Explorer:
         face of sigma-unit coefficients ``c`` is ``shape_mean + sum_i c_i shape_basis[i]``
         (:meth:`~morphable.model.model.SubModel.vector`); ``colour_mean`` and
         ``colour_basis`` likewise in RGB [0, 1] (clip to [0, 1] to draw), when the model
-        has colour; ``landmark_indices`` (L,) uint32 when it has landmarks. ``K`` is every
+        has colour; ``expression_mean`` (N, 3) and ``expression_basis`` (M, N, 3) float32
+        mm likewise (the offset ``expression.vector(e)`` is added to the identity face) and
+        ``blendshapes`` (B, N, 3) float32 mm (``meta.blendshapes`` names them), when the
+        model has an expression part; ``landmark_indices`` (L,) uint32 when it has
+        landmarks. ``K`` is every
         component, or the leading ones whose basis fits :data:`MAX_BASIS_BYTES`
         (``meta.shape_components`` / ``colour_components`` against the model's
-        ``shape_total`` / ``colour_total``).
+        ``shape_total`` / ``colour_total``; ``expression_components`` /
+        ``expression_total``).
 
-        ``part=mean`` sends all but the two bases, ``part=basis`` only the bases (same
+        ``part=mean`` sends all but the bases, ``part=basis`` only the bases (same
         meta), so that a page draws the mean face before the larger basis has arrived;
         default both.
         """
@@ -232,11 +353,18 @@ class Explorer:
             k_colour = 0
             if model.colour is not None:
                 arrays["colour_mean"], arrays["colour_basis"], k_colour = sub_arrays(model.colour)
+            k_expression = 0
+            if model.expression is not None:
+                arrays["expression_mean"], arrays["expression_basis"], k_expression = sub_arrays(
+                    model.expression
+                )
+                if model.blendshapes is not None:
+                    arrays["blendshapes"] = model.blendshapes.astype(np.float32)
             if model.landmark_indices is not None and len(model.landmark_indices):
                 arrays["landmark_indices"] = model.landmark_indices.astype(np.uint32)
             framing = framing_for(model.mean_mesh())
             if part != "all":
-                bases = ("shape_basis", "colour_basis")
+                bases = ("shape_basis", "colour_basis", "expression_basis")
                 arrays = {k: v for k, v in arrays.items() if (k in bases) == (part == "basis")}
             meta = {
                 "path": self.folder.name(path),
@@ -245,6 +373,11 @@ class Explorer:
                 "shape_total": model.shape.n_components,
                 "colour_components": k_colour,
                 "colour_total": 0 if model.colour is None else model.colour.n_components,
+                "expression_components": k_expression,
+                "expression_total": 0
+                if model.expression is None
+                else model.expression.n_components,
+                "blendshapes": list(model.blendshape_names),
                 "centre": list(framing.centre),
                 "radius": framing.radius,
             }
@@ -253,30 +386,37 @@ class Explorer:
         body = self.folder.bodies.get(path, pack, ("model", part))
         return Response(200, CONTENT_TYPE, body, {"Cache-Control": "no-cache"})
 
-    def _face(self, data: dict) -> tuple[Path, object, np.ndarray, np.ndarray | None]:
+    def _face(self, data: dict) -> _Face:
         path, loaded = self._model(data)
         model = loaded.model
         alpha = _coefficients(data, "shape", model.shape.n_components)
         beta = None
         if model.colour is not None:
             beta = _coefficients(data, "colour", model.colour.n_components)
-        weights = request_field(data, "emotions", dict, {})
-        for emotion, weight in weights.items():
-            if emotion not in loaded.emotions.directions:
-                raise ApiError(400, f"the model has no emotion direction {emotion!r}")
-            if (
-                isinstance(weight, bool)
-                or not isinstance(weight, int | float)
-                or not (EMOTION_RANGE[0] <= weight <= EMOTION_RANGE[1])
-            ):
-                raise ApiError(400, f"emotion weight must be a number in {list(EMOTION_RANGE)}")
+        weights = _weights(
+            data, "emotions", loaded.emotions.directions, EMOTION_RANGE, "emotion direction"
+        )
         alpha, beta = apply_emotions(loaded.emotions, weights, alpha, beta)
-        return path, model, alpha, beta
+        expression, blendshapes = None, {}
+        if model.expression is not None:
+            expression = _coefficients(data, "expression", model.expression.n_components)
+            blendshapes = _weights(
+                data, "blendshapes", model.blendshape_names, BLENDSHAPE_RANGE, "blendshape"
+            )
+        elif data.get("expression") or data.get("blendshapes"):
+            raise ApiError(400, "the model has no expression part")
+        return _Face(path, model, alpha, beta, expression, blendshapes)
 
     def model_face(self, data: dict) -> Response:
-        """Render the face of the given coefficients, with its Mahalanobis distance."""
-        _, model, alpha, beta = self._face(data)
-        mesh = model.instance(alpha, beta)
+        """Render the face of the given coefficients, with its Mahalanobis distance.
+
+        ``mahalanobis`` has ``shape`` (the identity, for a model with an expression
+        part), ``colour``, ``expression`` and ``joint`` (all of them together: the parts
+        are independent ``N(0, I)``); blendshape weights are not counted (they lie
+        outside the Gaussian).
+        """
+        face = self._face(data)
+        mesh = face.mesh()
         show = request_field(data, "landmarks", bool, False) and mesh.landmarks is not None
         image = render_view(
             mesh,
@@ -285,39 +425,45 @@ class Explorer:
             textured=request_field(data, "textured", bool, True),
             landmarks=mesh.landmarks.points if show else None,
         )
+        parts = [("shape", face.shape), ("colour", face.colour), ("expression", face.expression)]
+        parts = [(name, c) for name, c in parts if c is not None]
         stats = {}
-        for name, c in (("shape", alpha), ("colour", beta)):
-            if c is not None:
-                d, p = model.mahalanobis(c)
-                stats[name] = {"distance": float(d), "probability": float(p), "k": len(c)}
-        if beta is not None:
-            d, p = model.mahalanobis(np.concatenate([alpha, beta]))
-            stats["joint"] = {
-                "distance": float(d),
-                "probability": float(p),
-                "k": len(alpha) + len(beta),
-            }
+        for name, c in parts:
+            d, p = face.model.mahalanobis(c)
+            stats[name] = {"distance": float(d), "probability": float(p), "k": len(c)}
+        if len(parts) > 1:
+            joint = np.concatenate([c for _, c in parts])
+            d, p = face.model.mahalanobis(joint)
+            stats["joint"] = {"distance": float(d), "probability": float(p), "k": len(joint)}
         return Response.json({"image": png_data_url(image), "mahalanobis": stats})
 
     def model_sample(self, data: dict) -> Response:
-        """Random coefficients from the model's Gaussian, within ±3 sigma (thesis 6.5)."""
+        """Random coefficients from the model's Gaussian, within ±3 sigma (thesis 6.5).
+
+        ``shape``, ``colour`` and, for a model with an expression part, ``expression``
+        (:meth:`~morphable.model.model.MorphableModel.sample_face_coefficients`).
+        """
         from morphable.model.model import BoxRegion
 
         _, loaded = self._model(data)
         seed = request_field(data, "seed", float, None)
         rng = np.random.default_rng(None if seed is None else int(abs(seed)))
-        alpha, beta = loaded.model.sample_coefficients(rng, clip=BoxRegion(SIGMA_RANGE))
-        return Response.json({"shape": alpha, "colour": beta})
+        c = loaded.model.sample_face_coefficients(rng, clip=BoxRegion(SIGMA_RANGE))
+        answer = {"shape": c.identity, "colour": c.colour}
+        if c.expression is not None:
+            answer["expression"] = c.expression
+        return Response.json(answer)
 
     def model_export(self, data: dict) -> Response:
         """The current face as a PLY or OBJ download (nothing is written under the folder)."""
         from morphable.io import write_mesh
 
-        path, model, alpha, beta = self._face(data)
+        face = self._face(data)
+        path = face.path
         kind = request_field(data, "format", str, "ply").lower()
         if kind not in ("ply", "obj"):
             raise ApiError(400, f"format must be ply or obj, got {kind!r}")
-        mesh = model.instance(alpha, beta)
+        mesh = face.mesh()
         with tempfile.TemporaryDirectory(prefix="morphable-serve-") as tmp:
             target = Path(tmp) / f"face.{kind}"
             write_mesh(target, mesh)

@@ -1,7 +1,10 @@
 // Model explorer: sliders in sigma units over the first components, emotion directions,
 // the face's Mahalanobis distance, random faces and PLY/OBJ export. The model (mean and
 // basis, float32) is fetched once; every slider step morphs the face here and draws it
-// with WebGL2 (gl.js), without asking the server.
+// with WebGL2 (gl.js), without asking the server. A model with an expression part
+// (identity + expression, morphable.model.expression) adds expression sliders (its
+// components, sigma units from the neutral face, and its named blendshapes) and
+// expression transfer: face A's identity with face B's expression, A and B drawn beside.
 import { api, say, fail, checked, element, download, readArrays } from "/static/common.js";
 import { MeshView } from "/static/gl.js";
 import { mahalanobis } from "/static/stats.js";
@@ -9,15 +12,27 @@ import { mahalanobis } from "/static/stats.js";
 const list = document.getElementById("model-list");
 const face = document.getElementById("face");
 const view = new MeshView(face);
+// expression: slider offsets from the neutral face's coefficients (info.expression_neutral)
 const state = {
   info: null, model: null, mean: null, shape: [], colour: [], emotions: {}, renders: 0, dirty: {},
-  opening: 0,
+  opening: 0, expression: [], blendshapes: {}, faces: { A: null, B: null }, draws: 0,
 };
+const previews = {};
 
+/** Sigma-unit expression coefficients of the model (its mean included) for slider offsets. */
+function expressionCoefficients(offsets = state.expression) {
+  const neutral = state.info.expression_neutral || [];
+  return neutral.map((c, i) => c + (offsets[i] || 0));
+}
+
+/** The current face as a request body (the model's coefficients, as /api/model/face takes them). */
 function body() {
-  return {
-    path: list.value, shape: state.shape, colour: state.colour, emotions: state.emotions,
-  };
+  const face = { path: list.value, shape: state.shape, colour: state.colour, emotions: state.emotions };
+  if (state.info && state.info.expression_components) {
+    face.expression = expressionCoefficients();
+    face.blendshapes = state.blendshapes;
+  }
+  return face;
 }
 
 function format(stats) {
@@ -55,6 +70,29 @@ function morph(mean, basis, k, c, out) {
   return out;
 }
 
+/**
+ * Positions (Float32Array N * 3, mm) of identity ``shape`` with expression ``expression``
+ * (the model's sigma-unit coefficients, its mean included) and blendshape ``weights``:
+ * shape_mean + sum c_i shape_basis_i + expression_mean + sum e_j expression_basis_j
+ * + sum_b w_b blendshape_b, as MorphableModel.instance computes it.
+ */
+function facePositions(m, shape, expression, weights, out) {
+  const a = m.arrays;
+  morph(a.shape_mean, a.shape_basis, m.meta.shape_components, shape, out);
+  if (!a.expression_mean || !expression) return out;
+  const size = out.length;
+  const offset = m.scratch || (m.scratch = new Float32Array(size));
+  morph(a.expression_mean, a.expression_basis, m.meta.expression_components, expression, offset);
+  for (let j = 0; j < size; j++) out[j] += offset[j];
+  (m.meta.blendshapes || []).forEach((name, b) => {
+    const w = weights[name];
+    if (!w) return;
+    const start = b * size;
+    for (let j = 0; j < size; j++) out[j] += w * a.blendshapes[start + j];
+  });
+  return out;
+}
+
 function update() {
   const m = state.model;
   if (!m) { // the basis is on its way: the mean is drawn, the figures wait
@@ -62,21 +100,22 @@ function update() {
     return;
   }
   if (state.dirty.shape) {
-    view.setPositions(morph(m.arrays.shape_mean, m.arrays.shape_basis, m.meta.shape_components,
-      effective("shape"), m.positions));
+    const expression = state.info.expression_components ? expressionCoefficients() : null;
+    view.setPositions(facePositions(m, effective("shape"), expression, state.blendshapes,
+      m.positions));
   }
   if (state.dirty.colour && m.arrays.colour_mean) {
     view.setColours(morph(m.arrays.colour_mean, m.arrays.colour_basis, m.meta.colour_components,
       effective("colour"), m.colours));
   }
   state.dirty = {};
-  const alpha = effective("shape");
-  const stats = { shape: mahalanobis(alpha) };
-  if (m.arrays.colour_mean) {
-    const beta = effective("colour");
-    stats.colour = mahalanobis(beta);
-    stats.joint = mahalanobis(alpha.concat(beta));
-  }
+  // the server's parts and order: shape (identity), colour, expression, then all together
+  const parts = [["shape", effective("shape")]];
+  if (m.arrays.colour_mean) parts.push(["colour", effective("colour")]);
+  if (state.info.expression_components) parts.push(["expression", expressionCoefficients()]);
+  const stats = {};
+  for (const [name, c] of parts) stats[name] = mahalanobis(c);
+  if (parts.length > 1) stats.joint = mahalanobis([].concat(...parts.map(([, c]) => c)));
   document.getElementById("stats").textContent = format(stats);
   face.dataset.renders = String(++state.renders);
 }
@@ -112,10 +151,15 @@ function syncSliders() {
       input.parentElement.querySelector("output").textContent = Number(v).toFixed(2);
     });
   }
-  for (const name of state.info.emotions) {
-    const input = document.getElementById(`emotion-${name}`);
-    input.value = state.emotions[name];
-    input.parentElement.querySelector("output").textContent = Number(state.emotions[name]).toFixed(2);
+  const show = (input, v) => {
+    if (!input) return;
+    input.value = v;
+    input.parentElement.querySelector("output").textContent = Number(v).toFixed(2);
+  };
+  for (const name of state.info.emotions) show(document.getElementById(`emotion-${name}`), state.emotions[name]);
+  state.expression.slice(0, state.info.sliders).forEach((v, i) => show(document.getElementById(`expression-${i}`), v));
+  for (const name of state.info.blendshapes || []) {
+    show(document.getElementById(`blendshape-${name}`), state.blendshapes[name]);
   }
 }
 
@@ -138,6 +182,26 @@ function buildSliders() {
   };
   make("shape", info.shape_components, info.shape_sigma_mm, " mm");
   make("colour", info.colour_components, info.colour_sigma, "/255");
+  const hasExpression = info.expression_components > 0;
+  document.getElementById("expression-box").hidden = !hasExpression;
+  document.getElementById("transfer-box").hidden = !hasExpression;
+  if (hasExpression) {
+    const box = document.getElementById("expression-sliders");
+    box.replaceChildren(...info.expression_neutral.slice(0, info.sliders).map((_, i) =>
+      slider(`expression-${i}`, `PC ${i + 1} · σ ${info.expression_sigma_mm[i].toPrecision(2)} mm`,
+        -range, range, 0.05, 0, (v) => {
+          state.expression[i] = v;
+          request("shape");
+        })));
+    const [blo, bhi] = info.blendshape_range;
+    const names = info.blendshapes;
+    document.getElementById("blendshape-sliders").replaceChildren(...(names.length ? names.map((name) =>
+      slider(`blendshape-${name}`, name, blo, bhi, 0.05, 0, (v) => {
+        state.blendshapes[name] = v;
+        request("shape");
+      })) : [element("p", { class: "muted", text: "the model has none" })]));
+    buildTransfer();
+  }
   const [lo, hi] = info.emotion_range;
   document.getElementById("emotion-sliders").replaceChildren(...info.emotions.map((name) =>
     slider(`emotion-${name}`, name, lo, hi, 0.05, 0, (v) => {
@@ -153,6 +217,8 @@ function reset() {
   state.shape = new Array(state.info.shape_components).fill(0);
   state.colour = new Array(state.info.colour_components).fill(0);
   state.emotions = Object.fromEntries(state.info.emotions.map((e) => [e, 0]));
+  state.expression = new Array(state.info.expression_components).fill(0); // the neutral face
+  state.blendshapes = Object.fromEntries((state.info.blendshapes || []).map((b) => [b, 0]));
   syncSliders();
   request();
 }
@@ -179,9 +245,13 @@ async function openModel() {
     const partial = meta.shape_components < meta.shape_total || meta.colour_components < meta.colour_total
       ? ` (drawn with the first ${meta.shape_components} + ${meta.colour_components})` : "";
     const describe = (bytes) => {
+      const expression = info.expression_components
+        ? `, ${info.expression_components} expression components and ${info.blendshapes.length} ` +
+          "named blendshapes" : "";
       document.getElementById("model-info").textContent =
-        `${info.n_points} vertices, ${info.shape_components} shape and ${info.colour_components} ` +
-        `texture components${partial}, ${info.n_samples} training faces; ` +
+        `${info.n_points} vertices, ${info.shape_components} ` +
+        `${info.expression_components ? "identity" : "shape"} and ${info.colour_components} ` +
+        `texture components${expression}${partial}, ${info.n_samples} training faces; ` +
         (bytes ? `${(bytes / 1048576).toFixed(1)} MB loaded once` : "loading the basis …");
     };
     describe(0);
@@ -192,6 +262,7 @@ async function openModel() {
       state.model = model; // sliders morph from now on
       describe(model.bytes + b.bytes);
       request();
+      if (state.info.expression_components) drawPreviews();
     }).catch((error) => { if (ticket === state.opening) fail(error); });
     state.model = null;
     state.mean = model;
@@ -208,6 +279,8 @@ async function openModel() {
     document.getElementById("shape-sliders").replaceChildren();
     document.getElementById("colour-sliders").replaceChildren();
     document.getElementById("emotion-box").hidden = true;
+    document.getElementById("expression-box").hidden = true;
+    document.getElementById("transfer-box").hidden = true;
     fail(error);
   }
 }
@@ -218,6 +291,11 @@ async function randomFace() {
     const answer = await api("/api/model/sample", { path: list.value, seed: Math.floor(Math.random() * 2 ** 31) });
     state.shape = answer.shape;
     state.colour = answer.colour || [];
+    if (answer.expression) {
+      const neutral = state.info.expression_neutral;
+      state.expression = answer.expression.map((c, i) => c - neutral[i]);
+      for (const name of Object.keys(state.blendshapes)) state.blendshapes[name] = 0;
+    }
     syncSliders();
     request();
   } catch (error) {
@@ -228,7 +306,7 @@ async function randomFace() {
 async function exportFace(format) {
   if (!state.info) return;
   try {
-    const response = await api("/api/model/export", { ...request(), format });
+    const response = await api("/api/model/export", { ...body(), format });
     const name = (response.headers.get("Content-Disposition") || "").match(/filename="([^"]+)"/);
     download(await response.blob(), name ? name[1] : `face.${format}`);
     say(`exported ${name ? name[1] : format}`, "ok");
@@ -237,6 +315,113 @@ async function exportFace(format) {
   }
 }
 
+// -- expression transfer -----------------------------------------------------------------
+// A face is {label, shape, colour, expression} in the model's sigma units (expression with
+// its mean included): the mean (neutral), a training scan of coefficients.csv (no colour
+// coefficients there: the mean texture) or a random face drawn by /api/model/sample.
+
+function meanFace() {
+  return { label: "mean identity, neutral", shape: [], colour: [], expression: state.info.expression_neutral };
+}
+
+function scanFace(i) {
+  const s = state.info.scans[i];
+  return { label: `${s.scan} (${s.subject}, ${s.emotion})`, shape: s.identity, colour: [], expression: s.expression };
+}
+
+async function randomSample(which) {
+  const answer = await api("/api/model/sample", { path: list.value, seed: Math.floor(Math.random() * 2 ** 31) });
+  return { label: `random face ${which}`, shape: answer.shape, colour: answer.colour || [], expression: answer.expression };
+}
+
+function buildTransfer() {
+  const info = state.info;
+  // two training scans to start with: a neutral A and an expressive B of another subject
+  const scans = info.scans;
+  const a = scans.findIndex((s) => s.emotion === "neutral");
+  let b = scans.findIndex((s) => s.emotion !== "neutral" && (a < 0 || s.subject !== scans[a].subject));
+  if (b < 0) b = scans.findIndex((s) => s.emotion !== "neutral");
+  for (const [which, pick] of [["A", a], ["B", b]]) {
+    const select = document.getElementById(`face-${which.toLowerCase()}`);
+    select.replaceChildren(element("option", { value: "mean", text: "mean identity, neutral" }),
+      element("option", { value: "random", text: "random face" }),
+      ...scans.map((s, i) => element("option", { value: `scan:${i}`, text: `${s.scan} (${s.subject}, ${s.emotion})` })));
+    select.value = pick >= 0 ? `scan:${pick}` : "mean";
+    state.faces[which] = faceOf(select.value);
+  }
+  document.getElementById("transfer-note").textContent = `${info.scans_note}. ` +
+    "A training scan's identity is its identity coefficients without its overall scale " +
+    "(a tangent-space identity model), and its texture the mean (coefficients.csv has no " +
+    "colour coefficients).";
+}
+
+function faceOf(value) {
+  if (value.startsWith("scan:")) return scanFace(Number(value.slice(5)));
+  return meanFace();
+}
+
+async function chooseFace(which) {
+  const value = document.getElementById(`face-${which.toLowerCase()}`).value;
+  try {
+    state.faces[which] = value === "random" ? await randomSample(which) : faceOf(value);
+    drawPreviews();
+  } catch (error) {
+    fail(error);
+  }
+}
+
+function preview(which) {
+  if (!previews[which]) {
+    previews[which] = new MeshView(document.getElementById(`face-${which.toLowerCase()}-view`));
+  }
+  return previews[which];
+}
+
+/** Draw faces A and B (each its own identity, expression and colour) beside the main view. */
+function drawPreviews() {
+  const m = state.model;
+  if (!m) return;
+  for (const which of ["A", "B"]) {
+    const f = state.faces[which];
+    if (!f) continue;
+    const v = preview(which);
+    const positions = facePositions(m, f.shape, f.expression, {}, new Float32Array(m.arrays.shape_mean.length));
+    const colours = m.arrays.colour_mean
+      ? morph(m.arrays.colour_mean, m.arrays.colour_basis, m.meta.colour_components, f.colour,
+        new Float32Array(m.arrays.colour_mean.length)) : null;
+    v.options = { ...view.options, landmarks: false };
+    v.setMesh({ positions, triangles: m.arrays.triangles, colours, centre: m.meta.centre, radius: m.meta.radius });
+    document.getElementById(`face-${which.toLowerCase()}-label`).textContent = `${which}: ${f.label}`;
+  }
+  state.draws += 1;
+}
+
+/** The main face becomes A's identity (and colour) with B's expression. */
+function transfer() {
+  const { A, B } = state.faces;
+  if (!A || !B || !state.info) return;
+  const n = state.info.shape_components;
+  state.shape = Array.from({ length: n }, (_, i) => A.shape[i] || 0);
+  state.colour = Array.from({ length: state.info.colour_components }, (_, i) => A.colour[i] || 0);
+  const neutral = state.info.expression_neutral;
+  state.expression = neutral.map((c, i) => (B.expression[i] ?? c) - c);
+  for (const name of Object.keys(state.emotions)) state.emotions[name] = 0;
+  for (const name of Object.keys(state.blendshapes)) state.blendshapes[name] = 0;
+  state.transferred = { A: A.label, B: B.label };
+  syncSliders();
+  request();
+  say(`A's identity (${A.label}) with B's expression (${B.label})`, "ok");
+}
+
+document.getElementById("face-a").onchange = () => chooseFace("A");
+document.getElementById("face-b").onchange = () => chooseFace("B");
+document.getElementById("transfer").onclick = transfer;
+document.getElementById("swap").onclick = () => {
+  [state.faces.A, state.faces.B] = [state.faces.B, state.faces.A];
+  const a = document.getElementById("face-a"), b = document.getElementById("face-b");
+  [a.value, b.value] = [b.value, a.value];
+  drawPreviews();
+};
 document.getElementById("random").onclick = randomFace;
 document.getElementById("reset").onclick = reset;
 document.getElementById("export-ply").onclick = () => exportFace("ply");
@@ -260,5 +445,5 @@ async function start() {
   }
 }
 options();
-window.explorer = { state, view };
+window.explorer = { state, view, previews, body };
 start();
