@@ -393,3 +393,91 @@ def test_zoom_keeps_the_point_under_the_pointer(page, served, server_for):
     page.wait_for_function("() => viewer.view.camera.zoom > 1.5")
     x, y, _ = page.evaluate("(p) => viewer.view.project(p)", hit["point"])
     assert np.hypot(x - at[0], y - at[1]) < 0.5
+
+
+def page_positions(page, view: str = "explorer.view") -> np.ndarray:
+    """(N, 3) positions the page's WebGL view draws (its Float32 array)."""
+    return np.array(page.evaluate(f"Array.from({view}.mesh.positions)")).reshape(-1, 3)
+
+
+def settled(page) -> None:
+    page.wait_for_function("() => !Object.keys(explorer.state.dirty).length")
+
+
+def test_explorer_expression_sliders_and_transfer_morph_in_the_page(page, served, server_for):
+    from morphable.model.coefficients import read_coefficients_csv
+    from morphable.model.h5 import read_model_h5
+
+    model = read_model_h5(served / "expr" / "model.h5")
+    table = read_coefficients_csv(served / "expr" / "coefficients.csv")
+    neutral = model.expression.project(np.zeros(3 * model.n_points))
+    url = server_for(served)
+    traffic = Traffic(page)
+    page.goto(f"{url}/explorer?path=expr/model.h5")
+    page.wait_for_function("() => explorer.state.model && explorer.state.draws >= 1")
+    settled(page)
+    assert page.is_visible("#expression-0") and page.is_visible("#blendshape-sad")
+    assert not page.is_visible("#emotion-box")  # the blendshapes are the emotions
+    # the face at reset is the neutral mean identity
+    np.testing.assert_allclose(page_positions(page), model.shape.mean.reshape(-1, 3), atol=2e-3)
+    mean = pixels(page, "explorer")
+    traffic.reset()
+
+    page.focus("#blendshape-happy")
+    page.keyboard.press("End")
+    page.wait_for_function("() => explorer.state.blendshapes.happy === 1")
+    settled(page)
+    happy = pixels(page, "explorer")
+    assert (np.abs(happy - mean).mean(axis=2) > 10).mean() > 0.005, "the smile did not show"
+    expected = model.instance(expression=neutral, blendshape_weights={"happy": 1.0})
+    np.testing.assert_allclose(page_positions(page), expected.points, atol=2e-3)
+    shot(page, "explorer-blendshape-happy")
+
+    page.focus("#expression-0")
+    page.keyboard.press("End")  # +3 sigma from neutral along the first expression component
+    page.wait_for_function("() => explorer.state.expression[0] === 3")
+    settled(page)
+    gamma = neutral.copy()
+    gamma[0] += 3.0
+    expected = model.instance(expression=gamma, blendshape_weights={"happy": 1.0})
+    np.testing.assert_allclose(page_positions(page), expected.points, atol=2e-3)
+    # the page's Mahalanobis figures are the server's for the same face
+    status, answer, _ = call(url, "/api/model/face", page.evaluate("explorer.body()"))
+    assert status == 200, answer
+    server = [answer["mahalanobis"][k][f] for k in ("shape", "colour", "expression", "joint")
+              for f in ("distance", "probability")]  # fmt: skip
+    np.testing.assert_allclose(stats_numbers(page.inner_text("#stats")), server, rtol=2e-3,
+                               atol=6e-5)  # fmt: skip
+    traffic.reset()
+
+    # transfer: subject S1's neutral identity with subject S2's happy expression
+    a = table.ids.index("S1/neutral")
+    b = table.ids.index("S2/happy")
+    page.select_option("#face-a", f"scan:{a}")
+    page.select_option("#face-b", f"scan:{b}")
+    page.wait_for_function("() => explorer.state.faces.B.label.startsWith('S2/happy')")
+    page.click("#transfer")
+    page.wait_for_function("() => explorer.state.transferred")
+    settled(page)
+    transferred = model.instance(table.identity[a], expression=table.expression[b])
+    np.testing.assert_allclose(page_positions(page), transferred.points, atol=2e-3)
+    # unlike A itself and B itself, which the two small views draw
+    face_a = model.instance(table.identity[a], expression=table.expression[a])
+    face_b = model.instance(table.identity[b], expression=table.expression[b])
+    np.testing.assert_allclose(page_positions(page, "explorer.previews.A"), face_a.points,
+                               atol=2e-3)  # fmt: skip
+    np.testing.assert_allclose(page_positions(page, "explorer.previews.B"), face_b.points,
+                               atol=2e-3)  # fmt: skip
+    for other in (face_a, face_b):
+        assert np.abs(transferred.points - other.points).max() > 1.0  # mm: a different face
+    assert traffic.requests == [], "the transfer asked the server"
+    assert page.input_value("#blendshape-happy") == "0"
+    shot(page, "explorer-transfer")
+
+
+def test_explorer_hides_expression_for_a_model_without_one(page, served, server_for):
+    url = server_for(served)
+    page.goto(f"{url}/explorer?path=build/model.h5")
+    page.wait_for_function("() => explorer.state.model")
+    assert not page.is_visible("#expression-box") and not page.is_visible("#transfer-box")
+    assert page.is_visible("#emotion-happy")
