@@ -80,11 +80,11 @@ def served(tmp_path_factory) -> Path:
         expr/coefficients.csv, expr/models/happy.h5 (single-emotion, as build writes)
         plain.h5 (no emotion labels), bad/broken.obj, bad/not_a_model.h5
     """
-    from morphable.model.coefficients import write_coefficients_csv
-    from morphable.model.expression import build_expression_model, training_coefficients
     from morphable.io import read_mesh
     from morphable.io.landmarks import read_landmarks, write_landmarks
     from morphable.landmarks.schemes import propose_112
+    from morphable.model.coefficients import write_coefficients_csv
+    from morphable.model.expression import build_expression_model, training_coefficients
     from morphable.model.h5 import write_model_h5
     from morphable.model.model import build_model
     from morphable.synth import synthesise_dataset

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import html
 import json
 import re
 from pathlib import Path
@@ -253,3 +254,55 @@ def test_accuracy_section_draws_a_heat_map_when_truth_is_given(build_dir, tmp_pa
     assert "correspondence error, nose" in section
     assert f"{summary.mean:.4g}" in section
     assert len(_images(section)) == 1  # the heat map
+
+
+def _decoded(png: bytes) -> np.ndarray:
+    import io
+
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=float)
+
+
+def test_expression_section_has_a_transfer_grid_of_identities_and_expressions(build_dir):
+    from morphable.model.coefficients import read_coefficients_csv
+
+    document = write_report(build_dir, face_size=SIZE).read_text(encoding="utf-8")
+    section = _section_text(document, "expression")
+    grid = section[section.index('<div id="expression-transfer">') :]
+    grid = grid[: grid.index("<h3>")]
+    table = read_coefficients_csv(build_dir / "coefficients.csv")
+    rows = list(dict.fromkeys(table.subjects))[:3]
+    captions = [html.unescape(c) for c in re.findall(r"<figcaption>([^<]+)</figcaption>", grid)]
+    columns = ["neutral", "happy blendshape", "sad blendshape"]
+    assert captions[:3] == [f"{rows[0]} identity · {c}" for c in columns]
+    # three other subjects' training expressions after the blendshapes, none of the rows'
+    scans = [c.split(" · ")[1] for c in captions[3:6]]
+    assert all(s.endswith("'s expression") and s.split("/")[0] not in rows for s in scans)
+    assert len(captions) == 3 * 6
+    images = [_decoded(png) for png in _images(grid)]
+    assert len(images) == 18 and all(i.shape == (SIZE, SIZE, 3) for i in images)
+    # the happy and sad faces are not the neutral one, and the rows are different people
+    assert np.abs(images[1] - images[0]).max() > 40 and np.abs(images[2] - images[0]).max() > 40
+    assert np.abs(images[6] - images[0]).max() > 40
+    assert 'alt="expression coefficients"' in section
+    summary = json.loads((build_dir / "build.json").read_text())["expression"]
+    assert f"<td>{summary['expression_components']}</td>" in section
+
+
+def test_no_transfer_grid_without_an_expression_model(tmp_path):
+    _fake_correspond(tmp_path / "corr", subjects=2)
+    build_models(tmp_path / "corr", tmp_path / "b", BuildConfig(evaluate=False, expression=False))
+    document = write_report(tmp_path / "b", face_size=SIZE).read_text(encoding="utf-8")
+    section = _section_text(document, "expression")
+    assert "No expression model in this build" in section
+    assert 'id="expression-transfer"' not in document
+
+
+def test_transfer_renders_need_an_expression_part(build_dir):
+    from morphable.model.h5 import read_model_h5
+    from morphable.viz.figures import expression_transfer_renders
+
+    mixed = read_model_h5(build_dir / "models" / "mixed.h5")
+    with pytest.raises(ValueError, match="expression part"):
+        expression_transfer_renders(mixed, [("mean", None)], [("neutral", None)])

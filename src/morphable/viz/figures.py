@@ -15,6 +15,10 @@ state, no backend switch); :func:`figure_png` turns one into PNG bytes.
   images with captions, for an HTML grid (:mod:`morphable.viz.report`).
 * :func:`error_map_figure` — a per-vertex error heat map on the mean face in three views,
   beside the face regions it is summarised by.
+* :func:`expression_transfer_renders` — identities (rows) with expressions (columns) of
+  a model with an expression part, as separate images for an HTML grid.
+* :func:`expression_coefficients_figure` — the training scans' leading expression
+  coefficients by emotion, and their residuals (``coefficients.csv``).
 * :func:`face_png` — one render as PNG bytes.
 """
 
@@ -39,6 +43,8 @@ __all__ = [
     "component_renders",
     "components_figure",
     "error_map_figure",
+    "expression_coefficients_figure",
+    "expression_transfer_renders",
     "face_png",
     "robust_framing",
     "error_colours",
@@ -136,6 +142,121 @@ def component_renders(
             images.append((caption, image))
         rows.append((label, images))
     return rows
+
+
+def expression_transfer_renders(
+    model: MorphableModel,
+    identities: Sequence[tuple[str, np.ndarray | None]],
+    expressions: Sequence[tuple[str, np.ndarray | Mapping[str, float] | None]],
+    *,
+    size: int = FACE_SIZE,
+    view: str = "front",
+) -> list[tuple[str, list[tuple[str, np.ndarray]]]]:
+    """Each identity with each expression: an expression-transfer grid.
+
+    Parameters
+    ----------
+    model : MorphableModel
+        With an expression part.
+    identities : sequence of (label, (K',) float or None)
+        Rows: sigma-unit identity (shape) coefficients; None is the mean identity.
+    expressions : sequence of (label, expression)
+        Columns: None (neutral: the identity face itself), a mapping of blendshape
+        weights (e.g. ``{"happy": 1.0}``, the emotion's mean offset from neutral) or
+        ``(M',)`` sigma-unit expression coefficients (the expression model's mean
+        included, as :meth:`~morphable.model.model.MorphableModel.instance` counts them).
+    size : int
+        Side of each render, pixels.
+    view : str
+        Named view of the renders.
+
+    Returns
+    -------
+    list of (row label, [(caption, (size, size, 3) uint8)])
+        Shape untextured (the thesis's shape renders: the colour model is the identity's,
+        so only the shape changes with expression), one framing for all
+        (:func:`robust_framing`).
+
+    Raises
+    ------
+    ValueError
+        The model has no expression part.
+    """
+    if not model.has_expression:
+        raise ValueError("an expression-transfer grid needs a model with an expression part")
+    faces = []
+    for _, identity in identities:
+        row = []
+        for _, expression in expressions:
+            if expression is None:
+                face = model.instance(identity)
+            elif isinstance(expression, Mapping):
+                face = model.instance(identity, blendshape_weights=expression)
+            else:
+                face = model.instance(identity, expression=np.asarray(expression))
+            row.append(face)
+        faces.append(row)
+    framing = robust_framing(*(f for row in faces for f in row)) if faces else None
+    rows = []
+    for (label, _), row in zip(identities, faces, strict=True):
+        images = [
+            (
+                f"{label} · {caption}",
+                render_mesh(face, view=view, size=size, untextured=True, framing=framing),
+            )
+            for (caption, _), face in zip(expressions, row, strict=True)
+        ]
+        rows.append((label, images))
+    return rows
+
+
+def expression_coefficients_figure(table, *, components: tuple[int, int] = (0, 1)) -> Figure:
+    """The training scans' expression coefficients by emotion, and their residuals.
+
+    Parameters
+    ----------
+    table : ScanCoefficients
+        ``coefficients.csv`` (:mod:`morphable.model.coefficients`).
+    components : (int, int)
+        Zero-based expression components of the scatter.
+
+    Returns
+    -------
+    Figure
+        Left: expression coefficient ``components[0] + 1`` against ``components[1] + 1``
+        (sigma units), one colour per emotion; right: each scan's residual (mean
+        per-vertex distance between the scan and its joint projection, mm), by emotion.
+    """
+    figure = Figure(figsize=(10, 3.8))
+    left, right = figure.subplots(1, 2)
+    emotions = sorted(set(table.emotions))
+    labels = np.asarray(table.emotions)
+    i, j = components
+    m = table.expression.shape[1]
+    for k, emotion in enumerate(emotions):
+        pick = labels == emotion
+        x = table.expression[pick, i] if i < m else np.zeros(pick.sum())
+        y = table.expression[pick, j] if j < m else np.zeros(pick.sum())
+        left.scatter(x, y, s=18, label=f"{emotion} ({pick.sum()})", color=f"C{k}")
+        right.scatter(
+            np.full(pick.sum(), k) + np.linspace(-0.15, 0.15, pick.sum()),
+            table.residual_mm[pick],
+            s=14,
+            color=f"C{k}",
+        )
+    left.set_xlabel(f"expression {i + 1} (σ)")
+    left.set_ylabel(f"expression {j + 1} (σ)")
+    left.axhline(0, color="grey", lw=0.6)
+    left.axvline(0, color="grey", lw=0.6)
+    if emotions:
+        left.legend(fontsize=8)
+    right.set_xticks(range(len(emotions)), emotions)
+    right.set_ylabel("residual of the joint projection (mm)")
+    right.set_ylim(bottom=0)
+    for ax in (left, right):
+        ax.grid(alpha=0.3)
+    figure.tight_layout()
+    return figure
 
 
 def figure_png(figure: Figure, *, dpi: int = 100) -> bytes:

@@ -9,6 +9,13 @@ table (HTML) into one file with no external assets. Sections, each with an ``id`
 :data:`SECTIONS`. Artefacts a build did not produce (``evaluate=False``, no landmark QA,
 no ground truth) are reported as absent.
 
+A build with an identity + expression ``model.h5`` (:mod:`morphable.model.expression`)
+gets the ``expression`` section: what ``build.json`` says of it, an expression-transfer
+grid (a few subjects' identities from ``coefficients.csv`` with neutral, each named
+blendshape and other subjects' training expressions) and the training scans' expression
+coefficients and residuals; the held-out evaluation is ``benchmarks/bench_expression.py``'s
+(``build`` does not compute it).
+
 Faces are rendered at :data:`~morphable.viz.figures.FACE_SIZE` pixels and laid out as an
 HTML grid with a caption under each. A model built from fewer than
 :data:`MIN_FACES` faces carries a warning wherever it is shown.
@@ -41,11 +48,14 @@ from morphable.model.build_files import (
     read_build_summary,
     read_outliers,
 )
+from morphable.model.coefficients import read_coefficients_csv
 from morphable.model.h5 import read_model_h5
 from morphable.viz.figures import (
     FACE_SIZE,
     component_renders,
     error_map_figure,
+    expression_coefficients_figure,
+    expression_transfer_renders,
     face_png,
     figure_png,
     projection_figure,
@@ -63,6 +73,7 @@ SECTIONS = (
     "dataset",
     "models",
     "components",
+    "expression",
     "correspondence",
     "accuracy",
     "landmarks",
@@ -98,6 +109,10 @@ MIN_COVERAGE = 0.7
 MAX_THUMBNAILS = 12
 #: rows of long tables shown in full; beyond this only the first rows are listed
 MAX_TABLE_ROWS = 200
+#: subjects (rows) of the expression-transfer grid, at most
+TRANSFER_SUBJECTS = 3
+#: other subjects' training expressions (columns) of the grid, at most
+TRANSFER_SCANS = 3
 
 
 def _esc(value) -> str:
@@ -251,6 +266,113 @@ def _components_section(models: Mapping, build: Mapping, size: int) -> str:
         for label, images in component_renders(model, size=size):
             body += f'<p class="rowlabel">{_esc(label)}</p>'
             body += _faces_grid([(f"{label}: {caption}", image) for caption, image in images])
+    return body
+
+
+def _transfer_plan(model, table):
+    """Rows (identities) and columns (expressions) of the expression-transfer grid.
+
+    Rows: the first :data:`TRANSFER_SUBJECTS` subjects of ``coefficients.csv``, each by
+    the identity coefficients of its neutral scan (or its first scan); the mean identity
+    without a table. Columns: neutral, each named blendshape at weight 1, then up to
+    :data:`TRANSFER_SCANS` expressive training scans of subjects not in the rows, by
+    their expression coefficients (one per emotion first).
+    """
+    columns: list = [("neutral", None)]
+    columns += [(f"{name} blendshape", {name: 1.0}) for name in model.blendshape_names]
+    if table is None or not len(table):
+        return [("mean identity", None)], columns
+    rows, subjects = [], []
+    for subject in dict.fromkeys(table.subjects):
+        if len(rows) == TRANSFER_SUBJECTS:
+            break
+        mine = [j for j, s in enumerate(table.subjects) if s == subject]
+        neutral = [j for j in mine if table.emotions[j] == "neutral"]
+        j = (neutral or mine)[0]
+        rows.append((f"{subject} identity", table.identity[j]))
+        subjects.append(subject)
+    others = [
+        j
+        for j, s in enumerate(table.subjects)
+        if s not in subjects and table.emotions[j] != "neutral"
+    ]
+    # one scan per emotion first, then the rest in file order
+    firsts = list({table.emotions[j]: j for j in reversed(others)}.values())[::-1]
+    chosen = (firsts + [j for j in others if j not in firsts])[:TRANSFER_SCANS]
+    columns += [(f"{table.ids[j]}'s expression", table.expression[j]) for j in sorted(chosen)]
+    return rows, columns
+
+
+def _expression_section(build_dir: Path, build: Mapping, size: int) -> str:
+    summary = build.get("expression")
+    if not summary:
+        return (
+            "<p>No expression model in this build: it needs subjects with a neutral scan "
+            "and another (and is not built with <code>--no-expression</code>).</p>"
+        )
+    model = read_model_h5(build_dir / summary["file"])
+    if not model.has_expression:
+        return f"<p>{_esc(summary['file'])} has no expression part.</p>"
+    rows = [
+        ["identity faces (neutral scans)", summary.get("identity_faces")],
+        ["expression offsets (scans minus their subject's neutral)",
+         summary.get("expression_offsets")],
+        ["identity shape / texture components",
+         f"{summary.get('identity_shape_components')} / "
+         f"{summary.get('identity_colour_components')}"],
+        ["expression components", summary.get("expression_components")],
+        ["expression total variance (mm²)", summary.get("expression_total_variance_mm2")],
+        ["named blendshapes", ", ".join(summary.get("blendshapes", [])) or "none"],
+        ["subjects with an estimated neutral",
+         ", ".join(summary.get("subjects_with_estimated_neutral", [])) or "none"],
+        ["identity consistency, in-sample (0 by construction)",
+         summary.get("identity_consistency_in_sample")],
+        ["mean residual of the training scans' joint projection (mm)",
+         summary.get("residual_mm_mean")],
+        ["colour", summary.get("colour_expression", "")],
+        ["eos files", summary.get("eos") if isinstance(summary.get("eos"), str)
+         else ", ".join(summary.get("eos", []))],
+    ]  # fmt: skip
+    body = (
+        f'<p class="note">{_esc(summary["file"])}: identity (shape and texture PCA of the '
+        "neutral scans) and expression (PCA of each scan minus its subject's neutral, mm), "
+        "BFM 2017's layout (docs/expression.md).</p>"
+    )
+    body += _table(["", "value"], rows)
+    table = None
+    csv = build_dir / summary.get("coefficients", "coefficients.csv")
+    try:
+        table = read_coefficients_csv(csv)
+    except MorphableError as error:
+        body += _warning(f"{error}: the grid uses the mean identity")
+    if table is not None and (
+        table.identity.shape[1] != model.shape.n_components
+        or table.expression.shape[1] != model.expression.n_components
+    ):
+        body += _warning(f"{csv.name} does not match {summary['file']}: not used")
+        table = None
+    identities, expressions = _transfer_plan(model, table)
+    body += (
+        "<h3>Expression transfer</h3>"
+        '<p class="note">Rows: a subject\'s identity (the identity coefficients of its '
+        "neutral scan in coefficients.csv, without its overall scale); columns: no "
+        "expression, each emotion's blendshape (its mean offset from neutral, weight 1) and "
+        "the expression coefficients of other subjects' training scans. Shape untextured, "
+        "front, one framing for all.</p>"
+    )
+    grid = ""
+    for label, images in expression_transfer_renders(model, identities, expressions, size=size):
+        grid += f'<p class="rowlabel">{_esc(label)}</p>' + _faces_grid(images)
+    body += f'<div id="expression-transfer">{grid}</div>'
+    if table is not None:
+        body += "<h3>Training scans' expression coefficients</h3>"
+        body += _figure(expression_coefficients_figure(table), "expression coefficients")
+    body += (
+        '<p class="note">Held-out figures (reconstruction against the mixed model, identity '
+        "consistency, principal angles, emotion classification) are measured by "
+        "<code>benchmarks/bench_expression.py</code>, not by the build; see "
+        "docs/expression.md.</p>"
+    )
     return body
 
 
@@ -683,6 +805,13 @@ def write_report(
             "components",
             "Mean and principal components (±3σ, eq. 7.1)",
             _components_section(models, build, face_size),
+        )
+    )
+    parts.append(
+        _section(
+            "expression",
+            "Identity and expression",
+            _expression_section(build_dir, build, face_size),
         )
     )
     _, records = _correspondence_records(build)
