@@ -176,3 +176,14 @@ def test_a_coefficients_file_of_another_model_is_not_offered(served_copy, server
     url = server_for(served_copy)
     info = call(url, f"/api/model?path={EXPR}")[1]
     assert info["scans"] == [] and "not readable" in info["scans_note"]
+
+
+def test_an_expression_basis_over_the_byte_budget_is_cut_too(served, server_for, monkeypatch,
+                                                              expr_model):  # fmt: skip
+    import morphable.serve.explorer as explorer_module
+
+    monkeypatch.setattr(explorer_module, "MAX_BASIS_BYTES", 3 * expr_model.n_points * 3 * 4)
+    url = server_for(served)
+    arrays, meta = unpack_arrays(call(url, f"/api/model/data?path={EXPR}")[1])
+    assert meta["expression_components"] == 3 < meta["expression_total"] == 10
+    assert arrays["expression_basis"].shape == (3, expr_model.n_points, 3)

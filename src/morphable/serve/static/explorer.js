@@ -242,8 +242,10 @@ async function openModel() {
       colours: arrays.colour_mean ? arrays.colour_mean.slice() : null, centre: meta.centre, radius: meta.radius });
     if (arrays.landmark_indices) view.setLandmarkVertices(arrays.landmark_indices);
     else view.setLandmarks(null);
-    const partial = meta.shape_components < meta.shape_total || meta.colour_components < meta.colour_total
-      ? ` (drawn with the first ${meta.shape_components} + ${meta.colour_components})` : "";
+    const cut = meta.shape_components < meta.shape_total || meta.colour_components < meta.colour_total ||
+      meta.expression_components < meta.expression_total;
+    const partial = cut ? ` (drawn with the first ${meta.shape_components} + ${meta.colour_components}` +
+      (meta.expression_total ? ` + ${meta.expression_components} expression)` : ")") : "";
     const describe = (bytes) => {
       const expression = info.expression_components
         ? `, ${info.expression_components} expression components and ${info.blendshapes.length} ` +
