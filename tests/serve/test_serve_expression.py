@@ -187,3 +187,15 @@ def test_an_expression_basis_over_the_byte_budget_is_cut_too(served, server_for,
     arrays, meta = unpack_arrays(call(url, f"/api/model/data?path={EXPR}")[1])
     assert meta["expression_components"] == 3 < meta["expression_total"] == 10
     assert arrays["expression_basis"].shape == (3, expr_model.n_points, 3)
+
+
+def test_a_coefficients_file_linked_from_outside_is_not_read(served_copy, server_for, tmp_path):
+    outside = tmp_path / "outside.csv"
+    csv = served_copy / "expr" / "coefficients.csv"
+    outside.write_bytes(csv.read_bytes())
+    csv.unlink()
+    csv.symlink_to(outside)
+    url = server_for(served_copy)
+    info = call(url, f"/api/model?path={EXPR}")[1]
+    assert info["scans"] == [] and "outside the folder" in info["scans_note"]
+    assert str(tmp_path) not in str(info)

@@ -224,9 +224,16 @@ class Explorer:
         if not model.has_expression:
             return [], "the model has no expression part"
         csv = path.parent / COEFFICIENTS_CSV
-        name = self.folder.name(csv) if csv.is_relative_to(self.folder.root) else csv.name
         if not csv.is_file():
             return [], f"no {COEFFICIENTS_CSV} beside the model: random faces only"
+        try:
+            real = csv.resolve(strict=True)
+        except OSError:
+            return [], f"{COEFFICIENTS_CSV} beside the model cannot be read"
+        if not real.is_relative_to(self.folder.root):  # a link out of the served folder
+            return [], f"{COEFFICIENTS_CSV} beside the model points outside the folder: not read"
+        csv = real
+        name = self.folder.name(csv)
         try:
             table = read_coefficients_csv(csv)
         except MorphableError as error:
