@@ -1,13 +1,16 @@
 # Set-up and entry points. `make demo` and `make test` create .venv on first use, in
 # either order: the demo installs the package alone, the tests add the test, bench and
-# dev extras on top.
+# dev extras on top. `make docs` adds the docs extra and builds the documentation site
+# into docs/_build/html.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
+DOCS_STAMP := $(VENV)/.installed-docs
+DOCS_OUT := docs/_build/html
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test bench lint docs clean
 
 $(PY):
 	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' || \
@@ -26,6 +29,10 @@ $(TEST_STAMP): $(STAMP)
 	$(PY) -m pip install -q -e '.[test,bench,dev]'
 	@touch $@
 
+$(DOCS_STAMP): $(STAMP)
+	$(PY) -m pip install -q -e '.[docs]'
+	@touch $@
+
 demo: $(STAMP)
 	$(VENV)/bin/morphable demo
 
@@ -41,5 +48,14 @@ bench: $(TEST_STAMP)
 lint: $(TEST_STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 
+# the documentation site into $(DOCS_OUT): first the examples of the docstrings and of the
+# pages as doctests, then Sphinx with warnings as errors (-W), from a fresh environment (-E)
+# so that a warning is never hidden by a cached page. A link to a missing page or anchor is
+# a warning (myst-parser), so the internal links are checked too.
+docs: $(DOCS_STAMP)
+	$(PY) -m pytest -q -p no:cacheprovider --doctest-glob='*.md' src README.md $(wildcard docs/*.md)
+	$(PY) -m sphinx -b html -E -W --keep-going -q docs $(DOCS_OUT)
+	@echo "documentation: $(DOCS_OUT)/index.html"
+
 clean:
-	rm -rf $(VENV) morphable-demo .pytest_cache
+	rm -rf $(VENV) morphable-demo .pytest_cache docs/_build docs/api

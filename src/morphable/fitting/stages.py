@@ -1,7 +1,7 @@
 """The energy of a model-to-image fit and the Levenberg–Marquardt solver of its stages.
 
 Thesis 7.2.1 fits the model in five stages, each freeing a different set of parameters
-and minimising a different sum of cost terms. Here every stage minimises
+and minimising a different sum of cost terms. Here every stage minimises::
 
     E(theta) = sum_landmarks w_l |pi(S_l) - x_l|^2 / sigma_lm^2          (landmarks)
              + sum_{visible v, channel c} (I_c(v) - I(pi(S_v))_c)^2 / sigma_I^2  (photometric)

@@ -23,7 +23,7 @@ from morphable.model.model import MorphableModel, SubModel
 
 __all__ = ["write_model_h5", "read_model_h5", "BASIS_TOLERANCE"]
 
-#: largest |B^T B - I| entry accepted for a float32 basis read from a file
+#: largest ``|B^T B - I|`` entry accepted for a float32 basis read from a file
 BASIS_TOLERANCE = 1e-3
 _MAJOR, _MINOR = 0, 9
 _SHAPE_REPRESENTER = "gravis::MeshShapeRepresenter"

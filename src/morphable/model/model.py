@@ -3,7 +3,7 @@
 Coefficients
 ------------
 Throughout this module coefficients are in **standard-deviation units**: coefficient
-``c_i`` stands for ``alpha_i = c_i * sigma_i`` along unit component ``|P_i>`` of eq. 6.35,
+``c_i`` stands for ``alpha_i = c_i * sigma_i`` along unit component ``|P_i>`` of eq. 6.35::
 
     face = mean + sum_i c_i sigma_i |P_i>,
 

@@ -17,13 +17,13 @@ returns a :class:`Response`; every failure is an :class:`ApiError` turned into a
 ``{"error": "..."}`` answer with an HTTP status, so the page can show the message and
 the server goes on:
 
-===  ===================================================================  ==========
-403  a path outside the served folder (:mod:`morphable.serve.paths`)     PathRefused
+===  ===================================================================  ===========
+403  a path outside the served folder (:mod:`morphable.serve.paths`)      PathRefused
 404  no such file, scan or route                                          not found
-400  a malformed request (missing field, wrong type, out of range)       bad request
-422  a file that cannot be read (the reader's one-line message)          bad file
-500  anything else (a bug): the message, and the server keeps serving    server
-===  ===================================================================  ==========
+400  a malformed request (missing field, wrong type, out of range)        bad request
+422  a file that cannot be read (the reader's one-line message)           bad file
+500  anything else (a bug): the message, and the server keeps serving     server
+===  ===================================================================  ===========
 
 Meshes and model bases are sent as typed arrays (:mod:`morphable.serve.binary`,
 :func:`~morphable.serve.answers.mesh_arrays`,

@@ -57,7 +57,7 @@ _MODEL_SUFFIXES = (".h5",)
 #: Sliders shown per sub-model, and their range in sigma units.
 N_SLIDERS = 10
 SIGMA_RANGE = 3.0
-#: Largest |coefficient| accepted from a request, sigma units.
+#: Largest ``|coefficient|`` accepted from a request, sigma units.
 MAX_COEFFICIENT = 10.0
 #: Range of an emotion slider's weight.
 EMOTION_RANGE = (-1.0, 2.0)

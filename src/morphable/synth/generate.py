@@ -52,7 +52,9 @@ frame, albedo as vertex colours), and ``.gt.npz`` arrays:
 ``intrinsics``          (3, 3) float64   see :class:`~morphable.synth.scanner.ScannerConfig`
 ``camera_centre``       (3,) float64     scan frame, mm; the camera looks along -z
 ``image_size``          (2,) int64       width, height of the photograph
-``emotion``, ``subject``, ``prior``  str
+``emotion``             str
+``subject``             str
+``prior``               str
 ======================  ===============  ==============================================
 
 With hard ``conditions`` (:mod:`~morphable.synth.conditions`), also ``<stem>.annot.pts``

@@ -31,8 +31,10 @@ Scanning (one call of :func:`scan`)
        across depth discontinuities; unreferenced vertices are removed. Texture
        coordinates point at each vertex's pixel of the photograph.
 
-Imperfections (``imperfections=``, :class:`Imperfections`; none by default, and then the
-scan is exactly the one described above)
+Imperfections
+    ``imperfections=``, :class:`Imperfections`; none by default, and then the scan is
+    exactly the one described above.
+
     * ``absent`` prior triangles are no surface at all (the skin a parted mouth would need
       between its lips): neither photographed nor scanned; the camera looks through them
       into the head, which the scanner drops (it faces away) and the photograph shows dark.

@@ -18,7 +18,8 @@ The warp (:meth:`VariedFacePrior.shape`)
     1. broad / narrow: x scaled by ``exp(0.17 a_1)`` about the face centre (the mean of
        iBUG 27 and 8), ``|a_1|`` drawn from [0.35, 1] so that every subject is clearly
        one or the other;
-    2. tall / short: y scaled by ``exp(0.11 a_2)``; 3. deep / flat: z by ``exp(0.09 a_3)``;
+    2. tall / short: y scaled by ``exp(0.11 a_2)``;
+    3. deep / flat: z by ``exp(0.09 a_3)``;
     4. lower-face length: below the nose base (iBUG 33) y moves by ``0.2 a_4 (q_y -
        y_33)``, fading in over 20 mm;
     5. jaw width: x scaled by ``1 + 0.18 a_5`` below the mouth, fading in from the mouth
