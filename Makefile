@@ -50,11 +50,12 @@ lint: $(TEST_STAMP)
 
 # the documentation site into $(DOCS_OUT): first the examples of the docstrings and of the
 # pages as doctests, then Sphinx with warnings as errors (-W), from a fresh environment (-E)
-# so that a warning is never hidden by a cached page. A link to a missing page or anchor is
-# a warning (myst-parser), so the internal links are checked too.
+# so that a warning is never hidden by a cached page. The internal links are checked: a
+# page's link to a missing page or anchor is a warning (myst-parser), and so is a
+# docstring's :func:/:class:/:attr: to a name the code does not have (-n, docs/conf.py).
 docs: $(DOCS_STAMP)
 	$(PY) -m pytest -q -p no:cacheprovider --doctest-glob='*.md' src README.md $(wildcard docs/*.md)
-	$(PY) -m sphinx -b html -E -W --keep-going -q docs $(DOCS_OUT)
+	$(PY) -m sphinx -b html -E -n -W --keep-going -q docs $(DOCS_OUT)
 	@echo "documentation: $(DOCS_OUT)/index.html"
 
 clean:

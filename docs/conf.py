@@ -31,6 +31,10 @@ extensions = [
     "numpydoc",
 ]
 
+# Every cross-reference must resolve (-n with -W in `make docs`): a docstring's
+# :func:`...` to a function that was renamed or removed fails the build.
+nitpicky = True
+
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 root_doc = "index"
 exclude_patterns = ["_build", "Thumbs.db", ".DS_Store"]
@@ -53,6 +57,7 @@ numpydoc_xref_param_type = False
 html_theme = "pydata_sphinx_theme"
 html_title = "morphable"
 html_theme_options = {
+    "header_links_before_dropdown": 4,
     "navigation_depth": 2,
     "show_toc_level": 2,
     "secondary_sidebar_items": ["page-toc"],
@@ -136,6 +141,106 @@ def write_api_pages(out: Path) -> None:
     for module in _top_modules():
         lines += [_heading(f"morphable.{module}", "-"), f".. automodule:: morphable.{module}\n"]
     _write_if_changed(out / "toplevel.rst", "\n".join(lines))
+
+
+_MISSING = object()
+
+
+def _resolve(target: str, contexts: list[str]) -> object:
+    """The Python object ``target`` names, read inside each of ``contexts`` in turn
+    (the class and module of the docstring), then as written, then as a builtin;
+    ``_MISSING`` where it names nothing."""
+    import importlib
+
+    for base in [*contexts, "", "builtins"]:
+        parts = [p for p in base.split(".") if p] + target.split(".")
+        for cut in range(len(parts), 0, -1):
+            try:
+                obj = importlib.import_module(".".join(parts[:cut]))
+            except ImportError:
+                continue
+            rest = parts[cut:]
+            try:
+                for name in rest:
+                    obj = getattr(obj, name)
+            except AttributeError:
+                # a field without a default is no class attribute, only an annotation
+                fields = {}
+                for klass in getattr(obj, "__mro__", ()):
+                    fields.update(getattr(klass, "__annotations__", {}))
+                if name == rest[-1] and name in fields:
+                    return None  # a value, described by its class
+                break
+            return obj
+    return _MISSING
+
+
+def _canonical(obj: object) -> str | None:
+    """Where ``obj`` is documented: its module, or its defining module and qualified name;
+    None for a plain value (a constant, a dataclass field's default)."""
+    if isinstance(obj, type(sys)):
+        return obj.__name__
+    module, qualname = getattr(obj, "__module__", None), getattr(obj, "__qualname__", None)
+    if module and qualname and (callable(obj) or isinstance(obj, type)):
+        return f"{module}.{qualname}"
+    return None
+
+
+def _documented(domain, canonical: str):
+    """The nearest documented entry at or above ``canonical``: the object itself, else the
+    class or module that holds it (a dataclass field is described in its class's
+    Attributes, a constant without a ``#:`` comment in its module)."""
+    name = canonical
+    while name:
+        if name in domain.objects:
+            return domain.objects[name]
+        name = name.rpartition(".")[0]
+    return None
+
+
+def resolve_reexport(app, env, node, contnode):
+    """Resolve a Python reference by the name it is imported or re-exported as.
+
+    Docstrings say ``morphable.geometry.Landmarks`` (the public name) or ``TexturedMesh``
+    (imported into the module); the object is documented once, under its defining module
+    (``morphable.geometry.landmarks.Landmarks``). An attribute or an undocumented constant
+    links to the class or module that describes it. A reference to something outside
+    morphable (the standard library, NumPy, Matplotlib) is shown unlinked: there is no
+    network at build time for intersphinx. A name that does not exist in the code stays
+    unresolved, so ``-n -W`` fails on a docstring that drifted from the code.
+    """
+    if node.get("refdomain") != "py":
+        return None
+    target = node["reftarget"].lstrip("~.")
+    module, cls = node.get("py:module") or "", node.get("py:class") or ""
+    contexts = [c for c in (f"{module}.{cls}" if cls else "", module) if c]
+    obj = _resolve(target, contexts)
+    if obj is _MISSING:
+        return None
+    canonical = _canonical(obj)
+    if canonical is None:  # a value: the attribute of a class, or a module's constant
+        owner_path, _, attr = target.rpartition(".")
+        if owner_path:
+            owner = _resolve(owner_path, contexts)
+        else:  # a bare name: the class or module of the docstring that holds it
+            holders = [_resolve(c, []) for c in contexts]
+            owner = next((h for h in holders if hasattr(h, attr)), _MISSING)
+        base = _canonical(owner) if owner is not _MISSING else None
+        if base is None:
+            return None
+        canonical = f"{base}.{attr}"
+    if not canonical.startswith("morphable"):
+        return contnode
+    found = _documented(env.get_domain("py"), canonical)
+    if found is None:
+        return None
+    from sphinx.util.nodes import make_refnode
+
+    return make_refnode(app.builder, node["refdoc"], found.docname, found.node_id, contnode)
+
+
+def setup(app):
+    app.connect("missing-reference", resolve_reexport)
 
 
 write_api_pages(HERE / "api")

@@ -31,7 +31,7 @@ Process Morphable Models", 2018, posterior shape models):
    missing-data estimate of the population).
 
 With fewer than ``min_training`` other faces the covariance is not worth estimating and
-the unobserved vertices take the mean-template fill instead; :attr:`Completion.method`
+the unobserved vertices take the mean-template fill instead; :meth:`Completion.method_for`
 says which one each face got.
 
 The ``k x k`` Gram matrix of the training faces is formed once per iteration; each face

@@ -53,7 +53,7 @@ class CorrespondConfig:
     snap_tolerance_px, snap_tolerance_mm : float
         A 2D texture landmark on no textured triangle but within this many texture
         pixels of one, and this many mm measured on its surface, is snapped onto it;
-        farther off it is missing (:func:`scan_landmarks`,
+        farther off it is missing (:func:`~morphable.correspond.inputs.scan_landmarks`,
         :func:`~morphable.landmarks.texture_to_mesh.texture_to_mesh`).
     fill : {"predict", "template", "harmonic"}
         How unobserved vertices (:func:`~morphable.correspond.dense.observed_vertices`)
@@ -66,7 +66,8 @@ class CorrespondConfig:
     outlier_z : float or None
         Landmarks whose aligned distance from the mean exceeds the landmark's median by
         this many robust standard deviations are treated as missing
-        (:func:`landmark_outliers`); None keeps every landmark on the surface.
+        (:func:`~morphable.correspond.checks.landmark_outliers`); None keeps every
+        landmark on the surface.
     refine : {"none", "nicp"}
         Refine every registration by optimal-step non-rigid ICP onto its raw scan
         (:mod:`morphable.correspond.nicp`; the reference-layout texture stays the TPS

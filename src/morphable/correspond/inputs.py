@@ -109,7 +109,7 @@ def scan_landmarks(scan: Scan, mesh: TexturedMesh, config: CorrespondConfig) -> 
        texture pixels and ``config.snap_tolerance_mm`` is snapped onto it, one farther
        off is missing.
 
-    Whether enough remain is :func:`check_landmarks`'s question.
+    Whether enough remain is :func:`~morphable.correspond.checks.check_landmarks`'s question.
 
     Returns
     -------
