@@ -39,8 +39,10 @@ def face_grid() -> TexturedMesh:
     triangles = []
     for rr in range(SIZE - 1):
         for cc in range(SIZE - 1):
-            if any(c0 <= cc < c1 and r0 <= rr < r1 for c0, c1, r0, r1 in
-                   (RIGHT_EYE_HOLE, LEFT_EYE_HOLE)):
+            if any(
+                c0 <= cc < c1 and r0 <= rr < r1
+                for c0, c1, r0, r1 in (RIGHT_EYE_HOLE, LEFT_EYE_HOLE)
+            ):
                 continue
             a, b = rr * SIZE + cc, rr * SIZE + cc + 1
             d, e = a + SIZE, b + SIZE
@@ -248,3 +250,45 @@ def test_a_landmark_far_from_the_mean_is_an_outlier_even_when_many_scans_share_i
     assert not outliers[:, :15].any() and not outliers[:, 16:].any()
     # the robust z-score alone lets a corruption this common through
     assert not landmark_outliers(completion, max_mm=None)[:, 15].all()
+
+
+def test_a_scan_the_landmark_stage_found_in_cm_is_registered_in_mm(small_synthetic, tmp_path):
+    """The ``.frame.json`` beside a ``.pts`` gives the scan's unit; the registration is in
+    mm whatever the file's unit, as the ``.mesh.csv`` landmarks are."""
+    from morphable.correspond.folder import read_registered_mesh
+    from morphable.io import read_mesh, write_mesh
+    from morphable.landmarks.orientation import ScanFrame, write_frame
+
+    data, dataset = small_synthetic
+    write_annotations(dataset, tmp_path / "lm", set())
+    in_cm = tmp_path / "cm"
+    for scan in dataset:
+        mesh = read_mesh(scan.path)
+        target = in_cm / scan.path.relative_to(data)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        write_mesh(target, mesh.with_points(mesh.points / 10.0))
+        frame = ScanFrame(
+            unit="cm",
+            scale=10.0,
+            up=(0.0, 1.0, 0.0),
+            forward=(0.0, 0.0, 1.0),
+            unit_source="extent",
+            up_source="assumed",
+            diagonal=float("nan"),
+        )
+        write_frame(tmp_path / "lm" / f"{scan.id}.frame.json", frame)
+    config = CorrespondConfig(landmarks_dir=tmp_path / "lm", grid_step=3.0, texture_width=64)
+    cm_data = find_scans(in_cm)
+    result = correspond_dataset(cm_data, tmp_path / "out-cm", config)
+    assert len(result.registered) == len(dataset)
+    for frame_file in (tmp_path / "lm").rglob("*.frame.json"):
+        frame_file.unlink()
+    correspond_dataset(dataset, tmp_path / "out-mm", config)
+    for scan in dataset:
+        cm = read_registered_mesh(tmp_path / "out-cm", scan.id).points
+        mm = read_registered_mesh(tmp_path / "out-mm", scan.id).points
+        assert np.abs(cm - mm).max() < 0.01  # mm: the OBJ's printed digits, not a factor 10
+    meta = json.loads(
+        (tmp_path / "out-cm" / "registered" / f"{dataset.scans[0].id}.json").read_text()
+    )
+    assert meta["landmarks"]["scale_to_mm"] == 10.0

@@ -26,6 +26,7 @@ __all__ = [
     "landmark_smoothing",
     "mesh_landmark_path",
     "scan_landmarks",
+    "scan_unit_scale",
 ]
 
 #: iBUG-68 cheek-contour points (jaw 0-4 and 12-16): in a photograph a person or a
@@ -38,6 +39,7 @@ STATUS_GIVEN = "given"
 
 #: The landmark stage's mesh landmarks beside its ``<base>.pts``: ``<base>.mesh.csv``
 _MESH_CSV = ".mesh.csv"
+_FRAME_JSON = ".frame.json"
 #: A ``.pts`` with ``<name>.manual`` beside it was corrected by hand (morphable.landmarks.run)
 _MANUAL_SUFFIX = ".manual"
 
@@ -47,6 +49,25 @@ def landmark_path(scan: Scan, config: CorrespondConfig) -> Path:
     if config.landmarks_dir is None:
         return scan.path.with_name(scan.path.stem + config.landmark_suffix)
     return Path(config.landmarks_dir) / (scan.id + config.landmark_suffix)
+
+
+def scan_unit_scale(path: Path) -> float:
+    """Millimetres per unit of the scan whose landmark file is ``path``: the landmark
+    stage's ``scale_to_mm`` in ``<base>.frame.json`` beside a ``<base>.pts``
+    (:mod:`morphable.landmarks.orientation`; its ``.mesh.csv`` points are already in mm),
+    else 1 (the scan is taken to be in mm).
+
+    Raises
+    ------
+    MorphableError
+        The frame file exists but cannot be read (it names the file).
+    """
+    from morphable.landmarks.orientation import read_frame
+
+    if not path.name.lower().endswith(".pts"):
+        return 1.0
+    frame = path.with_name(path.name[: -len(".pts")] + _FRAME_JSON)
+    return read_frame(frame).scale if frame.is_file() else 1.0
 
 
 def mesh_landmark_path(path: Path) -> Path | None:

@@ -75,9 +75,7 @@ def warp_names() -> tuple[str, ...]:
     return tuple(WARPS)
 
 
-def fit_warp(
-    source: np.ndarray, target: np.ndarray, kind: Warp = "tps", *, smoothing: float = 0.0
-):
+def fit_warp(source: np.ndarray, target: np.ndarray, kind: Warp = "tps", *, smoothing: float = 0.0):
     """The 2D warp taking ``source`` (l, 2) landmarks to ``target`` (l, 2), in mm.
 
     ``smoothing > 0`` approximates the landmarks instead of interpolating them, for a

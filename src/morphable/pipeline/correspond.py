@@ -61,6 +61,7 @@ from morphable.correspond.inputs import (
     landmark_path,
     landmark_smoothing,
     scan_landmarks,
+    scan_unit_scale,
 )
 from morphable.correspond.reference import ReferenceGrid, build_reference
 from morphable.dataset import Dataset
@@ -77,6 +78,7 @@ from morphable.pipeline.items import (
     ScanRef,
     keep_mesh,
     mesh_content,
+    scaled_mesh,
 )
 from morphable.pipeline.spill import (
     SPILL_PREFIX,
@@ -164,13 +166,17 @@ def landmark_task(ref: ScanRef, *, config: CorrespondConfig, content: bool = Fal
     digest of the scan's arrays (for cache keys).
     """
     scan = ref.scan()
-    mesh = scan.load()
+    # a scan the landmark stage found in cm, m or inches is registered in mm, as its
+    # .mesh.csv landmarks are (ScanRef.mesh scales it again for the later tasks)
+    scale = scan_unit_scale(landmark_path(scan, config))
+    mesh = scaled_mesh(scan.load(), scale)
     check_scan_mesh(scan, mesh)
     found = scan_landmarks(scan, mesh, config)
     check_landmarks(found.points, found.valid, found.path)
     keep_mesh(ref, mesh)
     key = digest("scan-mesh", mesh_content(mesh)) if content else None
-    return LandmarkResult(found.points, found.valid, found.summary(), key, found.status)
+    summary = found.summary() if scale == 1.0 else {**found.summary(), "scale_to_mm": scale}
+    return LandmarkResult(found.points, found.valid, summary, key, found.status, scale)
 
 
 def _landmark_stage(dataset, config, refs, failed, progress, run, cache):
@@ -188,7 +194,9 @@ def _landmark_stage(dataset, config, refs, failed, progress, run, cache):
     for scan, outcome in zip(scans, outcomes, strict=True):
         if outcome.ok:
             landmarks[scan.id] = outcome.value
-            refs[scan.id] = replace(refs[scan.id], content=outcome.value.content)
+            refs[scan.id] = replace(
+                refs[scan.id], content=outcome.value.content, scale=outcome.value.scale
+            )
         else:
             failed[scan.id] = outcome.error
     _drop_other_schemes(landmarks, failed, dataset, config)

@@ -28,6 +28,7 @@ __all__ = [
     "SubjectItem",
     "keep_mesh",
     "mesh_content",
+    "scaled_mesh",
 ]
 
 #: The arrays of a parsed scan kept for the later tasks of the stage
@@ -48,6 +49,9 @@ class ScanRef:
     content : str or None
         Digest of the parsed scan's arrays (:func:`mesh_content`), for cache keys; set
         by the landmark task when the stage caches.
+    scale : float
+        Millimetres per unit of the scan's file (the landmark stage's ``.frame.json``;
+        set by the landmark task): :meth:`mesh` gives the scan in mm.
     """
 
     id: str
@@ -57,6 +61,7 @@ class ScanRef:
     texture_path: Path | None = None
     kept: str | None = None
     content: str | None = None
+    scale: float = 1.0
 
     @classmethod
     def of(cls, scan: Scan, kept: str | None = None) -> ScanRef:
@@ -71,7 +76,8 @@ class ScanRef:
         return Path(self.kept) / f"{hashlib.sha1(self.id.encode()).hexdigest()}.mesh.npz"
 
     def mesh(self) -> TexturedMesh:
-        """The scan as the landmark task parsed it (:func:`keep_mesh`), else parsed now."""
+        """The scan in mm as the landmark task parsed it (:func:`keep_mesh`), else parsed
+        now and scaled by :attr:`scale`."""
         path = self.kept_file()
         if path is not None:
             try:
@@ -85,7 +91,12 @@ class ScanRef:
                     **arrays,
                     texture_path=None if texture_path is None else Path(str(texture_path)),
                 )
-        return self.scan().load()
+        return scaled_mesh(self.scan().load(), self.scale)
+
+
+def scaled_mesh(mesh: TexturedMesh, scale: float) -> TexturedMesh:
+    """``mesh`` with its points times ``scale`` (mm per file unit); itself when 1."""
+    return mesh if scale == 1.0 else mesh.with_points(mesh.points * scale)
 
 
 def keep_mesh(ref: ScanRef, mesh: TexturedMesh) -> None:
@@ -133,6 +144,9 @@ class LandmarkResult:
         Digest of the parsed scan's arrays (:func:`mesh_content`) when the stage caches.
     status : tuple of str
         :attr:`~morphable.correspond.inputs.ScanLandmarks.status`.
+    scale : float
+        Millimetres per unit of the scan's file
+        (:func:`~morphable.correspond.inputs.scan_unit_scale`).
     """
 
     points: np.ndarray
@@ -140,6 +154,7 @@ class LandmarkResult:
     summary: dict
     content: str | None = None
     status: tuple[str, ...] = ()
+    scale: float = 1.0
 
 
 @dataclass(frozen=True, eq=False)
