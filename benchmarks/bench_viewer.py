@@ -24,13 +24,19 @@ every request the page made during the loop (Playwright's ``request.sizes()``).
 Scenes: a synthetic textured scan of about 50k vertices (the scanner at 704 x 880
 pixels, step 2) orbited in the mesh viewer at 640 x 640, and a 25k-vertex model with 20
 shape and 20 colour components (built from 41 smooth random faces on a grid) whose first
-shape slider is dragged in the explorer at 520 x 520. First paint: from navigation start
-to the first frame of the mesh drawn (the viewer draws the geometry first and the
-texture when it has decoded; the time to the textured frame is printed too), cold (a
-fresh server reads the file first) and warm (the median of 3 more visits); beside it the
-server path's first frame, cold, on another fresh server (one render request and its
-decode, the page's own load not counted).
+shape slider is dragged in the explorer at 520 x 520.
 
+First paint: from the page's navigation start to its first frame with the mesh drawn
+(the viewer draws the geometry first and the texture when it has decoded, the explorer
+the mean face first and the basis when it is here; the viewer's time to the textured
+frame is printed too). Cold: the first visit to a server that has just started, a
+``python -m morphable serve`` process of its own (so nothing the request path imports,
+compiles or reads is there before) that has answered one request (``/api/info``, which
+reads no mesh or model), and the browser's first visit to that page. Warm: the median
+of 3 more visits to the same server (its caches hold the file's answers). Beside it,
+the server path's first frame, cold, on another fresh server process (one render
+request and its decode, the page's own load not counted). Each of the four cold
+figures has its own server process.
 Targets (issue 20): 0 bytes per step after the first load (server path: about 250 KB);
 frame time no slower than the server path; first paint at most 1.5 s.
 
@@ -44,8 +50,12 @@ import argparse
 import os
 import shutil
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
+import urllib.request
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -177,6 +187,30 @@ class Bytes:
         return result, self.bytes, self.requests
 
 
+@contextmanager
+def fresh_server(root: Path):
+    """A ``morphable serve root --port 0`` process that has answered ``/api/info``: its URL.
+
+    Started from this interpreter with this environment (``PYTHONPATH`` included), so it
+    runs the ``morphable`` that this script imports; stopped on leaving.
+    """
+    process = subprocess.Popen(
+        [sys.executable, "-m", "morphable", "serve", str(root), "--port", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )  # fmt: skip
+    try:
+        line = process.stdout.readline()  # "serving ROOT at http://127.0.0.1:PORT/ ..."
+        url = next((w.rstrip("/") for w in line.split() if w.startswith("http://")), None)
+        if url is None:
+            raise SystemExit(f"morphable serve did not start: {line!r}")
+        with urllib.request.urlopen(f"{url}/api/info", timeout=60) as answer:
+            answer.read()
+        yield url
+    finally:
+        process.terminate()
+        process.wait(timeout=30)
+
+
 def first_paint(page, url: str, ready: str, view: str) -> float:
     """ms from navigation start to the first frame with the mesh drawn."""
     page.goto(url)
@@ -200,7 +234,6 @@ def main() -> None:
     from playwright.sync_api import sync_playwright
 
     from morphable.io import read_mesh
-    from morphable.serve import start_in_thread
 
     executable = shutil.which("chromium") or shutil.which("chromium-browser")
     if executable is None:
@@ -215,65 +248,62 @@ def main() -> None:
           f"{mesh.n_triangles} triangles, texture {mesh.texture.shape[1]}x"
           f"{mesh.texture.shape[0]}; model {MODEL}")  # fmt: skip
 
-    server, url = start_in_thread(root)
-    cold_server, cold_url = start_in_thread(root)  # fresh caches for the server path's cold frame
     rows = {}
-    try:
-        with sync_playwright() as playwright:
-            browser = playwright.chromium.launch(executable_path=executable, headless=True,
-                                                 args=ARGS)  # fmt: skip
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
-            page.set_default_timeout(300_000)
-            bytes_ = Bytes(page)
-            renderer = page.evaluate("""() => { const gl = document.createElement('canvas')
-                .getContext('webgl2'); const d = gl.getExtension('WEBGL_debug_renderer_info');
-                return d ? gl.getParameter(d.UNMASKED_RENDERER_WEBGL) : '?'; }""")
-            print(f"chromium {browser.version}, WebGL2 renderer: {renderer}")
+    with sync_playwright() as playwright, fresh_server(root) as url, \
+            fresh_server(root) as explorer_url, fresh_server(root) as render_url, \
+            fresh_server(root) as face_url:  # fmt: skip
+        browser = playwright.chromium.launch(executable_path=executable, headless=True,
+                                             args=ARGS)  # fmt: skip
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page.set_default_timeout(300_000)
+        bytes_ = Bytes(page)
+        renderer = page.evaluate("""() => { const gl = document.createElement('canvas')
+            .getContext('webgl2'); const d = gl.getExtension('WEBGL_debug_renderer_info');
+            return d ? gl.getParameter(d.UNMASKED_RENDERER_WEBGL) : '?'; }""")
+        print(f"chromium {browser.version}, WebGL2 renderer: {renderer}")
 
-            page.goto(f"{cold_url}/")  # the old path's first frames, on a fresh server
-            body = {"path": f"{SCAN_ID}.obj", "textured": True, "landmarks": True}
-            sv_cold = page.evaluate(SERVER_LOOP, [1, "/api/mesh/render", body, "yaw", 0, 640])
-            body = {"path": MODEL, "textured": True}
-            sv_cold_model = page.evaluate(SERVER_LOOP, [1, "/api/model/face", body, "shape", 0,
-                                                        520])  # fmt: skip
+        page.goto(f"{render_url}/")  # the old path's first frames, on fresh servers
+        body = {"path": f"{SCAN_ID}.obj", "textured": True, "landmarks": True}
+        sv_cold = page.evaluate(SERVER_LOOP, [1, "/api/mesh/render", body, "yaw", 0, 640])
+        page.goto(f"{face_url}/")
+        body = {"path": MODEL, "textured": True}
+        sv_cold_model = page.evaluate(SERVER_LOOP, [1, "/api/model/face", body, "shape", 0,
+                                                    520])  # fmt: skip
 
-            viewer = f"{url}/viewer?path={SCAN_ID}.obj"
-            ready = "() => document.querySelector('#mesh-view').dataset.loaded"
-            cold = first_paint(page, viewer, ready, "viewer")
-            warm, textured = [], []
-            for _ in range(3):
-                warm.append(first_paint(page, viewer, ready, "viewer"))
-                textured.append(float(page.evaluate(TEXTURED)))
-            rows["first paint, viewer (50k scan)"] = (cold, statistics.median(warm),
-                                                      sv_cold["ms"])  # fmt: skip
-            textured_ms = statistics.median(textured)
-            (gl_orbit, gl_bytes, gl_requests) = bytes_.measure(
-                lambda: page.evaluate(WEBGL_ORBIT, [args.steps, ORBIT_STEP]))
-            body = {"path": f"{SCAN_ID}.obj", "textured": True, "landmarks": True}
-            page.evaluate(SERVER_LOOP, [2, "/api/mesh/render", body, "yaw", ORBIT_STEP, 640])
-            (sv_orbit, sv_bytes, sv_requests) = bytes_.measure(lambda: page.evaluate(
-                SERVER_LOOP, [args.steps, "/api/mesh/render", body, "yaw", ORBIT_STEP, 640]))
-            rows["orbit"] = (gl_orbit, gl_bytes, gl_requests, sv_orbit, sv_bytes, sv_requests)
+        viewer = f"{url}/viewer?path={SCAN_ID}.obj"
+        ready = "() => document.querySelector('#mesh-view').dataset.loaded"
+        cold = first_paint(page, viewer, ready, "viewer")
+        warm, textured = [], []
+        for _ in range(3):
+            warm.append(first_paint(page, viewer, ready, "viewer"))
+            textured.append(float(page.evaluate(TEXTURED)))
+        rows["first paint, viewer (50k scan)"] = (cold, statistics.median(warm),
+                                                  sv_cold["ms"])  # fmt: skip
+        textured_ms = statistics.median(textured)
+        (gl_orbit, gl_bytes, gl_requests) = bytes_.measure(
+            lambda: page.evaluate(WEBGL_ORBIT, [args.steps, ORBIT_STEP]))
+        body = {"path": f"{SCAN_ID}.obj", "textured": True, "landmarks": True}
+        page.evaluate(SERVER_LOOP, [2, "/api/mesh/render", body, "yaw", ORBIT_STEP, 640])
+        (sv_orbit, sv_bytes, sv_requests) = bytes_.measure(lambda: page.evaluate(
+            SERVER_LOOP, [args.steps, "/api/mesh/render", body, "yaw", ORBIT_STEP, 640]))
+        rows["orbit"] = (gl_orbit, gl_bytes, gl_requests, sv_orbit, sv_bytes, sv_requests)
 
-            explorer = f"{url}/explorer?path={MODEL}"
-            ready = "() => window.explorer && explorer.state.renders >= 1"
-            cold = first_paint(page, explorer, ready, "explorer")
-            warm = [first_paint(page, explorer, ready, "explorer") for _ in range(3)]
-            rows["first paint, explorer (25k, 20+20)"] = (cold, statistics.median(warm),
-                                                          sv_cold_model["ms"])  # fmt: skip
-            info = page.evaluate("explorer.state.model.meta")
-            (gl_slider, gl_bytes, gl_requests) = bytes_.measure(
-                lambda: page.evaluate(WEBGL_SLIDER, [args.steps, SLIDER_STEP]))
-            body = {"path": MODEL, "textured": True}
-            page.evaluate(SERVER_LOOP, [2, "/api/model/face", body, "shape", SLIDER_STEP, 520])
-            (sv_slider, sv_bytes, sv_requests) = bytes_.measure(lambda: page.evaluate(
-                SERVER_LOOP, [args.steps, "/api/model/face", body, "shape", SLIDER_STEP, 520]))
-            rows["slider"] = (gl_slider, gl_bytes, gl_requests, sv_slider, sv_bytes, sv_requests)
-            browser.close()
-    finally:
-        for each in (server, cold_server):
-            each.shutdown()
-            each.server_close()
+        url = explorer_url
+        explorer = f"{url}/explorer?path={MODEL}"
+        ready = "() => window.explorer && explorer.state.renders >= 1"
+        cold = first_paint(page, explorer, ready, "explorer")
+        warm = [first_paint(page, explorer, ready, "explorer") for _ in range(3)]
+        rows["first paint, explorer (25k, 20+20)"] = (cold, statistics.median(warm),
+                                                      sv_cold_model["ms"])  # fmt: skip
+        info = page.evaluate("explorer.state.model.meta")
+        (gl_slider, gl_bytes, gl_requests) = bytes_.measure(
+            lambda: page.evaluate(WEBGL_SLIDER, [args.steps, SLIDER_STEP]))
+        body = {"path": MODEL, "textured": True}
+        page.evaluate(SERVER_LOOP, [2, "/api/model/face", body, "shape", SLIDER_STEP, 520])
+        (sv_slider, sv_bytes, sv_requests) = bytes_.measure(lambda: page.evaluate(
+            SERVER_LOOP, [args.steps, "/api/model/face", body, "shape", SLIDER_STEP, 520]))
+        rows["slider"] = (gl_slider, gl_bytes, gl_requests, sv_slider, sv_bytes, sv_requests)
+        browser.close()
 
     print(f"model: {info['n_points']} vertices, {info['shape_components']} shape + "
           f"{info['colour_components']} colour components sent")

@@ -12,16 +12,19 @@ from __future__ import annotations
 import datetime
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from morphable.errors import FormatError
+from morphable.geometry import TexturedMesh
 from morphable.io.atomic import atomic_write
 from morphable.model.model import MorphableModel, SubModel
 
-__all__ = ["write_model_h5", "read_model_h5", "BASIS_TOLERANCE"]
+__all__ = ["write_model_h5", "read_model_h5", "read_model_mean_h5", "ModelMean",
+           "BASIS_TOLERANCE"]  # fmt: skip
 
 #: largest |B^T B - I| entry accepted for a float32 basis read from a file
 BASIS_TOLERANCE = 1e-3
@@ -238,6 +241,42 @@ def _read_submodel(path: Path, f: h5py.File, group: str) -> tuple[SubModel, np.n
     return sub, points.T, cells.T
 
 
+def _read_info(path: Path, f: h5py.File) -> dict:
+    """Our metadata (``/metadata/morphable/json``), or {} where the file has none."""
+    if f"{_EXTRA}/json" not in f:
+        return {}
+    try:
+        return json.loads(_read_string(path, f[f"{_EXTRA}/json"]))
+    except json.JSONDecodeError as error:
+        raise FormatError(path, f"/{_EXTRA}/json is not JSON ({error})") from None
+
+
+def _read_landmarks(path: Path, f: h5py.File, info: dict, shape_mean: np.ndarray):
+    """``(indices (L,) int64 or None, names)``: our vertex indices where stored, else the
+    landmark list's coordinates snapped to the nearest vertex of ``shape_mean`` (3N,)."""
+    indices, names = None, ()
+    if "metadata/landmarks/json" not in f:
+        return indices, names
+    try:
+        entries = json.loads(_read_string(path, f["metadata/landmarks/json"]) or "[]")
+        names = tuple(str(e["id"]) for e in entries)
+        coords = np.array([e["coordinates"] for e in entries], dtype=np.float64)
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
+        raise FormatError(
+            path, f"/metadata/landmarks/json: bad landmark list ({error})"
+        ) from None
+    stored = info.get("landmark_vertex_indices")
+    if stored is not None and len(stored) == len(names):
+        indices = np.asarray(stored, dtype=np.int64)
+    elif names:
+        if coords.shape != (len(names), 3):
+            raise FormatError(path, "/metadata/landmarks/json: coordinates must be 3D")
+        mean_points = shape_mean.reshape(-1, 3)
+        d = ((coords[:, None, :] - mean_points[None]) ** 2).sum(axis=2)
+        indices = np.argmin(d, axis=1)
+    return indices, names
+
+
 def read_model_h5(path: str | os.PathLike) -> MorphableModel:
     """Read a statismo / BFM-layout morphable model file.
 
@@ -274,31 +313,8 @@ def read_model_h5(path: str | os.PathLike) -> MorphableModel:
                 raise FormatError(
                     path, "/expression and /shape representers differ in point count"
                 )
-        info = {}
-        if f"{_EXTRA}/json" in f:
-            try:
-                info = json.loads(_read_string(path, f[f"{_EXTRA}/json"]))
-            except json.JSONDecodeError as error:
-                raise FormatError(path, f"/{_EXTRA}/json is not JSON ({error})") from None
-        indices, names = None, ()
-        if "metadata/landmarks/json" in f:
-            try:
-                entries = json.loads(_read_string(path, f["metadata/landmarks/json"]) or "[]")
-                names = tuple(str(e["id"]) for e in entries)
-                coords = np.array([e["coordinates"] for e in entries], dtype=np.float64)
-            except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
-                raise FormatError(
-                    path, f"/metadata/landmarks/json: bad landmark list ({error})"
-                ) from None
-            stored = info.get("landmark_vertex_indices")
-            if stored is not None and len(stored) == len(names):
-                indices = np.asarray(stored, dtype=np.int64)
-            elif names:
-                if coords.shape != (len(names), 3):
-                    raise FormatError(path, "/metadata/landmarks/json: coordinates must be 3D")
-                mean_points = shape.mean.reshape(-1, 3)
-                d = ((coords[:, None, :] - mean_points[None]) ** 2).sum(axis=2)
-                indices = np.argmin(d, axis=1)
+        info = _read_info(path, f)
+        indices, names = _read_landmarks(path, f, info, shape.mean)
         blendshapes, blendshape_names = None, ()
         name = f"{_EXTRA}/expressionBlendshapes"
         if name in f and expression is not None:
@@ -328,3 +344,124 @@ def read_model_h5(path: str | os.PathLike) -> MorphableModel:
             )
         except ValueError as error:
             raise FormatError(path, str(error)) from None
+
+
+@dataclass(frozen=True, eq=False)
+class ModelMean:
+    """A model file's mean face, read without its bases (:func:`read_model_mean_h5`).
+
+    Attributes
+    ----------
+    shape_mean : (N, 3) float64
+        The mean shape, mm (the values of :attr:`SubModel.mean` of ``read_model_h5``).
+    colour_mean : (N, 3) float64 or None
+        The mean colour, RGB in [0, 1] as stored (not clipped); None for shape-only models.
+    triangles : (M, 3) int64
+    landmark_indices : (L,) int64 or None
+        As :attr:`MorphableModel.landmark_indices` of ``read_model_h5``.
+    shape_components, colour_components : int
+        Columns of the stored bases (0 without colour).
+    """
+
+    shape_mean: np.ndarray
+    colour_mean: np.ndarray | None
+    triangles: np.ndarray
+    landmark_indices: np.ndarray | None
+    shape_components: int
+    colour_components: int
+
+    @property
+    def n_points(self) -> int:
+        return len(self.shape_mean)
+
+    def mesh(self) -> TexturedMesh:
+        """The mean shape as a mesh (no colour): what :func:`framing_for` needs."""
+        return TexturedMesh(self.shape_mean, self.triangles)
+
+
+def _read_mean(path: Path, f: h5py.File, group: str) -> tuple[np.ndarray, int, np.ndarray, int]:
+    """``(mean (3N,) float64, K, cells (3, M), N)`` of a sub-model, its basis left unread.
+
+    The checks of :func:`_read_submodel` that do not need the basis's values.
+    """
+    if group not in f:
+        raise FormatError(path, f"missing group /{group}")
+    major, minor = _version(path, f, f"{group}/")
+    if (major, minor) not in ((0, 8), (0, 9)) and major != 1:
+        raise FormatError(path, f"/{group}: unsupported statismo version {major}.{minor}")
+    mean = _dataset(path, f, f"{group}/model/mean", ndim=1).astype(np.float64)
+    shapes = {}
+    for name in ("model/pcaBasis", "representer/points"):
+        node = f.get(f"{group}/{name}")
+        if not isinstance(node, h5py.Dataset):
+            raise FormatError(path, f"missing dataset /{group}/{name}")
+        if node.dtype.kind not in "fiu" or node.ndim != 2:
+            raise FormatError(path, f"/{group}/{name} must be a 2-dimensional numeric array")
+        shapes[name] = node.shape
+    if shapes["representer/points"][0] != 3:
+        raise FormatError(path, f"/{group}/representer/points must be (3, N), "
+                          f"found {shapes['representer/points']}")  # fmt: skip
+    n = shapes["representer/points"][1]
+    cells = _dataset(path, f, f"{group}/representer/cells", ndim=2)
+    if cells.shape[0] != 3:
+        raise FormatError(path, f"/{group}/representer/cells must be (3, M), found {cells.shape}")
+    if cells.dtype.kind not in "iu":
+        raise FormatError(path, f"/{group}/representer/cells must hold integers")
+    if mean.shape != (3 * n,):
+        raise FormatError(path, f"/{group}/model/mean must have {3 * n} values, found {mean.size}")
+    if shapes["model/pcaBasis"][0] != 3 * n:
+        raise FormatError(path, f"/{group}/model/pcaBasis must be ({3 * n}, K), "
+                          f"found {shapes['model/pcaBasis']}")  # fmt: skip
+    cells = cells.astype(np.int64)
+    if cells.size and (cells.min() < 0 or cells.max() >= n):
+        raise FormatError(
+            path, f"/{group}/representer/cells: vertex index out of range ({n} points)"
+        )
+    return mean, shapes["model/pcaBasis"][1], cells, n
+
+
+def read_model_mean_h5(path: str | os.PathLike) -> ModelMean:
+    """The mean face of a model file (:func:`read_model_h5`'s layout), without its bases.
+
+    Reads the shape and colour means, the triangles and the landmarks, and of each basis
+    only its size: about a tenth of a 20 + 20 component model's bytes, and none of the
+    basis checks and re-orthonormalisation of :func:`read_model_h5` (whose means,
+    triangles and landmark indices these equal). For a first view of a model (the
+    model explorer draws the mean face while the bases are on their way); a file whose
+    basis :func:`read_model_h5` refuses is not refused here.
+
+    Raises
+    ------
+    FormatError
+        Missing dataset or group, wrong shapes, bad landmarks, a file that is not HDF5.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(path, "no such file" if not path.exists() else "not a file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as error:
+        raise FormatError(path, f"not an HDF5 file ({error})") from None
+    with f:
+        shape_mean, k_shape, cells, n = _read_mean(path, f, "shape")
+        colour_mean, k_colour = None, 0
+        if "color" in f:
+            colour_mean, k_colour, _, n_colour = _read_mean(path, f, "color")
+            if n_colour != n:
+                raise FormatError(path, "/color and /shape representers differ in point count")
+        indices, _ = _read_landmarks(path, f, _read_info(path, f), shape_mean)
+    if indices is not None:
+        indices = np.asarray(indices)
+        if indices.size and not np.issubdtype(indices.dtype, np.integer):
+            raise FormatError(path, "landmark_indices must hold integers")
+        indices = indices.astype(np.int64)
+        if indices.ndim != 1 or (indices.size and (indices.min() < 0 or indices.max() >= n)):
+            raise FormatError(path, f"landmark_indices must be (L,) vertex indices in [0, {n})")
+    return ModelMean(
+        shape_mean=shape_mean.reshape(n, 3),
+        colour_mean=None if colour_mean is None else colour_mean.reshape(n, 3),
+        triangles=cells.T,
+        landmark_indices=indices,
+        shape_components=int(k_shape),
+        colour_components=int(k_colour),
+    )

@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -25,7 +26,11 @@ __all__ = [
     "png_data_url",
     "request_camera",
     "request_field",
+    "texture_body",
 ]
+
+#: Image files a page gets as they are on disk (:func:`texture_body`), by Pillow format.
+_AS_IS = {"PNG": "image/png", "JPEG": "image/jpeg"}
 
 
 class ApiError(Exception):
@@ -108,6 +113,56 @@ def request_camera(data: dict) -> Camera:
 def png_data_url(image: np.ndarray) -> str:
     """An ``(h, w, 3)`` uint8 image as a ``data:image/png;base64,...`` URL."""
     return "data:image/png;base64," + base64.b64encode(encode_png(image)).decode("ascii")
+
+
+def _file_as_is(path, shape: tuple[int, ...]) -> tuple[str, bytes] | None:
+    """``(content type, bytes)`` of an image file a browser decodes as ``read_image`` does.
+
+    None where it might not: not PNG or JPEG, other than 8-bit RGB or grey pixels, a colour
+    profile, gamma, transparency or EXIF orientation (which a browser applies and
+    :func:`morphable.io.images.read_image` does not), or not of ``shape`` (h, w, 3).
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as image:  # the header only: no pixels are decoded
+            kind = _AS_IS.get(image.format or "")
+            if (
+                kind is None
+                or image.mode not in ("RGB", "L")
+                or (image.height, image.width, 3) != tuple(shape)
+                or {"icc_profile", "gamma", "transparency"} & set(image.info)
+                or image.getexif().get(0x0112, 1) != 1  # orientation
+            ):
+                return None
+        return kind, Path(path).read_bytes()
+    except (OSError, UnidentifiedImageError, SyntaxError, ValueError):
+        return None  # re-encoded from the pixels the mesh was read with
+
+
+def texture_body(mesh: TexturedMesh) -> tuple[str, bytes]:
+    """A mesh's texture image for a page: ``(content type, bytes)``.
+
+    The image file the mesh was read with (``mesh.texture_path``), sent as it is, where a
+    browser decodes it to the pixels of ``mesh.texture``: a PNG or JPEG of 8-bit RGB or grey
+    pixels, of the texture's size, without colour profile, gamma, transparency or EXIF
+    orientation (a JPEG's pixels may differ by a grey level between decoders). Otherwise
+    ``mesh.texture`` encoded as PNG. Sending the file saves the server a PNG encode
+    (about 0.1 s for a 704 x 880 scan texture) and the page a larger download.
+
+    Raises
+    ------
+    ValueError
+        The mesh has no texture image.
+    """
+    if mesh.texture is None:
+        raise ValueError("the mesh has no texture image")
+    texture_path = getattr(mesh, "texture_path", None)
+    if texture_path is not None:
+        found = _file_as_is(texture_path, mesh.texture.shape)
+        if found is not None:
+            return found
+    return "image/png", encode_png(mesh.texture)
 
 
 def mesh_arrays(mesh: TexturedMesh, landmarks: np.ndarray | None = None) -> tuple[dict, dict]:

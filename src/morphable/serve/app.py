@@ -207,7 +207,18 @@ def start_in_thread(root: str | Path, **options) -> tuple[ThreadingHTTPServer, s
 
 def serve(root: str | Path, *, landmarks: str | Path | None = None, host: str = "127.0.0.1",
           port: int = 8765, announce=print) -> None:  # fmt: skip
-    """Serve ``root`` until interrupted (Ctrl-C); landmark files in ``landmarks`` if given."""
+    """Serve ``root`` until interrupted (Ctrl-C); landmark files in ``landmarks`` if given.
+
+    BLAS (numpy's linear algebra) runs on one thread in this process: the server answers
+    each request in a thread of its own, and a page asks for several files at once, so
+    BLAS threads on top of those oversubscribe the cores. On the 2-core benchmark machine,
+    loaded, the model explorer's first request (reading a 25k-vertex 20 + 20 component
+    model, whose QR re-orthonormalisation is BLAS) took 0.35 s with one BLAS thread and
+    1.4 to 6.3 s with the default two.
+    """
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
     server = make_server(root, landmarks=landmarks, host=host, port=port, quiet=False)
     bound_host, bound_port = server.server_address[:2]
     announce(f"serving {Path(root).resolve()} at http://{bound_host}:{bound_port}/ (Ctrl-C stops)")

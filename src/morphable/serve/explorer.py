@@ -150,10 +150,14 @@ class Explorer:
         names = ", ".join(found.directions) or "none"
         return found, f"directions ({names}): each emotion model's mean minus {ref_name}"
 
-    def _model(self, data: dict) -> tuple[Path, _LoadedModel]:
+    def _model_path(self, data: dict) -> Path:
         path = self.folder.path(data)
         if path.suffix.lower() not in _MODEL_SUFFIXES:
             raise ApiError(400, f"{self.folder.name(path)}: not a model file (.h5)")
+        return path
+
+    def _model(self, data: dict) -> tuple[Path, _LoadedModel]:
+        path = self._model_path(data)
 
         def load():
             model = self._read_model(path)
@@ -209,48 +213,77 @@ class Explorer:
 
         ``part=mean`` sends all but the two bases, ``part=basis`` only the bases (same
         meta), so that a page draws the mean face before the larger basis has arrived;
-        default both.
+        default both. ``part=mean`` is read with
+        :func:`~morphable.model.h5.read_model_mean_h5` (the means, triangles and
+        landmarks, not the bases), so its answer does not wait for the whole model to be
+        read and checked; its bytes are those the whole model gives.
         """
+        from morphable.model.h5 import read_model_mean_h5
         from morphable.viz.render import framing_for
 
-        path, loaded = self._model(data)
-        model = loaded.model
+        path = self._model_path(data)
         part = request_field(data, "part", str, "all")
         if part not in _MODEL_PARTS:
             raise ApiError(400, f"part must be one of {', '.join(_MODEL_PARTS)}, got {part!r}")
 
-        def sub_arrays(sub):
-            n = model.n_points
-            k = min(sub.n_components, MAX_BASIS_BYTES // max(1, n * 3 * 4))
-            basis = (sub.basis[:, :k] * sub.stddevs[:k]).T.reshape(k, n, 3)
-            return sub.mean.reshape(n, 3).astype(np.float32), basis.astype(np.float32), k
+        def sent(n_points: int, n_components: int) -> int:
+            return min(n_components, MAX_BASIS_BYTES // max(1, n_points * 3 * 4))
 
-        def pack():
-            mean, basis, k_shape = sub_arrays(model.shape)
-            arrays = {"triangles": model.triangles.astype(np.uint32), "shape_mean": mean,
-                      "shape_basis": basis}  # fmt: skip
-            k_colour = 0
-            if model.colour is not None:
-                arrays["colour_mean"], arrays["colour_basis"], k_colour = sub_arrays(model.colour)
-            if model.landmark_indices is not None and len(model.landmark_indices):
-                arrays["landmark_indices"] = model.landmark_indices.astype(np.uint32)
-            framing = framing_for(model.mean_mesh())
-            if part != "all":
-                bases = ("shape_basis", "colour_basis")
-                arrays = {k: v for k, v in arrays.items() if (k in bases) == (part == "basis")}
-            meta = {
+        def mean_arrays(triangles, shape_mean, colour_mean, landmark_indices) -> dict:
+            arrays = {"triangles": triangles.astype(np.uint32),
+                      "shape_mean": shape_mean.astype(np.float32)}  # fmt: skip
+            if colour_mean is not None:
+                arrays["colour_mean"] = colour_mean.astype(np.float32)
+            if landmark_indices is not None and len(landmark_indices):
+                arrays["landmark_indices"] = landmark_indices.astype(np.uint32)
+            return arrays
+
+        def meta_for(n_points: int, k_shape: int, k_colour: int, framing) -> dict:
+            return {
                 "path": self.folder.name(path),
-                "n_points": model.n_points,
-                "shape_components": k_shape,
-                "shape_total": model.shape.n_components,
-                "colour_components": k_colour,
-                "colour_total": 0 if model.colour is None else model.colour.n_components,
+                "n_points": n_points,
+                "shape_components": sent(n_points, k_shape),
+                "shape_total": k_shape,
+                "colour_components": sent(n_points, k_colour),
+                "colour_total": k_colour,
                 "centre": list(framing.centre),
                 "radius": framing.radius,
             }
+
+        def pack_mean() -> bytes:
+            mean = read_model_mean_h5(path)
+            arrays = mean_arrays(mean.triangles, mean.shape_mean, mean.colour_mean,
+                                 mean.landmark_indices)  # fmt: skip
+            meta = meta_for(mean.n_points, mean.shape_components, mean.colour_components,
+                            framing_for(mean.mesh()))  # fmt: skip
             return pack_arrays(arrays, clean_json(meta))
 
-        body = self.folder.bodies.get(path, pack, ("model", part))
+        def pack() -> bytes:
+            model = self._model(data)[1].model
+            n = model.n_points
+            colour = model.colour
+            bases = {}
+            for name, sub in (("shape", model.shape), ("colour", colour)):
+                if sub is not None:
+                    k = sent(n, sub.n_components)
+                    basis = (sub.basis[:, :k] * sub.stddevs[:k]).T.reshape(k, n, 3)
+                    bases[f"{name}_basis"] = basis.astype(np.float32)
+            arrays = bases
+            if part == "all":  # the order of the arrays in the answer: each mean, its basis
+                arrays = mean_arrays(model.triangles, model.shape.mean.reshape(n, 3),
+                                     None if colour is None else colour.mean.reshape(n, 3),
+                                     model.landmark_indices)  # fmt: skip
+                order = ("triangles", "shape_mean", "shape_basis", "colour_mean",
+                         "colour_basis", "landmark_indices")  # fmt: skip
+                arrays = {key: {**arrays, **bases}[key] for key in order
+                          if key in arrays or key in bases}  # fmt: skip
+            meta = meta_for(n, model.shape.n_components,
+                            0 if colour is None else colour.n_components,
+                            framing_for(model.mean_mesh()))  # fmt: skip
+            return pack_arrays(arrays, clean_json(meta))
+
+        body = self.folder.bodies.get(path, pack_mean if part == "mean" else pack,
+                                      ("model", part))  # fmt: skip
         return Response(200, CONTENT_TYPE, body, {"Cache-Control": "no-cache"})
 
     def _face(self, data: dict) -> tuple[Path, object, np.ndarray, np.ndarray | None]:

@@ -40,11 +40,12 @@ from morphable.serve.answers import (
     png_data_url,
     request_camera,
     request_field,
+    texture_body,
 )
 from morphable.serve.binary import CONTENT_TYPE, pack_arrays
 from morphable.serve.folder import ServedFolder, texture_to_mesh
 from morphable.serve.paths import LANDMARKS_LABEL, PathRefused, relative_name, resolve_under
-from morphable.serve.scene import GROUP_COLOURS, encode_png, point_groups, render_view
+from morphable.serve.scene import GROUP_COLOURS, point_groups, render_view
 
 __all__ = ["Review"]
 
@@ -264,14 +265,15 @@ class Review:
         )
 
     def scan_texture(self, data: dict) -> Response:
-        """The scan's texture image as PNG (its pixels are the ``.pts`` coordinates)."""
+        """The scan's texture image (its pixels are the ``.pts`` coordinates): its PNG or JPEG
+        file as it is, else PNG (:func:`~morphable.serve.answers.texture_body`)."""
         folder = self.folder
         scan = folder.scan(data)
         mesh = folder.load_scan_mesh(scan)
         if mesh.texture is None:
             raise ApiError(422, f"{folder.name(scan.path)}: the scan has no texture image")
-        body = folder.textures.get(scan.path.resolve(), lambda: encode_png(mesh.texture))
-        return Response(200, "image/png", body, {"Cache-Control": "no-cache"})
+        kind, body = folder.textures.get(scan.path.resolve(), lambda: texture_body(mesh))
+        return Response(200, kind, body, {"Cache-Control": "no-cache"})
 
     def scan_mesh(self, data: dict) -> Response:
         """The scan's mesh as typed arrays (:func:`mesh_arrays`), for the review's 3D view.

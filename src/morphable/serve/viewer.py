@@ -14,6 +14,7 @@ correspond``, the reference's landmark vertices.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -29,11 +30,12 @@ from morphable.serve.answers import (
     png_data_url,
     request_camera,
     request_field,
+    texture_body,
 )
 from morphable.serve.binary import CONTENT_TYPE, pack_arrays
 from morphable.serve.folder import MAX_LISTED, ServedFolder, texture_to_mesh
 from morphable.serve.paths import PathRefused
-from morphable.serve.scene import encode_png, render_view
+from morphable.serve.scene import render_view
 
 __all__ = ["Viewer"]
 
@@ -88,7 +90,7 @@ class Viewer:
             if mesh.texture is None and mesh.uv is not None:
                 image = sibling_image(path)
                 if image is not None and image.resolve().is_relative_to(folder.root):
-                    mesh = mesh.with_texture(read_image(image))
+                    mesh = replace(mesh.with_texture(read_image(image)), texture_path=image)
             landmarks, source = None, ""
             if mesh.landmarks is not None:
                 landmarks, source = mesh.landmarks.points, "mesh file"
@@ -146,13 +148,14 @@ class Viewer:
         return Response(200, CONTENT_TYPE, body, {"Cache-Control": "no-cache"})
 
     def mesh_texture(self, data: dict) -> Response:
-        """The texture image of any mesh under the folder, as PNG."""
+        """The texture image of any mesh under the folder: its PNG or JPEG file as it is, else
+        PNG (:func:`~morphable.serve.answers.texture_body`)."""
         path = self._mesh_path(data)
         mesh, _, _ = self._load_mesh(path)
         if mesh.texture is None:
             raise ApiError(404, f"{self.folder.name(path)}: the mesh has no texture image")
-        body = self.folder.textures.get(path, lambda: encode_png(mesh.texture), ("mesh",))
-        return Response(200, "image/png", body, {"Cache-Control": "no-cache"})
+        kind, body = self.folder.textures.get(path, lambda: texture_body(mesh), ("mesh",))
+        return Response(200, kind, body, {"Cache-Control": "no-cache"})
 
     def mesh_render(self, data: dict) -> Response:
         """Any mesh under the folder from an orbit camera, as a PNG (the server's renderer)."""

@@ -1,7 +1,10 @@
 // Shared helpers of the morphable serve pages (plain ES module, no dependencies).
 
-/** Call the JSON API; resolves to the parsed answer, rejects with the server's message. */
-export async function api(path, body) {
+/**
+ * Call the JSON API; resolves to the parsed answer, rejects with the server's message.
+ * `pending`: the promise of a fetch of the same GET already made (early.js), awaited instead.
+ */
+export async function api(path, body, pending) {
   const options = body === undefined ? {} : {
     method: "POST",
     headers: { "Content-Type": "application/json" },
@@ -9,7 +12,7 @@ export async function api(path, body) {
   };
   let response;
   try {
-    response = await fetch(path, options);
+    response = await (pending || fetch(path, options));
   } catch (error) {
     throw new Error(`the server does not answer (${error.message})`);
   }
@@ -71,11 +74,12 @@ const TYPED = { float32: Float32Array, uint32: Uint32Array, int32: Int32Array, u
 /**
  * Fetch a typed-array container (morphable.serve.binary): resolves to
  * {arrays: {name: TypedArray (flat, C order)}, shapes: {name: [...]}, meta, bytes}.
+ * `pending`: the promise of a fetch of `path` already made (early.js), awaited instead.
  */
-export async function readArrays(path) {
+export async function readArrays(path, pending) {
   let response;
   try {
-    response = await fetch(path);
+    response = await (pending || fetch(path));
   } catch (error) {
     throw new Error(`the server does not answer (${error.message})`);
   }
@@ -106,4 +110,14 @@ export function loadImage(url) {
     image.onerror = () => reject(new Error(`${url}: the image did not load`));
     image.src = url;
   });
+}
+
+/**
+ * The requests early.js made for this page's `?path=`, taken once: {path, ...} or null
+ * when it made none, or when `path` is not the one it asked for.
+ */
+export function takeEarly(path) {
+  const early = window.earlyRequests;
+  window.earlyRequests = null;
+  return early && early.path === path ? early : null;
 }

@@ -2,12 +2,31 @@
 // the face's Mahalanobis distance, random faces and PLY/OBJ export. The model (mean and
 // basis, float32) is fetched once; every slider step morphs the face here and draws it
 // with WebGL2 (gl.js), without asking the server.
-import { api, say, fail, checked, element, download, readArrays } from "/static/common.js";
+import { api, say, fail, checked, element, download, readArrays, takeEarly } from "/static/common.js";
 import { MeshView } from "/static/gl.js";
 import { mahalanobis } from "/static/stats.js";
 
 const list = document.getElementById("model-list");
 const face = document.getElementById("face");
+const wanted = new URLSearchParams(location.search).get("path");
+
+/** A model's three requests, all in flight at once: the mean face (small, drawn first),
+ * the sliders' figures and the basis (most of the bytes). */
+function fetchModel(path) {
+  const query = `path=${encodeURIComponent(path)}`;
+  const made = takeEarly(path) || {}; // by early.js, before this module loaded
+  const requests = {
+    path,
+    mean: readArrays(`/api/model/data?${query}&part=mean`, made.mean),
+    info: api(`/api/model?${query}`, undefined, made.info),
+    basis: readArrays(`/api/model/data?${query}&part=basis`, made.basis),
+  };
+  for (const key of ["mean", "info", "basis"]) requests[key].catch(() => {}); // see openModel
+  return requests;
+}
+// the page's model is asked for before the WebGL context and its shaders are made, and
+// before the list of models
+let early = wanted ? fetchModel(wanted) : null;
 const view = new MeshView(face);
 const state = {
   info: null, model: null, mean: null, shape: [], colour: [], emotions: {}, renders: 0, dirty: {},
@@ -160,15 +179,16 @@ function reset() {
 async function openModel() {
   history.replaceState(null, "", `?path=${encodeURIComponent(list.value)}`);
   say(`loading ${list.value} …`, "info");
+  const ticket = ++state.opening;
+  const requests = early && early.path === list.value ? early : fetchModel(list.value);
+  early = null;
+  state.info = null;
+  state.model = null;
+  state.mean = null;
   try {
-    const query = `path=${encodeURIComponent(list.value)}`;
-    // the mean face first (drawn at once), the basis (most of the bytes) beside it
-    const basis = readArrays(`/api/model/data?${query}&part=basis`);
-    basis.catch(() => {}); // its failure is reported below, or the mean's is
-    const [info_, model] = await Promise.all([api(`/api/model?${query}`),
-      readArrays(`/api/model/data?${query}&part=mean`)]);
-    state.info = info_;
-    const info = state.info;
+    // the mean face is drawn as soon as it is here; the sliders when their figures are
+    const model = await requests.mean;
+    if (ticket !== state.opening) return;
     const { arrays, meta } = model;
     model.positions = new Float32Array(arrays.shape_mean.length);
     model.colours = arrays.colour_mean ? new Float32Array(arrays.colour_mean.length) : null;
@@ -176,6 +196,10 @@ async function openModel() {
       colours: arrays.colour_mean ? arrays.colour_mean.slice() : null, centre: meta.centre, radius: meta.radius });
     if (arrays.landmark_indices) view.setLandmarkVertices(arrays.landmark_indices);
     else view.setLandmarks(null);
+    state.mean = model;
+    const info = await requests.info;
+    if (ticket !== state.opening) return;
+    state.info = info;
     const partial = meta.shape_components < meta.shape_total || meta.colour_components < meta.colour_total
       ? ` (drawn with the first ${meta.shape_components} + ${meta.colour_components})` : "";
     const describe = (bytes) => {
@@ -185,20 +209,18 @@ async function openModel() {
         (bytes ? `${(bytes / 1048576).toFixed(1)} MB loaded once` : "loading the basis …");
     };
     describe(0);
-    const ticket = ++state.opening;
-    basis.then((b) => {
+    requests.basis.then((b) => {
       if (ticket !== state.opening) return;
       Object.assign(model.arrays, b.arrays);
       state.model = model; // sliders morph from now on
       describe(model.bytes + b.bytes);
       request();
     }).catch((error) => { if (ticket === state.opening) fail(error); });
-    state.model = null;
-    state.mean = model;
     buildSliders();
     reset();
     say("", "info");
   } catch (error) {
+    if (ticket !== state.opening) return;
     state.opening += 1;
     state.info = null;
     state.model = null;
@@ -246,14 +268,25 @@ list.onchange = openModel;
 
 async function start() {
   try {
-    const answer = await api("/api/models");
-    list.replaceChildren(...answer.models.map((m) => element("option", { value: m.path, text: m.path })));
-    if (!answer.models.length) { say("no model files (.h5) in this folder", "error"); return; }
-    const wanted = new URLSearchParams(location.search).get("path");
-    if (wanted && !answer.models.some((m) => m.path === wanted)) {
-      list.append(element("option", { value: wanted, text: wanted }));
+    let opened = null;
+    if (wanted) { // draw it while the list is being made
+      list.replaceChildren(element("option", { value: wanted, text: wanted }));
+      list.value = wanted;
+      opened = openModel();
     }
-    list.value = wanted || answer.models[0].path;
+    const answer = await api("/api/models");
+    const options = answer.models.map((m) => element("option", { value: m.path, text: m.path }));
+    if (wanted && !answer.models.some((m) => m.path === wanted)) {
+      options.push(element("option", { value: wanted, text: wanted }));
+    }
+    list.replaceChildren(...options);
+    if (wanted) {
+      list.value = wanted;
+      await opened;
+      return;
+    }
+    if (!answer.models.length) { say("no model files (.h5) in this folder", "error"); return; }
+    list.value = answer.models[0].path;
     await openModel();
   } catch (error) {
     fail(error);

@@ -1,10 +1,23 @@
 // Mesh viewer: any mesh under the served folder, sent once as typed arrays and drawn
 // with WebGL2 (gl.js): turning, panning and zooming cost no traffic.
-import { say, fail, checked, element, readArrays, loadImage } from "/static/common.js";
+import { say, fail, checked, element, readArrays, loadImage, takeEarly } from "/static/common.js";
 import { MeshView } from "/static/gl.js";
 
 const list = document.getElementById("mesh-list");
 const canvas = document.getElementById("mesh-view");
+const wanted = new URLSearchParams(location.search).get("path");
+
+/** The requests of one mesh, geometry and texture at once (both in flight together). */
+function fetchMesh(path) {
+  const query = `path=${encodeURIComponent(path)}`;
+  const made = takeEarly(path); // by early.js, before this module loaded
+  const texture = (made ? made.texture : loadImage(`/api/mesh/texture?${query}`)).catch(() => null);
+  const data = readArrays(`/api/mesh/data?${query}`, made && made.data);
+  data.catch(() => {}); // reported by openMesh
+  return { path, texture, data };
+}
+// the page's mesh is asked for before the WebGL context and its shaders are made
+let early = wanted ? fetchMesh(wanted) : null;
 const view = new MeshView(canvas);
 let opening = 0;
 
@@ -20,10 +33,10 @@ async function openMesh() {
   say(`loading ${path} …`, "info");
   canvas.dataset.loaded = "";
   try {
-    const query = `path=${encodeURIComponent(path)}`;
-    // geometry and texture at once; the mesh is drawn as soon as its geometry is here
-    const texture = loadImage(`/api/mesh/texture?${query}`).catch(() => null);
-    const { arrays, meta } = await readArrays(`/api/mesh/data?${query}`);
+    // the mesh is drawn as soon as its geometry is here, the texture when it has decoded
+    const { texture, data } = early && early.path === path ? early : fetchMesh(path);
+    early = null;
+    const { arrays, meta } = await data;
     if (ticket !== opening) return;
     view.setMesh({
       positions: arrays.positions, triangles: arrays.triangles, uv: arrays.uv || null,
@@ -64,7 +77,6 @@ list.onchange = () => {
 
 async function start() {
   try {
-    const wanted = new URLSearchParams(location.search).get("path");
     if (wanted) { // draw it while the list is being made
       list.replaceChildren(element("option", { value: wanted, text: wanted }));
       list.value = wanted;
