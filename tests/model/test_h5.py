@@ -11,7 +11,7 @@ import pytest
 
 from morphable.errors import FormatError
 from morphable.model import build_model
-from morphable.model.h5 import read_model_h5, write_model_h5
+from morphable.model.h5 import read_model_h5, read_model_mean_h5, write_model_h5
 
 
 def _data(rng, k=12, n=30):
@@ -228,3 +228,74 @@ def test_expression_mismatch_is_an_error(tmp_path, rng):
         del f["expression/model/pcaVariance"]
     with pytest.raises(FormatError, match="missing dataset /expression/model/pcaVariance"):
         read_model_h5(path)
+
+
+def test_mean_reader_gives_the_whole_reader_s_means_triangles_and_landmarks(tmp_path, rng):
+    """read_model_mean_h5 (the model explorer's first view) against read_model_h5."""
+    ours = tmp_path / "ours.h5"
+    write_model_h5(ours, _model(rng))  # landmark vertex indices stored
+    bfm = tmp_path / "bfm.h5"
+    _write_minimal_bfm(bfm, rng)  # landmarks as coordinates, snapped to the mean
+    shape_only = tmp_path / "shape.h5"
+    shapes, _, tri = _data(rng)
+    write_model_h5(shape_only, build_model(shapes, None, tri))
+    for path in (ours, bfm, shape_only):
+        whole, mean = read_model_h5(path), read_model_mean_h5(path)
+        n = whole.n_points
+        assert mean.n_points == n
+        np.testing.assert_array_equal(mean.shape_mean, whole.shape.mean.reshape(n, 3))
+        np.testing.assert_array_equal(mean.triangles, whole.triangles)
+        assert mean.shape_components == whole.shape.n_components
+        if whole.colour is None:
+            assert mean.colour_mean is None and mean.colour_components == 0
+        else:
+            np.testing.assert_array_equal(mean.colour_mean, whole.colour.mean.reshape(n, 3))
+            assert mean.colour_components == whole.colour.n_components
+        if whole.landmark_indices is None:
+            assert mean.landmark_indices is None
+        else:
+            np.testing.assert_array_equal(mean.landmark_indices, whole.landmark_indices)
+        np.testing.assert_array_equal(mean.mesh().points, whole.mean_mesh().points)
+    assert read_model_mean_h5(bfm).landmark_indices.tolist() == [4]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"drop": "shape/model/mean"}, "missing dataset /shape/model/mean"),
+        ({"drop": "shape/model/pcaBasis"}, "missing dataset /shape/model/pcaBasis"),
+        ({"drop": "shape"}, "missing group /shape"),
+        ({"points_shape": "transposed"}, "points must be"),
+    ],
+)
+def test_mean_reader_errors_name_the_file(tmp_path, rng, kwargs, message):
+    path = tmp_path / "bad.h5"
+    _write_minimal_bfm(path, rng, **kwargs)
+    with pytest.raises(FormatError, match=message) as info:
+        read_model_mean_h5(path)
+    assert str(path) in str(info.value)
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"not hdf5 at all")
+    with pytest.raises(FormatError, match="not an HDF5 file") as info:
+        read_model_mean_h5(junk)
+    assert str(junk) in str(info.value)
+
+
+def test_mean_reader_checks_the_triangles_and_landmarks(tmp_path, rng):
+    path = tmp_path / "model.h5"
+    write_model_h5(path, _model(rng))
+    with h5py.File(path, "r+") as f:
+        cells = f["shape/representer/cells"][()]
+        cells[0, 0] = 30  # the model has 30 vertices
+        f["shape/representer/cells"][...] = cells
+    with pytest.raises(FormatError, match="vertex index out of range") as info:
+        read_model_mean_h5(path)
+    assert str(path) in str(info.value)
+    write_model_h5(path, _model(rng))
+    with h5py.File(path, "r+") as f:
+        meta = json.loads(f["metadata/morphable/json"][()])
+        meta["landmark_vertex_indices"] = [1, 99]
+        del f["metadata/morphable/json"]
+        f["metadata/morphable/json"] = json.dumps(meta)
+    with pytest.raises(FormatError, match=r"vertex indices in \[0, 30\)"):
+        read_model_mean_h5(path)

@@ -393,3 +393,53 @@ def test_zoom_keeps_the_point_under_the_pointer(page, served, server_for):
     page.wait_for_function("() => viewer.view.camera.zoom > 1.5")
     x, y, _ = page.evaluate("(p) => viewer.view.project(p)", hit["point"])
     assert np.hypot(x - at[0], y - at[1]) < 0.5
+
+
+def test_explorer_draws_the_mean_face_before_the_figures_and_the_basis(page, served, server_for):
+    """First paint: the mean face (``part=mean``) is drawn while the sliders' figures
+    (``/api/model``) and the basis are held back; the sliders come with the figures."""
+    url = server_for(served)
+    traffic = Traffic(page)
+    held = {}
+    page.route(re.compile(r"/api/model/data\?.*part=basis"), lambda r: held.setdefault("basis", r))
+    page.route(re.compile(r"/api/model\?"), lambda r: held.setdefault("info", r))
+    page.goto(f"{url}/explorer?path=build/model.h5")
+    wait_frames(page, "#face", 1)
+    page.wait_for_function("() => explorer.view.firstMeshFrame !== undefined")
+    assert sorted(held) == ["basis", "info"]
+    assert page.evaluate("explorer.state.info") is None
+    assert not page.is_visible("#shape-0")  # no sliders before their figures
+    mean = pixels(page, "explorer")
+    assert (np.abs(mean - np.array([38, 40, 46], float)).max(axis=2) > 12).mean() > 0.05
+    held["info"].continue_()
+    page.wait_for_function("() => explorer.state.info !== null")
+    assert page.is_visible("#shape-0")
+    assert page.evaluate("explorer.state.renders") == 0  # the mean only: no morphed frame
+    assert "loading the basis" in page.inner_text("#model-info")
+    held["basis"].continue_()
+    page.wait_for_function("() => explorer.state.renders >= 1")
+    assert "MB loaded once" in page.inner_text("#model-info")
+    for part in ("mean", "basis"):  # early.js's requests are the page's: each made once
+        assert sum(f"part={part}" in u for u in traffic.requests) == 1, traffic.requests
+    assert sum("/api/model?" in u for u in traffic.requests) == 1, traffic.requests
+    page.wait_for_function("() => !Object.keys(explorer.state.dirty).length")
+    np.testing.assert_allclose(pixels(page, "explorer"), mean, atol=2)  # zero sliders: the mean
+
+
+def test_viewer_asks_for_its_mesh_once_and_the_next_one_itself(page, served, server_for):
+    """The viewer's ?path= mesh comes from early.js's requests (not asked twice); a mesh
+    chosen from the list afterwards is asked for by the page."""
+    url = server_for(served)
+    traffic = Traffic(page)
+    page.goto(f"{url}/viewer?path={SCAN}.obj")
+    page.wait_for_function("(p) => document.querySelector('#mesh-view').dataset.textured === p",
+                           arg=f"{SCAN}.obj")  # fmt: skip
+    for route in ("/api/mesh/data", "/api/mesh/texture"):
+        assert sum(route in u for u in traffic.requests) == 1, traffic.requests
+    other = "scans/F001/Neutral/000.obj"
+    traffic.reset()
+    page.select_option("#mesh-list", other)
+    page.wait_for_function("(p) => document.querySelector('#mesh-view').dataset.textured === p",
+                           arg=other)  # fmt: skip
+    assert sum("/api/mesh/data" in u for u in traffic.requests) == 1, traffic.requests
+    assert "112 landmarks" in page.inner_text("#mesh-info")
