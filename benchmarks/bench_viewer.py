@@ -26,10 +26,13 @@ pixels, step 2) orbited in the mesh viewer at 640 x 640, and a 25k-vertex model 
 shape and 20 colour components (built from 41 smooth random faces on a grid) whose first
 shape slider is dragged in the explorer at 520 x 520.
 
-First paint: from the page's navigation start to its first frame with the mesh drawn
-(the viewer draws the geometry first and the texture when it has decoded, the explorer
-the mean face first and the basis when it is here; the viewer's time to the textured
-frame is printed too). Cold: the first visit to a server that has just started, a
+First paint: from the page's navigation start to the moment the renderer had finished
+the page's first frame with the mesh (a fence after the mesh's first draw call, polled
+every 2 ms: :data:`FIRST_DRAW_FENCE`; the time the page made those draw calls is printed
+beside it). The viewer draws the geometry first and the texture when it has decoded (the
+time to the textured frame, as the page saw it, is printed too), the explorer the mean
+face first and the basis when it is here.
+Cold: the first visit to a server that has just started, a
 ``python -m morphable serve`` process of its own (so nothing the request path imports,
 compiles or reads is there before) that has answered one request (``/api/info``, which
 reads no mesh or model), and the browser's first visit to that page. Warm: the median
@@ -37,6 +40,7 @@ of 3 more visits to the same server (its caches hold the file's answers). Beside
 the server path's first frame, cold, on another fresh server process (one render
 request and its decode, the page's own load not counted). Each of the four cold
 figures has its own server process.
+
 Targets (issue 20): 0 bytes per step after the first load (server path: about 250 KB);
 frame time no slower than the server path; first paint at most 1.5 s.
 
@@ -211,12 +215,48 @@ def fresh_server(root: Path):
         process.wait(timeout=30)
 
 
-def first_paint(page, url: str, ready: str, view: str) -> float:
-    """ms from navigation start to the first frame with the mesh drawn."""
+#: Run in every page before its own scripts: the page's first draw call of 1000 or more
+#: vertices (the mesh's surface; a tiny draw of anything else would not count) is
+#: followed by a fence, polled every 2 ms, so that ``window.__firstDrawDone`` is the time
+#: the renderer had finished that frame, not only when the page had asked for it.
+FIRST_DRAW_FENCE = """(() => {
+  const proto = WebGL2RenderingContext.prototype;
+  for (const name of ["drawElements", "drawArrays"]) {
+    const original = proto[name];
+    proto[name] = function (...args) {
+      const result = original.apply(this, args);
+      const count = name === "drawElements" ? args[1] : args[2];
+      if (window.__firstDrawAsked === undefined && count >= 1000) {
+        window.__firstDrawAsked = performance.now();
+        const gl = this, sync = gl.fenceSync(gl.SYNC_GPU_COMMANDS_COMPLETE, 0);
+        gl.flush();
+        const poll = () => gl.getSyncParameter(sync, gl.SYNC_STATUS) === gl.SIGNALED
+          ? (window.__firstDrawDone = performance.now()) : setTimeout(poll, 2);
+        setTimeout(poll, 0);
+      }
+      return result;
+    };
+  }
+})()"""
+
+
+def first_paint(page, url: str, ready: str, view: str) -> tuple[float, float]:
+    """ms from navigation start to the first frame with the mesh: (drawn, asked for).
+
+    Drawn: the renderer had finished the frame (:data:`FIRST_DRAW_FENCE`). Asked for: the
+    page's ``view.firstMeshFrame``, when its draw calls were made.
+    """
     page.goto(url)
     page.wait_for_function(ready, timeout=120_000)
     page.wait_for_function(f"() => {view}.view.firstMeshFrame !== undefined", timeout=120_000)
-    return float(page.evaluate(f"{view}.view.firstMeshFrame"))
+    page.wait_for_function("() => window.__firstDrawDone !== undefined", timeout=120_000)
+    asked = float(page.evaluate(f"{view}.view.firstMeshFrame"))
+    return float(page.evaluate("window.__firstDrawDone")), asked
+
+
+def median(pairs: list[tuple[float, float]]) -> tuple[float, float]:
+    """The median of each member of (drawn, asked for) pairs."""
+    return statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs)
 
 
 TEXTURED = """() => new Promise((resolve) => {
@@ -256,6 +296,7 @@ def main() -> None:
                                              args=ARGS)  # fmt: skip
         page = browser.new_page(viewport={"width": 1400, "height": 900})
         page.set_default_timeout(300_000)
+        page.add_init_script(FIRST_DRAW_FENCE)
         bytes_ = Bytes(page)
         renderer = page.evaluate("""() => { const gl = document.createElement('canvas')
             .getContext('webgl2'); const d = gl.getExtension('WEBGL_debug_renderer_info');
@@ -277,8 +318,7 @@ def main() -> None:
         for _ in range(3):
             warm.append(first_paint(page, viewer, ready, "viewer"))
             textured.append(float(page.evaluate(TEXTURED)))
-        rows["first paint, viewer (50k scan)"] = (cold, statistics.median(warm),
-                                                  sv_cold["ms"])  # fmt: skip
+        rows["first paint, viewer (50k scan)"] = (cold, median(warm), sv_cold["ms"])
         textured_ms = statistics.median(textured)
         (gl_orbit, gl_bytes, gl_requests) = bytes_.measure(
             lambda: page.evaluate(WEBGL_ORBIT, [args.steps, ORBIT_STEP]))
@@ -293,7 +333,7 @@ def main() -> None:
         ready = "() => window.explorer && explorer.state.renders >= 1"
         cold = first_paint(page, explorer, ready, "explorer")
         warm = [first_paint(page, explorer, ready, "explorer") for _ in range(3)]
-        rows["first paint, explorer (25k, 20+20)"] = (cold, statistics.median(warm),
+        rows["first paint, explorer (25k, 20+20)"] = (cold, median(warm),
                                                       sv_cold_model["ms"])  # fmt: skip
         info = page.evaluate("explorer.state.model.meta")
         (gl_slider, gl_bytes, gl_requests) = bytes_.measure(
@@ -324,8 +364,10 @@ def main() -> None:
         verdicts.append((f"{name}: 0 bytes per step", gl_b == 0))
         verdicts.append((f"{name}: frame time no slower than the server path", gl_ms <= sv_ms))
     paints = [(k, v) for k, v in rows.items() if k.startswith("first")]
-    for name, (cold, warm, sv_cold_ms) in paints:
-        print(f"{name}: webgl cold {cold:.0f} ms, warm {warm:.0f} ms (median of 3); "
+    for name, (cold_pair, warm_pair, sv_cold_ms) in paints:
+        (cold, cold_asked), (warm, warm_asked) = cold_pair, warm_pair
+        print(f"{name}: webgl cold {cold:.0f} ms, warm {warm:.0f} ms (median of 3), frame "
+              f"drawn (its draw calls made at {cold_asked:.0f} / {warm_asked:.0f} ms); "
               f"server path's first frame cold {sv_cold_ms:.0f} ms")  # fmt: skip
         verdicts.append((f"{name} <= {FIRST_PAINT_TARGET_MS:.0f} ms (warm server)",
                          warm <= FIRST_PAINT_TARGET_MS))  # fmt: skip
