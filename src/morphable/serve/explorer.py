@@ -122,6 +122,30 @@ def _weights(data: dict, key: str, names, bounds: tuple[float, float], what: str
 
 
 @dataclass(frozen=True, eq=False)
+def _model_mean(model):
+    """A model's means as a :class:`~morphable.model.h5.ModelMean`, as
+    :func:`~morphable.model.h5.read_model_mean_h5` reads them from its file."""
+    from morphable.model.h5 import ModelMean
+
+    n = model.n_points
+
+    def mean_of(sub):
+        return None if sub is None else sub.mean.reshape(n, 3)
+
+    return ModelMean(
+        shape_mean=mean_of(model.shape),
+        colour_mean=mean_of(model.colour),
+        triangles=model.triangles,
+        landmark_indices=model.landmark_indices,
+        shape_components=model.shape.n_components,
+        colour_components=0 if model.colour is None else model.colour.n_components,
+        expression_mean=mean_of(model.expression),
+        expression_components=0 if model.expression is None else model.expression.n_components,
+        blendshape_names=tuple(model.blendshape_names),
+        blendshapes=model.blendshapes,
+    )
+
+
 class _LoadedModel:
     model: object  # MorphableModel
     emotions: EmotionDirections
@@ -258,10 +282,14 @@ class Explorer:
         more = f" (the first {MAX_SCANS} of {len(table)})" if len(table) > MAX_SCANS else ""
         return rows, f"{len(rows)} training scans from {name}{more}"
 
-    def _model(self, data: dict) -> tuple[Path, _LoadedModel]:
+    def _model_path(self, data: dict) -> Path:
         path = self.folder.path(data)
         if path.suffix.lower() not in _MODEL_SUFFIXES:
             raise ApiError(400, f"{self.folder.name(path)}: not a model file (.h5)")
+        return path
+
+    def _model(self, data: dict) -> tuple[Path, _LoadedModel]:
+        path = self._model_path(data)
 
         def load():
             model = self._read_model(path)
@@ -337,60 +365,82 @@ class Explorer:
 
         ``part=mean`` sends all but the bases, ``part=basis`` only the bases (same
         meta), so that a page draws the mean face before the larger basis has arrived;
-        default both.
+        default both. ``part=mean`` is read with
+        :func:`~morphable.model.h5.read_model_mean_h5` (the means, triangles and
+        landmarks, not the bases), so its answer does not wait for the whole model to be
+        read and checked; its bytes are those the whole model gives.
         """
+        from morphable.model.h5 import read_model_mean_h5
         from morphable.viz.render import framing_for
 
-        path, loaded = self._model(data)
-        model = loaded.model
+        path = self._model_path(data)
         part = request_field(data, "part", str, "all")
         if part not in _MODEL_PARTS:
             raise ApiError(400, f"part must be one of {', '.join(_MODEL_PARTS)}, got {part!r}")
 
-        def sub_arrays(sub):
-            n = model.n_points
-            k = min(sub.n_components, MAX_BASIS_BYTES // max(1, n * 3 * 4))
-            basis = (sub.basis[:, :k] * sub.stddevs[:k]).T.reshape(k, n, 3)
-            return sub.mean.reshape(n, 3).astype(np.float32), basis.astype(np.float32), k
+        def sent(n_points: int, n_components: int) -> int:
+            return min(n_components, MAX_BASIS_BYTES // max(1, n_points * 3 * 4))
 
-        def pack():
-            mean, basis, k_shape = sub_arrays(model.shape)
-            arrays = {"triangles": model.triangles.astype(np.uint32), "shape_mean": mean,
-                      "shape_basis": basis}  # fmt: skip
-            k_colour = 0
-            if model.colour is not None:
-                arrays["colour_mean"], arrays["colour_basis"], k_colour = sub_arrays(model.colour)
-            k_expression = 0
-            if model.expression is not None:
-                arrays["expression_mean"], arrays["expression_basis"], k_expression = sub_arrays(
-                    model.expression
-                )
-                if model.blendshapes is not None:
-                    arrays["blendshapes"] = model.blendshapes.astype(np.float32)
-            if model.landmark_indices is not None and len(model.landmark_indices):
-                arrays["landmark_indices"] = model.landmark_indices.astype(np.uint32)
-            framing = framing_for(model.mean_mesh())
-            if part != "all":
-                bases = ("shape_basis", "colour_basis", "expression_basis")
-                arrays = {k: v for k, v in arrays.items() if (k in bases) == (part == "basis")}
-            meta = {
+        def mean_arrays(mean) -> dict:
+            """Every array but the bases, float32 / uint32, from a ModelMean."""
+            arrays = {"triangles": mean.triangles.astype(np.uint32),
+                      "shape_mean": mean.shape_mean.astype(np.float32)}  # fmt: skip
+            if mean.colour_mean is not None:
+                arrays["colour_mean"] = mean.colour_mean.astype(np.float32)
+            if mean.expression_mean is not None:
+                arrays["expression_mean"] = mean.expression_mean.astype(np.float32)
+                if mean.blendshapes is not None:
+                    arrays["blendshapes"] = mean.blendshapes.astype(np.float32)
+            if mean.landmark_indices is not None and len(mean.landmark_indices):
+                arrays["landmark_indices"] = mean.landmark_indices.astype(np.uint32)
+            return arrays
+
+        def meta_for(mean, framing) -> dict:
+            n = mean.n_points
+            return {
                 "path": self.folder.name(path),
-                "n_points": model.n_points,
-                "shape_components": k_shape,
-                "shape_total": model.shape.n_components,
-                "colour_components": k_colour,
-                "colour_total": 0 if model.colour is None else model.colour.n_components,
-                "expression_components": k_expression,
-                "expression_total": 0
-                if model.expression is None
-                else model.expression.n_components,
-                "blendshapes": list(model.blendshape_names),
+                "n_points": n,
+                "shape_components": sent(n, mean.shape_components),
+                "shape_total": mean.shape_components,
+                "colour_components": sent(n, mean.colour_components),
+                "colour_total": mean.colour_components,
+                "expression_components": sent(n, mean.expression_components),
+                "expression_total": mean.expression_components,
+                "blendshapes": list(mean.blendshape_names),
                 "centre": list(framing.centre),
                 "radius": framing.radius,
             }
+
+        def pack_mean() -> bytes:
+            mean = read_model_mean_h5(path)
+            meta = meta_for(mean, framing_for(mean.mesh()))
+            return pack_arrays(mean_arrays(mean), clean_json(meta))
+
+        def pack() -> bytes:
+            model = self._model(data)[1].model
+            n = model.n_points
+            parts = (("shape", model.shape), ("colour", model.colour),
+                     ("expression", model.expression))  # fmt: skip
+            bases = {}
+            for name, sub in parts:
+                if sub is not None:
+                    k = sent(n, sub.n_components)
+                    basis = (sub.basis[:, :k] * sub.stddevs[:k]).T.reshape(k, n, 3)
+                    bases[f"{name}_basis"] = basis.astype(np.float32)
+            mean = _model_mean(model)
+            arrays = bases
+            if part == "all":  # the order of the arrays in the answer: each mean, its basis
+                means = mean_arrays(mean)
+                order = ("triangles", "shape_mean", "shape_basis", "colour_mean",
+                         "colour_basis", "expression_mean", "expression_basis",
+                         "blendshapes", "landmark_indices")  # fmt: skip
+                arrays = {key: {**means, **bases}[key] for key in order
+                          if key in means or key in bases}  # fmt: skip
+            meta = meta_for(mean, framing_for(model.mean_mesh()))
             return pack_arrays(arrays, clean_json(meta))
 
-        body = self.folder.bodies.get(path, pack, ("model", part))
+        body = self.folder.bodies.get(path, pack_mean if part == "mean" else pack,
+                                      ("model", part))  # fmt: skip
         return Response(200, CONTENT_TYPE, body, {"Cache-Control": "no-cache"})
 
     def _face(self, data: dict) -> _Face:
