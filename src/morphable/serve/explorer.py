@@ -121,7 +121,6 @@ def _weights(data: dict, key: str, names, bounds: tuple[float, float], what: str
     return weights
 
 
-@dataclass(frozen=True, eq=False)
 def _model_mean(model):
     """A model's means as a :class:`~morphable.model.h5.ModelMean`, as
     :func:`~morphable.model.h5.read_model_mean_h5` reads them from its file."""
@@ -146,6 +145,7 @@ def _model_mean(model):
     )
 
 
+@dataclass(frozen=True, eq=False)
 class _LoadedModel:
     model: object  # MorphableModel
     emotions: EmotionDirections
