@@ -36,6 +36,7 @@ from morphable.correspond.warps import WARPS, fit_warp, warp_names
         ({"landmark_prior": NICPConfig()}, "landmark_prior"),
         ({"contour": "free"}, "contour"),
         ({"landmark_smoothing": -0.1}, "landmark_smoothing"),
+        ({"contour_smoothing": float("nan")}, "contour_smoothing"),
     ],
 )
 def test_a_bad_option_is_refused_at_construction_naming_it(options, option):
@@ -84,6 +85,13 @@ def test_only_the_cheek_contour_of_2d_landmarks_slides_and_is_smoothed():
     assert not contour_semilandmarks(from_file, config).any()
     assert not contour_semilandmarks(from_image, CorrespondConfig(contour="fixed")).any()
     assert len(contour_semilandmarks(("ok",) * 112, config)) == 112
-    assert landmark_smoothing(from_image, config) == config.landmark_smoothing > 0
+    plain = CorrespondConfig(landmark_smoothing=0.5, contour_smoothing=0.5)
+    assert landmark_smoothing(from_image, plain) == 0.5
     assert landmark_smoothing(from_file, config) == 0.0
     assert landmark_smoothing(from_image, CorrespondConfig(warp="pwa")) == 0.0
+    # the contour's own smoothing: one value per landmark
+    split = CorrespondConfig(landmark_smoothing=1.0, contour_smoothing=100.0)
+    per_point = landmark_smoothing(from_image, split)
+    assert np.flatnonzero(per_point == 100.0).tolist() == list(CONTOUR_SEMILANDMARKS)
+    assert (np.delete(per_point, CONTOUR_SEMILANDMARKS) == 1.0).all()
+    assert landmark_smoothing(from_file, split) == 0.0

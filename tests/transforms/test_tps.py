@@ -119,3 +119,33 @@ def test_interpolation_property(seed, n, dim):
     target = source + rng.normal(0, 0.5, source.shape)
     tps = ThinPlateSpline.fit(source, target)
     np.testing.assert_allclose(tps.apply(source), target, atol=1e-8)
+
+
+def test_per_landmark_regularisation_weighs_each_landmark_by_how_well_it_is_known(rng):
+    source = face_like_landmarks(rng, 40)
+    target = source + rng.normal(0, 2, source.shape)
+    loose = np.zeros(40)
+    loose[:5] = 1e9  # five landmarks known so poorly that they should not pull at all
+    weighted = ThinPlateSpline.fit(source, target, regularisation=loose)
+    without = ThinPlateSpline.fit(source[5:], target[5:])
+    query = rng.uniform(-70, 70, (300, 2))
+    np.testing.assert_allclose(weighted.apply(query), without.apply(query), atol=1e-4)
+    np.testing.assert_allclose(weighted.apply(source[5:]), target[5:], atol=1e-6)  # exact
+    same = ThinPlateSpline.fit(source, target, regularisation=np.full(40, 0.3))
+    scalar = ThinPlateSpline.fit(source, target, regularisation=0.3)
+    np.testing.assert_allclose(same.apply(query), scalar.apply(query), atol=1e-10)
+    assert "per landmark" in repr(weighted)
+
+
+def test_per_landmark_regularisation_is_checked(rng):
+    source = face_like_landmarks(rng, 10)
+    with pytest.raises(ValueError, match=r"a number or \(10,\)"):
+        ThinPlateSpline.fit(source, source, regularisation=np.ones(9))
+    with pytest.raises(ValueError, match=">= 0"):
+        ThinPlateSpline.fit(source, source, regularisation=np.r_[-1.0, np.ones(9)])
+    doubled = np.vstack([source, source[:1]])
+    with pytest.raises(ValueError, match="landmarks 0 and 10 coincide"):
+        ThinPlateSpline.fit(doubled, doubled, regularisation=np.zeros(11))
+    loose = np.zeros(11)
+    loose[10] = 0.5  # a coincident pair is fine when one of them approximates
+    ThinPlateSpline.fit(doubled, doubled, regularisation=loose)

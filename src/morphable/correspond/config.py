@@ -94,6 +94,12 @@ class CorrespondConfig:
         Landmarks from 2D images: the thin-plate spline approximates them with this
         ``lambda`` (its normalised frame) instead of interpolating every click; 0
         interpolates. 3D landmark files, and warps that cannot smooth, use 0.
+    contour_smoothing : float
+        Landmarks from 2D images: the ``lambda`` of their cheek contour points, which
+        are the outline the image shows rather than fixed points of the face (tens of mm
+        from where a 3D file puts them on a turned head), so the warp follows them far
+        more loosely than the inner points (an approximating spline with per-landmark
+        uncertainty, :meth:`~morphable.transforms.tps.ThinPlateSpline.fit`).
     nicp : NICPConfig
         The non-rigid ICP of ``refine="nicp"`` (:class:`~morphable.correspond.nicp.NICPConfig`).
     flow : FlowConfig
@@ -104,7 +110,7 @@ class CorrespondConfig:
     ------
     ValueError
         At construction, naming the option: an unknown ``warp``, ``fill``, ``refine`` or
-        ``contour``, a negative ``landmark_smoothing``,
+        ``contour``, a negative ``landmark_smoothing`` or ``contour_smoothing``,
         a non-positive ``grid_step``, ``texture_width`` or ``outlier_z``, a negative snap
         tolerance, an empty ``landmark_suffix``, or an algorithm config of the wrong type.
     """
@@ -123,7 +129,8 @@ class CorrespondConfig:
     subject_flow: bool = True
     landmark_prior: LandmarkPriorConfig | None = LandmarkPriorConfig()
     contour: Literal["slide", "fixed"] = "slide"
-    landmark_smoothing: float = 0.01
+    landmark_smoothing: float = 1.0
+    contour_smoothing: float = 100.0
     nicp: NICPConfig = NICPConfig()
     flow: FlowConfig = FlowConfig()
 
@@ -139,8 +146,9 @@ class CorrespondConfig:
             raise bad("refine", "must be one of " + ", ".join(REFINES))
         if self.contour not in CONTOURS:
             raise bad("contour", "must be one of " + ", ".join(CONTOURS))
-        if not (_finite(self.landmark_smoothing) and self.landmark_smoothing >= 0):
-            raise bad("landmark_smoothing", "must be a non-negative number")
+        for name in ("landmark_smoothing", "contour_smoothing"):
+            if not (_finite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise bad(name, "must be a non-negative number")
         if not _positive(self.grid_step):
             raise bad("grid_step", "must be a positive number of mm")
         if isinstance(self.texture_width, bool) or not isinstance(

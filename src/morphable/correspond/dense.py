@@ -382,7 +382,7 @@ def register_scan(
     texture_width: int | None = 512,
     observation: ObservationConfig = ObservationConfig(),
     sliding: np.ndarray | None = None,
-    smoothing: float = 0.0,
+    smoothing: float | np.ndarray = 0.0,
 ) -> Registration:
     """Bring one scan into dense correspondence with the reference (module docstring).
 
@@ -413,9 +413,9 @@ def register_scan(
         to where the warp from the mean bends least
         (:func:`~morphable.transforms.semilandmarks.slide_semilandmarks`), before the
         warp is fitted. Default: none.
-    smoothing : float
-        The warp approximates the landmarks with this smoothing
-        (:func:`~morphable.correspond.warps.fit_warp`); 0 interpolates them.
+    smoothing : float or (l,) float
+        The warp approximates the landmarks with this smoothing, one value or one per
+        landmark (:func:`~morphable.correspond.warps.fit_warp`); 0 interpolates them.
 
     Returns
     -------
@@ -437,6 +437,8 @@ def register_scan(
         flat_landmarks, _ = slide_semilandmarks(
             flat_landmarks, mean_landmarks_uv[use], directions, max_slide=MAX_CONTOUR_SLIDE_MM
         )
+    if np.ndim(smoothing):
+        smoothing = np.asarray(smoothing, dtype=np.float64)[use]
     fitted = fit_warp(flat_landmarks, mean_landmarks_uv[use], warp, smoothing=smoothing)
     warped = fitted.apply(flat[:, :2])
 

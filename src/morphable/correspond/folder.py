@@ -137,6 +137,8 @@ class ReferenceRecord:
         also for files written before the option existed).
     landmark_smoothing : float
         The warp's smoothing of 2D landmarks (0: interpolated).
+    contour_smoothing : float
+        That of their cheek contour points.
     format : str
     """
 
@@ -154,6 +156,7 @@ class ReferenceRecord:
     scans: tuple[str, ...]
     contour: str = "fixed"
     landmark_smoothing: float = 0.0
+    contour_smoothing: float = 0.0
     format: str = REFERENCE_FORMAT
 
     def as_dict(self) -> dict:
@@ -166,6 +169,7 @@ class ReferenceRecord:
             "landmark_prior": self.landmark_prior,
             "contour": self.contour,
             "landmark_smoothing": self.landmark_smoothing,
+            "contour_smoothing": self.contour_smoothing,
             "grid": dict(self.grid),
             "texture_width": self.texture_width,
             "cylinder": dict(self.cylinder),
@@ -202,6 +206,9 @@ class ReferenceRecord:
                 scans=tuple(str(s) for s in data.get("scans", [])),
                 contour=str(data.get("contour", "fixed")),
                 landmark_smoothing=float(data.get("landmark_smoothing", 0.0)),
+                contour_smoothing=float(
+                    data.get("contour_smoothing", data.get("landmark_smoothing", 0.0))
+                ),
                 format=str(data.get("format", REFERENCE_FORMAT)),
             )
         except (KeyError, TypeError, ValueError) as error:

@@ -198,13 +198,22 @@ def contour_semilandmarks(status: tuple[str, ...], config: CorrespondConfig) -> 
     return sliding
 
 
-def landmark_smoothing(status: tuple[str, ...], config: CorrespondConfig) -> float:
-    """The warp's smoothing for these landmarks (:attr:`CorrespondConfig.landmark_smoothing`):
-    0 when every landmark comes from a 3D file or the warp cannot smooth."""
+def landmark_smoothing(status: tuple[str, ...], config: CorrespondConfig) -> float | np.ndarray:
+    """The warp's smoothing for these landmarks: 0 when every landmark comes from a 3D
+    file or the warp cannot smooth; else :attr:`CorrespondConfig.landmark_smoothing`,
+    and :attr:`CorrespondConfig.contour_smoothing` for the cheek contour
+    (:data:`CONTOUR_SEMILANDMARKS`) where it differs: then an (l,) array, one per point.
+    """
     from morphable.correspond.warps import WARPS
 
     from_images = any(s != STATUS_GIVEN for s in status)
-    return config.landmark_smoothing if from_images and WARPS[config.warp].smooths else 0.0
+    if not (from_images and WARPS[config.warp].smooths):
+        return 0.0
+    if config.contour_smoothing == config.landmark_smoothing or len(status) < 68:
+        return config.landmark_smoothing
+    smoothing = np.full(len(status), config.landmark_smoothing)
+    smoothing[list(CONTOUR_SEMILANDMARKS)] = config.contour_smoothing
+    return smoothing
 
 
 def _newer(path: Path, than: Path) -> bool:

@@ -75,12 +75,18 @@ def warp_names() -> tuple[str, ...]:
     return tuple(WARPS)
 
 
-def fit_warp(source: np.ndarray, target: np.ndarray, kind: Warp = "tps", *, smoothing: float = 0.0):
+def fit_warp(
+    source: np.ndarray,
+    target: np.ndarray,
+    kind: Warp = "tps",
+    *,
+    smoothing: float | np.ndarray = 0.0,
+):
     """The 2D warp taking ``source`` (l, 2) landmarks to ``target`` (l, 2), in mm.
 
     ``smoothing > 0`` approximates the landmarks instead of interpolating them, for a
     warp that can (:attr:`WarpSpec.smooths`; the thin-plate spline's ``lambda``, in its
-    normalised frame).
+    normalised frame); an (l,) array gives each landmark its own.
 
     Raises
     ------
@@ -91,7 +97,7 @@ def fit_warp(source: np.ndarray, target: np.ndarray, kind: Warp = "tps", *, smoo
     spec = WARPS.get(kind)
     if spec is None:
         raise ValueError(f"warp must be {_choices()}, got {kind!r}")
-    if smoothing and not spec.smooths:
+    if np.any(smoothing) and not spec.smooths:
         raise ValueError(f"the {kind!r} warp interpolates its landmarks: it cannot smooth")
     return spec.fit(source, target, smoothing)
 

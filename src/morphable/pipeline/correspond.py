@@ -335,7 +335,7 @@ def _register_key(item: RegisterItem) -> tuple:
         item.to_aligned.to_dict(),
     )
     if item.sliding is None or not np.any(item.sliding):
-        return key if not item.smoothing else (*key, item.smoothing)
+        return key if not np.any(item.smoothing) else (*key, item.smoothing)
     return (*key, np.asarray(item.sliding, dtype=bool), item.smoothing)
 
 
@@ -548,6 +548,7 @@ def _write_outputs(out, frame, config, mean_shape, result) -> None:
             scans=tuple(sorted(result.registered)),
             contour=config.contour,
             landmark_smoothing=config.landmark_smoothing,
+            contour_smoothing=config.contour_smoothing,
         ),
         TexturedMesh(mean_shape, frame.reference.triangles, uv=frame.reference.texture_uv),
     )

@@ -168,7 +168,7 @@ class RegisterItem:
     valid: np.ndarray
     to_aligned: Similarity
     sliding: np.ndarray | None = None
-    smoothing: float = 0.0
+    smoothing: float | np.ndarray = 0.0
 
 
 @dataclass(frozen=True, eq=False)

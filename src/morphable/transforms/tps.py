@@ -35,13 +35,20 @@ def _kernel(d2: np.ndarray) -> np.ndarray:
     return out
 
 
-def tps_system(q: np.ndarray, regularisation: float = 0.0) -> np.ndarray:
-    """The ``(n + d + 1)``-square TPS system ``[[K + lambda I, P], [P^T, 0]]`` (module
-    docstring) of landmarks ``q`` (n, d), in the normalised frame they are given in."""
+def _describe(regularisation) -> str:
+    if np.ndim(regularisation) == 0:
+        return f"{regularisation:g}"
+    return f"{np.min(regularisation):g}..{np.max(regularisation):g} per landmark"
+
+
+def tps_system(q: np.ndarray, regularisation: float | np.ndarray = 0.0) -> np.ndarray:
+    """The ``(n + d + 1)``-square TPS system ``[[K + Lambda, P], [P^T, 0]]`` (module
+    docstring) of landmarks ``q`` (n, d), in the normalised frame they are given in;
+    ``Lambda`` is ``regularisation`` on the diagonal (one value, or one per landmark)."""
     n, d = q.shape
     d2 = ((q[:, None, :] - q[None, :, :]) ** 2).sum(axis=-1)
     system = np.zeros((n + d + 1, n + d + 1))
-    system[:n, :n] = _kernel(d2) + regularisation * np.eye(n)
+    system[:n, :n] = _kernel(d2) + np.diag(np.broadcast_to(regularisation, (n,)))
     system[:n, n] = 1.0
     system[:n, n + 1 :] = q
     system[n, :n] = 1.0
@@ -87,8 +94,9 @@ class ThinPlateSpline:
     ----------
     source, target : (n, d) float64
         The landmarks it was fitted to (caller's frame and units).
-    regularisation : float
-        ``lambda`` added to the kernel diagonal (0: exact interpolation).
+    regularisation : float or (n,) float64
+        ``lambda`` added to the kernel diagonal (0: exact interpolation), or one per
+        landmark.
     shift : (d,) float64, scale : float
         The normalisation ``q = (p - shift) / scale`` under which the system was solved
         (centroid and RMS radius of the source), for conditioning. It changes only
@@ -110,7 +118,7 @@ class ThinPlateSpline:
 
     source: np.ndarray
     target: np.ndarray
-    regularisation: float
+    regularisation: float | np.ndarray
     shift: np.ndarray
     scale: float
     weights: np.ndarray
@@ -118,7 +126,11 @@ class ThinPlateSpline:
 
     @classmethod
     def fit(
-        cls, source: np.ndarray, target: np.ndarray, *, regularisation: float = 0.0
+        cls,
+        source: np.ndarray,
+        target: np.ndarray,
+        *,
+        regularisation: float | np.ndarray = 0.0,
     ) -> ThinPlateSpline:
         """Fit the warp taking ``source`` landmarks to ``target`` landmarks.
 
@@ -127,10 +139,13 @@ class ThinPlateSpline:
         source, target : (n, d) float
             Corresponding landmarks, d = 2 or 3, same units; ``n >= d + 1`` and the source
             must not be collinear (2D) / coplanar (3D).
-        regularisation : float, keyword-only
+        regularisation : float or (n,) float, keyword-only
             ``lambda >= 0`` added to the kernel diagonal (in the normalised frame, see the
             class notes): 0 interpolates exactly; larger values smooth (approximate) the
-            landmarks. With ``lambda > 0`` coincident source landmarks are allowed.
+            landmarks. One value per landmark weighs each by how well it is known (an
+            approximating spline with per-landmark variances, Rohr et al., *IEEE TMI*
+            20(6), 2001): a landmark with a large ``lambda`` pulls the warp only weakly.
+            Coincident source landmarks are allowed when not both have ``lambda == 0``.
 
         Returns
         -------
@@ -155,8 +170,14 @@ class ThinPlateSpline:
         n = len(source)
         if len(target) != n:
             raise ValueError(f"source has {n} landmarks but target has {len(target)}")
-        regularisation = float(regularisation)
-        if not (np.isfinite(regularisation) and regularisation >= 0):
+        lam = np.asarray(regularisation, dtype=np.float64)
+        if lam.ndim == 0:
+            regularisation = float(lam)
+        elif lam.shape != (n,):
+            raise ValueError(f"regularisation must be a number or ({n},), got {lam.shape}")
+        else:
+            regularisation = _readonly(lam.copy())
+        if not (np.isfinite(lam).all() and (lam >= 0).all()):
             raise ValueError(f"regularisation must be >= 0, got {regularisation}")
         if n < d + 1:
             raise ValueError(f"a {d}D thin-plate spline needs at least {d + 1} landmarks, got {n}")
@@ -167,10 +188,11 @@ class ThinPlateSpline:
         if scale == 0 or singular[-1] <= AFFINE_RANK_RTOL * singular[0]:
             shape = "collinear" if d == 2 else "coplanar (or collinear)"
             raise ValueError(f"source landmarks are {shape}: the affine part is undetermined")
-        if regularisation == 0:
-            pair = find_coincident_pair(source)
+        exact = np.flatnonzero(np.broadcast_to(lam == 0, (n,)))
+        if len(exact):
+            pair = find_coincident_pair(source[exact])
             if pair is not None:
-                i, j = pair
+                i, j = exact[list(pair)]
                 raise ValueError(
                     f"source landmarks {i} and {j} coincide ({source[i].tolist()}): "
                     "a thin-plate spline needs distinct landmarks (or regularisation > 0)"
@@ -234,7 +256,7 @@ class ThinPlateSpline:
     def __repr__(self) -> str:
         return (
             f"ThinPlateSpline(dim={self.dim}, n_landmarks={len(self.source)}, "
-            f"regularisation={self.regularisation:g})"
+            f"regularisation={_describe(self.regularisation)})"
         )
 
 
