@@ -157,20 +157,36 @@ def test_review_drag_nudge_undo_and_save(page, served_copy, server_for):
     assert "by hand" in page.inner_text(f"#scan-list li[data-id='{SCAN}']")
 
 
-def test_review_3d_shows_the_server_s_mapping_of_the_texture_points(page, served, server_for):
+def test_review_3d_shows_the_server_s_mapping_of_the_texture_points(
+    page, served_copy, server_for
+):
+    from morphable.geometry import Landmarks
+    from morphable.io.landmarks import write_landmarks
+    from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE, texture_to_mesh
     from morphable.serve.folder import ServedFolder
 
-    url = server_for(served)
-    open_review(page, url)
-    folder = ServedFolder(served)
+    folder = ServedFolder(served_copy)
     mesh = folder.load_scan_mesh(folder.find_dataset()[SCAN])
-    # the page maps by the barycentric rule alone: it does not snap points just off the
-    # textured surface onto it, as the server's mapping for correspondence now does
-    from morphable.geometry import Landmarks
-    from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE, texture_to_mesh
-
-    points = read_landmarks(served / f"{SCAN}.pts").points
-    mapped = texture_to_mesh(mesh, Landmarks(points, "image"), snap_tolerance_px=0.0)
+    # the page maps as the server does for correspondence: a point just off the textured
+    # surface snaps onto it (3 px and 1.5 mm), one farther off is off it. Point 0 goes
+    # half a pixel beyond a corner on the texture layout's right edge (a grazing rim:
+    # 1-2 mm per pixel), point 1 40 px beyond.
+    pts = served_copy / f"{SCAN}.pts"
+    points = read_landmarks(pts).points.copy()
+    h, w = mesh.texture.shape[:2]
+    corner = mesh.corner_uv.reshape(-1, 2)
+    corner_px = np.column_stack([corner[:, 0] * w - 0.5, (1 - corner[:, 1]) * h - 0.5])
+    for edge_px in corner_px[np.argsort(-corner_px[:, 0])[:200:10]]:
+        points[0] = edge_px + [0.5, 0.0]
+        points[1] = edge_px + [40.0, 0.0]
+        mapped = texture_to_mesh(mesh, Landmarks(points, "image"))
+        if mapped.status[0] == "snapped" and mapped.status[1] == STATUS_OFF_SURFACE:
+            break
+    else:
+        pytest.fail("no corner of the layout's right edge has a snapping point beside it")
+    write_landmarks(pts, Landmarks(points, "image"))
+    url = server_for(served_copy)
+    open_review(page, url)
     expected = np.array(mapped.landmarks.points, dtype=np.float64)
     expected[[s == STATUS_OFF_SURFACE for s in mapped.status]] = np.nan
     got = np.array(page.evaluate("Array.from(review.state.mapped)"), float).reshape(-1, 3)

@@ -1,11 +1,34 @@
 // Texture pixels <-> points on the mesh, through the texture coordinates (the page's side
 // of morphable.landmarks.texture_to_mesh, "barycentric"): a texture landmark lies on the
-// surface at the point with its barycentric weights in the UV triangle that holds it.
+// surface at the point with its barycentric weights in the UV triangle that holds it. One
+// inside no UV triangle snaps onto the closest point of the nearest one when that is
+// within SNAP_PX texture pixels and SNAP_MM on the surface (the server's rule and
+// tolerances, texture_to_mesh.SNAP_TOLERANCE_PX / _MM); farther off it is off the surface.
 // Pixel convention of morphable.geometry.conventions: x right, y down, pixel centres at
 // integers: x = u w - 0.5, y = (1 - v) h - 0.5.
 
 const CELL = 8; // texture pixels per side of a lookup cell
 const INSIDE_EPS = 1e-9; // as texture_to_mesh._INSIDE_EPS
+export const SNAP_PX = 3.0; // as texture_to_mesh.SNAP_TOLERANCE_PX
+export const SNAP_MM = 1.5; // as texture_to_mesh.SNAP_TOLERANCE_MM
+
+/** [w0, w1, w2, distance]: the closest point of triangle (a, b, c) to p, on an edge. */
+function closestOnEdges(x, y, t) {
+  let best = null;
+  for (const [i, j] of [[0, 1], [1, 2], [2, 0]]) {
+    const ux = t[2 * i], uy = t[2 * i + 1], ex = t[2 * j] - ux, ey = t[2 * j + 1] - uy;
+    const length2 = ex * ex + ey * ey;
+    const s = length2 > 0 ? Math.max(0, Math.min(1, ((x - ux) * ex + (y - uy) * ey) / length2)) : 0;
+    const d = Math.hypot(x - (ux + s * ex), y - (uy + s * ey));
+    if (best === null || d < best[3]) {
+      const w = [0, 0, 0];
+      w[i] = 1 - s;
+      w[j] = s;
+      best = [...w, d];
+    }
+  }
+  return best;
+}
 
 export class UvMap {
   /**
@@ -71,10 +94,57 @@ export class UvMap {
     return best;
   }
 
-  /** Mesh point (mm) of a texture pixel, or null off the surface. */
+  /** {triangle, weights, distance} of the closest point of the nearest UV triangle to a
+   * pixel inside none, searched within SNAP_PX; null when none is that near. */
+  nearest(x, y) {
+    const px = this.px;
+    const reach = Math.ceil(SNAP_PX / CELL);
+    const c = this._col(x), r = this._row(y);
+    let best = null;
+    const seen = new Set();
+    for (let rr = Math.max(0, r - reach); rr <= Math.min(this.rows - 1, r + reach); rr++) {
+      for (let cc = Math.max(0, c - reach); cc <= Math.min(this.cols - 1, c + reach); cc++) {
+        for (const t of this.cells[rr * this.cols + cc]) {
+          if (seen.has(t)) continue;
+          seen.add(t);
+          const [w0, w1, w2, d] = closestOnEdges(x, y, px.subarray(6 * t, 6 * t + 6));
+          if (d <= SNAP_PX && (best === null || d < best.distance)) {
+            best = { triangle: t, weights: [w0, w1, w2], distance: d };
+          }
+        }
+      }
+    }
+    return best;
+  }
+
+  /** Length (mm) on the surface of the texture step from a triangle's point to pixel
+   * (x, y), through the triangle's own texture-to-surface map (Infinity if degenerate). */
+  stepMm(triangle, weights, x, y) {
+    const o = 6 * triangle, px = this.px, p = this.positions, tri = this.triangles;
+    const ax = px[o + 2] - px[o], ay = px[o + 3] - px[o + 1];
+    const bx = px[o + 4] - px[o], by = px[o + 5] - px[o + 1];
+    const det = ax * by - bx * ay;
+    if (Math.abs(det) < 1e-12) return Infinity;
+    const [qx, qy] = [0, 1].map((k) => weights.reduce((sum, w, j) => sum + w * px[o + 2 * j + k], 0));
+    const dx = x - qx, dy = y - qy;
+    const s = (dx * by - bx * dy) / det, u = (ax * dy - dx * ay) / det; // edge coordinates
+    const corner = (k, axis) => p[3 * tri[3 * triangle + k] + axis];
+    let length2 = 0;
+    for (let axis = 0; axis < 3; axis++) {
+      const step = s * (corner(1, axis) - corner(0, axis)) + u * (corner(2, axis) - corner(0, axis));
+      length2 += step * step;
+    }
+    return Math.sqrt(length2);
+  }
+
+  /** Mesh point (mm) of a texture pixel, snapped onto the surface just off it, or null
+   * off the surface. */
   toMesh(x, y) {
-    const hit = this.locate(x, y);
-    if (!hit) return null;
+    let hit = this.locate(x, y);
+    if (!hit) {
+      hit = this.nearest(x, y);
+      if (!hit || this.stepMm(hit.triangle, hit.weights, x, y) > SNAP_MM) return null;
+    }
     const p = this.positions, tri = this.triangles, t = hit.triangle;
     return [0, 1, 2].map((axis) => hit.weights.reduce(
       (sum, w, k) => sum + w * p[3 * tri[3 * t + k] + axis], 0));
