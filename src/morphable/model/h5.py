@@ -443,8 +443,9 @@ def _read_blendshapes(
 def read_model_mean_h5(path: str | os.PathLike) -> ModelMean:
     """The mean face of a model file (:func:`read_model_h5`'s layout), without its bases.
 
-    Reads the shape and colour means, the triangles and the landmarks, and of each basis
-    only its size: about a tenth of a 20 + 20 component model's bytes, and none of the
+    Reads the shape and colour means (and the expression model's mean and the named
+    blendshapes, where the file has them), the triangles and the landmarks, and of each
+    basis only its size: about a tenth of a 20 + 20 component model's bytes, and none of the
     basis checks and re-orthonormalisation of :func:`read_model_h5` (whose means,
     triangles and landmark indices these equal). For a first view of a model (the
     model explorer draws the mean face while the bases are on their way); a file whose
