@@ -277,6 +277,16 @@ def _read_landmarks(path: Path, f: h5py.File, info: dict, shape_mean: np.ndarray
     return indices, names
 
 
+def _open_h5(path: Path) -> h5py.File:
+    """The model file at ``path``, open for reading; FormatError naming it otherwise."""
+    if not path.is_file():
+        raise FormatError(path, "no such file" if not path.exists() else "not a file")
+    try:
+        return h5py.File(path, "r")
+    except OSError as error:
+        raise FormatError(path, f"not an HDF5 file ({error})") from None
+
+
 def read_model_h5(path: str | os.PathLike) -> MorphableModel:
     """Read a statismo / BFM-layout morphable model file.
 
@@ -293,13 +303,7 @@ def read_model_h5(path: str | os.PathLike) -> MorphableModel:
         :data:`BASIS_TOLERANCE`), a file that is not HDF5.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FormatError(path, "no such file" if not path.exists() else "not a file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as error:
-        raise FormatError(path, f"not an HDF5 file ({error})") from None
-    with f:
+    with _open_h5(path) as f:
         shape, points, cells = _read_submodel(path, f, "shape")
         colour = None
         if "color" in f:
@@ -457,13 +461,7 @@ def read_model_mean_h5(path: str | os.PathLike) -> ModelMean:
         Missing dataset or group, wrong shapes, bad landmarks, a file that is not HDF5.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FormatError(path, "no such file" if not path.exists() else "not a file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as error:
-        raise FormatError(path, f"not an HDF5 file ({error})") from None
-    with f:
+    with _open_h5(path) as f:
         shape_mean, k_shape, cells, n = _read_mean(path, f, "shape")
         colour_mean, k_colour = None, 0
         if "color" in f:
