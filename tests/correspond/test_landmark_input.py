@@ -292,3 +292,24 @@ def test_a_scan_the_landmark_stage_found_in_cm_is_registered_in_mm(small_synthet
         (tmp_path / "out-cm" / "registered" / f"{dataset.scans[0].id}.json").read_text()
     )
     assert meta["landmarks"]["scale_to_mm"] == 10.0
+
+
+def test_contour_march_re_places_the_2d_cheek_contour_and_records_it(small_synthetic, tmp_path):
+    data, dataset = small_synthetic
+    write_annotations(dataset, tmp_path / "lm", set())
+    config = CorrespondConfig(
+        landmarks_dir=tmp_path / "lm", grid_step=3.0, texture_width=64, contour="march"
+    )
+    result = correspond_dataset(dataset, tmp_path / "out", config)
+    assert len(result.registered) == len(dataset)
+    moved = []
+    for scan in dataset:
+        meta = json.loads((tmp_path / "out" / "registered" / f"{scan.id}.json").read_text())
+        marched, dropped = (
+            meta["landmarks"]["contour_marched"],
+            meta["landmarks"]["contour_dropped"],
+        )
+        assert set(marched) | set(dropped) <= {0, 1, 2, 3, 4, 12, 13, 14, 15, 16}
+        assert not set(dropped) & set(marched)
+        moved += marched
+    assert moved  # the synthetic heads' cheeks turn within reach of the clicks

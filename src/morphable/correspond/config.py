@@ -29,7 +29,7 @@ FILLS = ("predict", "template", "harmonic")
 #: refinement steps (non-rigid ICP, then the subject flow and the landmark prior)
 REFINES = ("none", "nicp")
 #: How the jaw-contour points of 2D landmarks are taken (:attr:`CorrespondConfig.contour`)
-CONTOURS = ("slide", "fixed")
+CONTOURS = ("march", "slide", "fixed")
 
 
 @dataclass(frozen=True)
@@ -82,14 +82,19 @@ class CorrespondConfig:
         the shape the other subjects' registrations predict from its landmarks
         (:mod:`morphable.correspond.landmark_prior`); None skips it. A subject with too
         few scans of other subjects (``min_training``) is left alone.
-    contour : {"slide", "fixed"}
+    contour : {"march", "slide", "fixed"}
         Landmarks from 2D images (texture clicks or detections, not 3D files): their cheek
         contour points (:data:`~morphable.correspond.inputs.CONTOUR_SEMILANDMARKS`) lie on
-        the outline the image shows, which moves around the face as the head turns, so
-        ``"slide"`` lets each slide around the face (along u of the flattened space, at
-        its height) to where the warp bends least
+        the outline the image shows, which moves around the face as the head turns.
+        ``"slide"`` (the default) lets each slide around the face (along u of the
+        flattened space, at its height) to where the warp bends least
         (:func:`~morphable.transforms.semilandmarks.slide_semilandmarks`); ``"fixed"``
-        takes them where they were clicked. 3D landmark files never slide.
+        takes them where they were clicked. ``"march"`` first re-places each where its
+        scan's surface, followed outward at the point's height in the aligned frame,
+        turns 60 degrees from the front
+        (:func:`~morphable.correspond.contour.march_contour`; missing where the scan does
+        not reach that far), aligns again, then slides them: a pose-free contour, but a
+        narrower face mask (docs/landmark-input.md). 3D landmark files are never moved.
     landmark_smoothing : float
         Landmarks from 2D images: the thin-plate spline approximates them with this
         ``lambda`` (its normalised frame) instead of interpolating every click; 0
@@ -128,7 +133,7 @@ class CorrespondConfig:
     refine: Literal["none", "nicp"] = "none"
     subject_flow: bool = True
     landmark_prior: LandmarkPriorConfig | None = LandmarkPriorConfig()
-    contour: Literal["slide", "fixed"] = "slide"
+    contour: Literal["march", "slide", "fixed"] = "slide"
     landmark_smoothing: float = 1.0
     contour_smoothing: float = 100.0
     nicp: NICPConfig = NICPConfig()

@@ -192,7 +192,7 @@ def contour_semilandmarks(status: tuple[str, ...], config: CorrespondConfig) -> 
     (l,) bool
     """
     sliding = np.zeros(len(status), dtype=bool)
-    if config.contour == "slide" and len(status) >= 68:
+    if config.contour in ("march", "slide") and len(status) >= 68:
         index = np.array(CONTOUR_SEMILANDMARKS)
         sliding[index] = [status[i] != STATUS_GIVEN for i in index]
     return sliding

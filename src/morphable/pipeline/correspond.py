@@ -42,6 +42,7 @@ from morphable.correspond.checks import (
 )
 from morphable.correspond.completion import CompletionConfig, fit_completion, training_rows
 from morphable.correspond.config import CorrespondConfig
+from morphable.correspond.contour import march_contour
 from morphable.correspond.dense import (
     ObservationConfig,
     Registration,
@@ -265,6 +266,35 @@ def _align(landmarks: dict[str, LandmarkResult], config) -> tuple[IncompleteGPAR
             completion = _symmetric_gpa(shapes, mask & ~outliers, mirrored)
     final = {i: replace(landmarks[i], valid=completion.valid[k]) for k, i in enumerate(ids)}
     return completion, final
+
+
+def _march_contours(found, completion, refs, config) -> tuple[dict, bool]:
+    """The landmarks with each 2D cheek contour re-placed where its scan turns from the
+    front (:func:`~morphable.correspond.contour.march_contour`, in the frame of the first
+    alignment), and whether any point changed; each scan's summary lists what moved."""
+    out, changed = {}, False
+    for k, (scan_id, result) in enumerate(found.items()):
+        contour = contour_semilandmarks(result.status, config) & result.valid
+        if not contour.any():
+            out[scan_id] = result
+            continue
+        mesh = refs[scan_id].mesh()
+        done = march_contour(
+            mesh.points,
+            mesh.vertex_normals,
+            result.points,
+            result.valid,
+            contour,
+            completion.result.transforms[k],
+        )
+        summary = {
+            **result.summary,
+            "contour_marched": np.flatnonzero(done.moved).tolist(),
+            "contour_dropped": np.flatnonzero(done.dropped).tolist(),
+        }
+        out[scan_id] = replace(result, points=done.points, valid=done.valid, summary=summary)
+        changed = True
+    return out, changed
 
 
 def _mirror_seen(support: np.ndarray) -> np.ndarray:
@@ -571,8 +601,12 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, kept)
     run = {"workers": workers, "scheduler": scheduler}
     refs = {scan.id: ScanRef.of(scan, kept) for scan in dataset}
     found = _landmark_stage(dataset, config, refs, failed, progress, run, cache)
-    inputs = {k: v.summary for k, v in found.items()}  # scan id -> ScanLandmarks.summary()
     completion, landmarks = _align(found, config)
+    if config.contour == "march":
+        found, marched = _march_contours(found, completion, refs, config)
+        if marched:  # align again: the mean's contour is the re-placed points'
+            completion, landmarks = _align(found, config)
+    inputs = {k: v.summary for k, v in found.items()}  # scan id -> ScanLandmarks.summary()
     frame = _frame(completion, config)
     result = CorrespondResult(frame.reference, failed=failed)
     ids = list(landmarks)
