@@ -380,7 +380,7 @@ class ModelMean:
         return len(self.shape_mean)
 
     def mesh(self) -> TexturedMesh:
-        """The mean shape as a mesh (no colour): what :func:`framing_for` needs."""
+        """The mean shape as a mesh (no colour): what :func:`~morphable.viz.render.framing_for` needs."""
         return TexturedMesh(self.shape_mean, self.triangles)
 
 
