@@ -204,3 +204,98 @@ def test_joint_shape_is_the_same_gaussian(data):
     assert fit.residual_mm < 1e-8
     recombined = model.instance(fit.coefficients.identity, expression=fit.coefficients.expression)
     np.testing.assert_allclose(recombined.points, face, atol=1e-8)
+
+
+# -- offsets aligned onto the subject's neutral ------------------------------------------
+def _rotation(rng, degrees):
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    a = np.radians(degrees)
+    return np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+
+
+def moved_scans(rng, n_subjects=8):
+    """Faces whose expression moves only the first fifth of the vertices (the "mouth"),
+    each expressive scan also turned, shifted and scaled as a whole, as a frame fixed by
+    aligning every whole scan leaves it; returns the scans, the true offsets and labels."""
+    mean = rng.normal(size=(N_POINTS, 3)) * 40 + [0, 0, 100]
+    identity_modes = rng.normal(size=(3, N_POINTS, 3)) * [[[3.0]], [[2.0]], [[1.0]]]
+    mouth = N_POINTS // 5
+    modes = {}
+    for e in ("happy", "sad"):
+        modes[e] = np.zeros((N_POINTS, 3))
+        modes[e][:mouth] = rng.normal(size=(mouth, 3)) * 3.0
+    shapes, offsets, subjects, emotions = [], [], [], []
+    for s in range(n_subjects):
+        face = mean + np.tensordot(rng.normal(size=3), identity_modes, axes=1)
+        for emotion in EMOTIONS:
+            offset = np.zeros((N_POINTS, 3)) if emotion == "neutral" else (
+                rng.uniform(1.0, 2.0) * modes[emotion]
+            )
+            scan = face + offset
+            if emotion != "neutral":
+                centre = scan.mean(axis=0)
+                scan = rng.uniform(0.97, 1.06) * (scan - centre) @ _rotation(
+                    rng, rng.uniform(1, 3)
+                ).T + centre + rng.uniform(-5, 5, size=3)
+            shapes.append(scan)
+            offsets.append(offset)
+            subjects.append(f"S{s:02d}")
+            emotions.append(emotion)
+    return np.array(shapes), np.array(offsets), subjects, emotions, modes
+
+
+def test_align_to_neutral_removes_the_scan_motion(rng):
+    from morphable.alignment.procrustes import procrustes
+    from morphable.model.expression import align_to_neutral
+
+    shapes, offsets, _, _, _ = moved_scans(rng, 2)
+    neutral, scan, true = shapes[0], shapes[1], offsets[1]
+    got = align_to_neutral(scan, neutral).apply(scan) - neutral
+    np.testing.assert_allclose(got, true, atol=1e-8)
+    # a plain Procrustes on all vertices spreads the mouth's motion over the whole face
+    plain = procrustes(scan, neutral).transform.apply(scan) - neutral
+    assert np.abs(plain[N_POINTS // 5 :]).max() > 0.1
+    # rigid: no scale is estimated, so a scaled scan keeps its size difference
+    rigid = align_to_neutral(scan, neutral, scaling=False)
+    assert rigid.scale == 1.0
+    with pytest.raises(ValueError, match="keep"):
+        align_to_neutral(scan, neutral, keep=0.0)
+
+
+def test_aligned_expression_offsets_are_free_of_the_scan_motion(rng, tmp_path):
+    from morphable.model.h5 import read_model_h5, write_model_h5
+
+    shapes, offsets, subjects, emotions, modes = moved_scans(rng)
+    tri = [[0, 1, 2]]
+    plain = build_expression_model(shapes, None, tri, subjects, emotions, tangent=False)
+    built = build_expression_model(
+        shapes, None, tri, subjects, emotions, tangent=False, align="similarity"
+    )
+    model = built.model
+    assert plain.model.expression_alignment == "none" and not plain.alignments
+    assert model.expression_alignment == "similarity"
+    # the offsets are the expression alone: two modes, exactly the true ones
+    assert model.expression.n_components == 2
+    true = np.stack([modes["happy"].ravel(), modes["sad"].ravel()], axis=1)
+    q, _ = np.linalg.qr(true)
+    cosines = np.linalg.svd(q.T @ model.expression.basis, compute_uv=False)
+    np.testing.assert_allclose(cosines, 1.0, atol=1e-8)
+    happy = np.array([e == "happy" for e in emotions])
+    np.testing.assert_allclose(model.blendshapes[0], offsets[happy].mean(axis=0), atol=1e-8)
+    # without the alignment the motion takes components of its own
+    assert plain.model.expression.n_components > 2
+    # a scan is fitted with its pose: reproduced in its own frame, its identity the
+    # subject's neutral and its expression the true offset in the neutral's frame
+    fit = model.project_joint(shapes[1])
+    assert fit.residual_mm < 1e-6
+    np.testing.assert_allclose(fit.neutral, built.alignments[1].inverse().apply(shapes[0]),
+                               atol=1e-6)
+    face = model.instance(fit.coefficients.identity, expression=fit.coefficients.expression)
+    np.testing.assert_allclose(face.points, shapes[0] + offsets[1], atol=1e-6)
+    # the choice travels with the model file
+    write_model_h5(tmp_path / "m.h5", model)
+    assert read_model_h5(tmp_path / "m.h5").expression_alignment == "similarity"
+    with pytest.raises(ValueError, match="align must be"):
+        build_expression_model(shapes, None, tri, subjects, emotions, align="affine")

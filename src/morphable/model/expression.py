@@ -34,19 +34,23 @@ neutral, and the subject's offsets from it join the expression PCA in a second p
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from morphable.alignment.procrustes import procrustes
 from morphable.model.model import MorphableModel, SubModel, _JointSystem, submodel_from_pca
 from morphable.model.pca import fit_pca
+from morphable.transforms.similarity import Similarity
 
 __all__ = [
+    "ALIGNMENTS",
     "NEUTRAL",
     "ExpressionBuild",
     "ExpressionSplit",
     "ScanCoefficients",
     "SubjectProjection",
+    "align_to_neutral",
     "build_expression_model",
     "identity_consistency",
     "nearest_mean_labels",
@@ -58,6 +62,84 @@ __all__ = [
 
 #: The emotion label of a subject's neutral scans.
 NEUTRAL = "neutral"
+
+#: How :func:`build_expression_model` maps each scan onto its subject's neutral before
+#: the offset is taken: not at all, by a rigid motion, or by a similarity (rigid + scale).
+ALIGNMENTS = ("none", "rigid", "similarity")
+#: Fraction of the vertices (those an expression moves least) the trimmed Procrustes of
+#: :func:`align_to_neutral` is fitted on: the mouth, cheeks and brows move, the rest not.
+ALIGN_KEEP = 0.5
+#: Most refits of the trimmed Procrustes (it stops once the kept vertices repeat).
+ALIGN_ITERATIONS = 20
+
+
+def align_to_neutral(
+    face: np.ndarray,
+    neutral: np.ndarray,
+    *,
+    scaling: bool = True,
+    keep: float = ALIGN_KEEP,
+    iterations: int = ALIGN_ITERATIONS,
+) -> Similarity:
+    """The similarity that maps an expression scan onto its subject's neutral face on the
+    vertices the expression moves least (trimmed least squares).
+
+    A registered scan's frame is fixed by aligning the *whole* scan (generalised
+    Procrustes), so an expression that opens the mouth or lifts the cheeks also shifts,
+    turns and scales the rest of the face; its offset from the neutral then carries that
+    motion besides the expression. Here a Procrustes fit (:func:`~morphable.alignment.
+    procrustes.procrustes`) on all vertices is refitted on the fraction ``keep`` of
+    vertices with the smallest residual, until that set no longer changes (at most
+    ``iterations`` refits): the moving parts of the face (the mouth region) drop out.
+
+    Parameters
+    ----------
+    face, neutral : (N, 3) float
+        Corresponding vertices, mm.
+    scaling : bool
+        Estimate a scale (similarity, default) or not (rigid).
+    keep : float in (0, 1]
+        Fraction of the vertices each refit uses.
+    iterations : int >= 1
+
+    Returns
+    -------
+    Similarity
+        Maps ``face`` into the neutral's frame: ``face' = s R face + t``.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(1)
+    >>> neutral = rng.normal(size=(200, 3)) * 40
+    >>> smiled = neutral.copy()
+    >>> smiled[:40] += rng.normal(size=(40, 3)) * 5      # the mouth moves
+    >>> angle = np.radians(4)
+    >>> r = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0],
+    ...               [0, 0, 1]])
+    >>> scan = 1.05 * smiled @ r.T + [3.0, -2.0, 1.0]    # and the frame moves with it
+    >>> back = align_to_neutral(scan, neutral).apply(scan)
+    >>> bool(np.allclose(back, smiled))
+    True
+    """
+    a = np.asarray(face, dtype=np.float64)
+    b = np.asarray(neutral, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3 or a.shape != b.shape:
+        raise ValueError(f"face and neutral must both be (N, 3), got {a.shape} and {b.shape}")
+    if not 0.0 < keep <= 1.0:
+        raise ValueError(f"keep must lie in (0, 1], got {keep}")
+    if iterations < 1:
+        raise ValueError(f"iterations must be >= 1, got {iterations}")
+    n_keep = max(3, int(round(keep * len(a))))
+    chosen = np.arange(len(a))
+    transform = procrustes(a, b, scaling=scaling).transform
+    for _ in range(iterations):
+        residual = np.linalg.norm(transform.apply(a) - b, axis=1)
+        subset = np.sort(np.argpartition(residual, n_keep - 1)[:n_keep])
+        if np.array_equal(subset, chosen):
+            break
+        chosen = subset
+        transform = procrustes(a[chosen], b[chosen], scaling=scaling).transform
+    return transform
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,11 +212,16 @@ class ExpressionBuild:
     split : ExpressionSplit
     estimated_neutrals : dict of str to (N, 3) float64
         For each subject without a neutral scan, its estimated neutral face, mm.
+    alignments : dict of int to Similarity
+        With ``align`` other than ``"none"``: for each training face that gave an offset
+        (index into the training faces), the transform that mapped it onto its subject's
+        neutral (its inverse maps the model's face of that scan back to the scan's frame).
     """
 
     model: MorphableModel
     split: ExpressionSplit
     estimated_neutrals: dict[str, np.ndarray]
+    alignments: dict[int, Similarity] = field(default_factory=dict)
 
 
 def _subject_neutrals(shapes, subjects, neutral_idx) -> dict[str, np.ndarray]:
@@ -162,6 +249,7 @@ def build_expression_model(
     n_identity: int | None = None,
     n_expression: int | None = None,
     estimate_missing_neutrals: bool = True,
+    align: str = "none",
     landmark_indices: np.ndarray | None = None,
     landmark_names: Sequence[str] | None = None,
     sample_ids: Sequence[str] | None = None,
@@ -188,6 +276,14 @@ def build_expression_model(
     estimate_missing_neutrals : bool
         Add the offsets of subjects without a neutral scan, from their estimated neutral
         (module docstring), to the expression PCA.
+    align : {"none", "rigid", "similarity"}
+        Map each scan onto its subject's neutral (:func:`align_to_neutral`, trimmed
+        Procrustes on the vertices the expression moves least) before its offset is
+        taken, so that the offsets hold the expression without the rigid (and, with
+        ``"similarity"``, size) change of frame between the scans; stored as the model's
+        ``expression_alignment``. Its faces are then in the neutral's frame, and a scan is
+        fitted with a pose (``project_joint(..., pose=True)``). ``"none"`` (default):
+        offsets in the frame of the correspondence, as BFM 2017.
     landmark_indices, landmark_names, sample_ids
         As :func:`~morphable.model.model.build_model`.
     dtype : {"float64", "float32"}
@@ -235,6 +331,8 @@ def build_expression_model(
             f"subjects with a {neutral!r} face; have {len(split.neutral)} and "
             f"{len(split.expression)}"
         )
+    if align not in ALIGNMENTS:
+        raise ValueError(f"align must be one of {ALIGNMENTS}, got {align!r}")
     dtype = np.dtype(dtype)
     neutral_faces = s[split.neutral]
     identity_shape = submodel_from_pca(
@@ -256,7 +354,16 @@ def build_expression_model(
     # their spread about the subject's mean neutral): so "no expression" is a face of the
     # expression model, and its mean is the population's average offset
     offset_faces = np.sort(np.concatenate([split.neutral, split.expression]))
-    deltas = np.stack([s[i] - neutrals[subjects[i]] for i in offset_faces])
+    alignments: dict[int, Similarity] = {}
+
+    def offset(i: int, neutral_face: np.ndarray) -> np.ndarray:
+        if align == "none":
+            return s[i] - neutral_face
+        transform = align_to_neutral(s[i], neutral_face, scaling=align == "similarity")
+        alignments[int(i)] = transform
+        return transform.apply(s[i]) - neutral_face
+
+    deltas = np.stack([offset(i, neutrals[subjects[i]]) for i in offset_faces])
     delta_emotions = [emotions[i] for i in offset_faces]
     expression = _expression_submodel(deltas, n_expression, dtype)
 
@@ -273,7 +380,7 @@ def build_expression_model(
             members = [i for i in split.estimated if subjects[i] == subject]
             fit = project_subject(first, s[np.asarray(members)])
             estimated[subject] = fit.neutral
-            extra.extend(s[i] - fit.neutral for i in members)
+            extra.extend(offset(i, fit.neutral) for i in members)
             extra_emotions.extend(emotions[i] for i in members)
         deltas = np.concatenate([deltas, np.stack(extra)])
         delta_emotions += extra_emotions
@@ -299,9 +406,10 @@ def build_expression_model(
         expression=expression,
         blendshape_names=names,
         blendshapes=blendshapes,
+        expression_alignment=align,
         **common,
     )
-    return ExpressionBuild(model, split, estimated)
+    return ExpressionBuild(model, split, estimated, alignments)
 
 
 @dataclass(frozen=True, eq=False)

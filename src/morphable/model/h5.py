@@ -128,6 +128,8 @@ def write_model_h5(
             if model.landmark_indices is None
             else model.landmark_indices.tolist(),
         }
+        if model.expression is not None:
+            info["expression_alignment"] = model.expression_alignment
         if model.blendshapes is not None:
             info["blendshape_names"] = list(model.blendshape_names)
             # (B, 3N), vertex-interleaved like every model vector, mm
@@ -325,6 +327,9 @@ def read_model_h5(path: str | os.PathLike) -> MorphableModel:
                 expression=expression,
                 blendshape_names=blendshape_names,
                 blendshapes=blendshapes,
+                expression_alignment=str(info.get("expression_alignment", "none"))
+                if expression is not None
+                else "none",
             )
         except ValueError as error:
             raise FormatError(path, str(error)) from None

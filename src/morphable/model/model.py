@@ -32,6 +32,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy import stats
 
+from morphable.alignment.procrustes import procrustes as _procrustes
 from morphable.geometry import Landmarks, TexturedMesh
 from morphable.model.pca import PCAResult, fit_pca, normalise_signs, to_tangent
 
@@ -47,6 +48,11 @@ __all__ = [
     "mahalanobis",
     "submodel_from_pca",
 ]
+
+#: values of :attr:`MorphableModel.expression_alignment`
+EXPRESSION_ALIGNMENTS = ("none", "rigid", "similarity")
+#: pose / coefficient alternations of :meth:`MorphableModel.project_joint` with ``pose``
+POSE_ITERATIONS = 6
 
 #: tolerance on |B^T B - I| when a basis is accepted as orthonormal (float64 inputs)
 ORTHONORMAL_TOLERANCE = 1e-6
@@ -448,6 +454,11 @@ class MorphableModel:
     blendshapes : (B, N, 3) float64, optional
         Named offsets from the neutral face, mm (e.g. each emotion's mean offset); only
         with an expression model.
+    expression_alignment : {"none", "rigid", "similarity"}
+        How each training scan was mapped onto its subject's neutral before its offset
+        was taken (:func:`~morphable.model.expression.build_expression_model`'s
+        ``align``). Other than ``"none"``, the model's faces lie in the neutral's frame
+        and :meth:`project_joint` fits a face's pose by default.
     """
 
     shape: SubModel
@@ -462,6 +473,7 @@ class MorphableModel:
     expression: SubModel | None = None
     blendshape_names: tuple[str, ...] = ()
     blendshapes: np.ndarray | None = None
+    expression_alignment: str = "none"
 
     def __post_init__(self) -> None:
         if not isinstance(self.shape, SubModel):
@@ -528,6 +540,14 @@ class MorphableModel:
                 )
             object.__setattr__(self, "blendshapes", shapes)
         object.__setattr__(self, "blendshape_names", names)
+        alignment = str(self.expression_alignment)
+        if alignment not in EXPRESSION_ALIGNMENTS:
+            raise ValueError(
+                f"expression_alignment must be one of {EXPRESSION_ALIGNMENTS}, got {alignment!r}"
+            )
+        if alignment != "none" and self.expression is None:
+            raise ValueError(f"expression_alignment {alignment!r} needs an expression model")
+        object.__setattr__(self, "expression_alignment", alignment)
 
     # -- properties ----------------------------------------------------------------------
     @property
@@ -740,6 +760,7 @@ class MorphableModel:
         regularisation: float = 0.0,
         n_identity: int | None = None,
         n_expression: int | None = None,
+        pose: bool | None = None,
     ) -> JointProjection:
         """Identity and expression coefficients of a face, fitted together.
 
@@ -764,6 +785,14 @@ class MorphableModel:
             overlap).
         n_identity, n_expression : int, optional
             Use only the leading components of each part.
+        pose : bool, optional
+            Also fit a rigid motion (a similarity with ``expression_alignment ==
+            "similarity"``) from the model's frame to the face's: alternately the face
+            is mapped into the model's frame and projected, and the model face is
+            Procrustes-aligned onto the face (:data:`POSE_ITERATIONS` rounds). ``points``,
+            ``neutral`` and ``residual_mm`` are then in the face's frame. Default: where
+            the model's expression offsets were aligned (``expression_alignment`` other
+            than ``"none"``), whose faces lie in their neutral's frame, not the scan's.
 
         Returns
         -------
@@ -800,12 +829,38 @@ class MorphableModel:
         f0 = system.expected_scale(vectors)
         cs, ce = np.empty((len(vectors), ks)), np.empty((len(vectors), ke))
         neutral, fitted = np.empty_like(vectors), np.empty_like(vectors)
-        for j in range(len(vectors)):
-            one = slice(j, j + 1)
-            f, cs[j], e = system.solve(shared[one], per_scan[one], regularisation, f0[j])
+        if pose is None:
+            pose = self.expression_alignment != "none"
+
+        def solve_one(x: np.ndarray, j: int) -> None:
+            sh, ps = system.projections(system.residual_base(x[None]))
+            f, cs[j], e = system.solve(sh, ps, regularisation, float(system.expected_scale(x[None])[0]))
             ce[j] = e[0]
             neutral[j], face_j = system.face(f, cs[j], e)
             fitted[j] = face_j[0]
+
+        for j in range(len(vectors)):
+            if not pose:
+                one = slice(j, j + 1)
+                f, cs[j], e = system.solve(shared[one], per_scan[one], regularisation, f0[j])
+                ce[j] = e[0]
+                neutral[j], face_j = system.face(f, cs[j], e)
+                fitted[j] = face_j[0]
+                continue
+            scan = vectors[j].reshape(-1, 3)
+            to_scan = None  # model frame -> the face's frame
+            x = vectors[j]
+            for _ in range(POSE_ITERATIONS):
+                solve_one(x, j)
+                to_scan = _procrustes(
+                    fitted[j].reshape(-1, 3),
+                    scan,
+                    scaling=self.expression_alignment == "similarity",
+                ).transform
+                x = to_scan.inverse().apply(scan).ravel()
+            solve_one(x, j)
+            fitted[j] = to_scan.apply(fitted[j].reshape(-1, 3)).ravel()
+            neutral[j] = to_scan.apply(neutral[j].reshape(-1, 3)).ravel()
         residual = np.linalg.norm((vectors - fitted).reshape(len(vectors), -1, 3), axis=2)
         residual = residual.mean(axis=1)
         beta = None
