@@ -46,9 +46,25 @@ Figures
   against the true expressive face, of the fitted face's identity part against the true
   neutral, and seconds per fit. Target: with expression >= 20 % lower 3D error, <= 10 s.
 
+* **Bound** (printed with the held-out figures): the error of ours were each left-out
+  scan's expression known exactly: the true neutral reconstructed with ``T - 1`` identity
+  components (at most all of them). No split of ``T`` between the identity model and any
+  expression model gets below it, so where it exceeds 0.85 x mixed the target cannot be
+  met by modelling expression better.
+
+Frames and alignment: ``--frame aligned`` maps every scan (noisy and truth alike) by the
+similarity that aligns it onto the mean of all scans (three generalised-Procrustes
+rounds on all vertices), as the pipeline's aligned frame does, so an expressive scan is
+moved and scaled against its neutral; ``--align rigid|similarity`` builds our model with
+each scan aligned onto its subject's neutral before its offset is taken
+(:func:`~morphable.model.expression.align_to_neutral`), whose faces are then in the
+neutral's frame: both models then reconstruct each scan with a fitted pose (the same
+alternation for both; ``project_joint(pose=True)``), so that neither gets freedoms the
+other lacks.
+
 Usage: ``python benchmarks/bench_expression.py [--prior ict|procedural] [--subjects 30]
-[--noise 0.3] [--seed 0] [--fit 0]``; exits 1 when a target is missed, 0 (skipping) where
-the ICT file is absent.
+[--noise 0.3] [--seed 0] [--fit 0] [--frame true|aligned] [--align none|rigid|similarity]``;
+exits 1 when a target is missed, 0 (skipping) where the ICT file is absent.
 """
 
 from __future__ import annotations
@@ -113,6 +129,35 @@ def synthesise(prior, n_subjects: int, noise: float, seed: int):
     )
     q, _ = np.linalg.qr(modes)
     return noisy, truth, subjects, emotions, tri, q
+
+
+def aligned_frame(noisy: np.ndarray, truth: np.ndarray, rounds: int = 3) -> None:
+    """Map each scan (and its truth, by the same similarity) onto the mean of all scans,
+    in place: the pipeline's aligned frame (generalised Procrustes on all vertices)."""
+    from morphable.alignment.procrustes import procrustes
+
+    for _ in range(rounds):
+        mean = noisy.mean(axis=0)
+        for i in range(len(noisy)):
+            transform = procrustes(noisy[i], mean).transform
+            noisy[i], truth[i] = transform.apply(noisy[i]), transform.apply(truth[i])
+
+
+def with_pose(reconstruct, scan: np.ndarray, *, scaling: bool) -> np.ndarray:
+    """``reconstruct`` (a function of an ``(N, 3)`` face in the model's frame) with a fitted
+    pose: the same alternation as ``project_joint(pose=True)``, for the mixed model."""
+    from morphable.alignment.procrustes import procrustes
+    from morphable.model.model import POSE_ITERATIONS, POSE_TOLERANCE_MM
+
+    x, previous = scan, None
+    for _ in range(POSE_ITERATIONS):
+        to_scan = procrustes(reconstruct(x), scan, scaling=scaling).transform
+        x = to_scan.inverse().apply(scan)
+        placed = to_scan.apply(reconstruct(x))
+        if previous is not None and np.abs(placed - previous).max() < POSE_TOLERANCE_MM:
+            break
+        previous = placed
+    return to_scan.apply(reconstruct(x))
 
 
 def errors_mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -222,6 +267,18 @@ def main(argv=None) -> int:
     parser.add_argument("--noise", type=float, default=0.3, help="mm per coordinate")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fit", type=int, default=0, help="synthetic photographs to fit")
+    parser.add_argument(
+        "--frame",
+        choices=("true", "aligned"),
+        default="true",
+        help="the prior's frame, or each scan aligned onto the mean (the pipeline's)",
+    )
+    parser.add_argument(
+        "--align",
+        choices=("none", "rigid", "similarity"),
+        default="none",
+        help="align each scan onto its subject's neutral before the offset (ours)",
+    )
     args = parser.parse_args(argv)
     from morphable.synth.registry import load_prior
 
@@ -237,17 +294,28 @@ def main(argv=None) -> int:
         prior, args.subjects, args.noise, args.seed
     )
     n_faces, n_points = noisy.shape[:2]
+    if args.frame == "aligned":
+        aligned_frame(noisy, truth)
     print(
         f"prior {args.prior}: {args.subjects} subjects x {len(EMOTIONS)} emotions, "
         f"{n_points} face vertices, noise {args.noise} mm/coordinate, seed {args.seed}; "
-        f"true expression subspace: {true_space.shape[1]} modes"
+        f"true expression subspace: {true_space.shape[1]} modes; frame {args.frame}, "
+        f"offsets aligned: {args.align}"
     )
+    align = args.align
+    pose = align != "none"
     subjects_arr, emotions_arr = np.asarray(subjects), np.asarray(emotions)
     ids = [f"{s}_{e}" for s, e in zip(subjects, emotions, strict=True)]
-    full = build_expression_model(noisy, None, tri, subjects, emotions, tangent=True).model
+    full = build_expression_model(
+        noisy, None, tri, subjects, emotions, tangent=True, align=align
+    ).model
     mixed_full = build_model(noisy, None, tri, tangent=True)
 
-    errors = {t: {"ours": [], "mixed": []} for t in BUDGETS}
+    errors = {t: {"ours": [], "mixed": [], "bound": []} for t in BUDGETS}
+    # every component of the mixed model: the whole span of the training faces, which no
+    # model of the same faces (ours included: its identity and expression parts lie in it)
+    # gets below, whatever its component count
+    span_errors = []
     splits = {t: [] for t in BUDGETS}
     held_neutrals = {t: np.empty_like(noisy) for t in BUDGETS}
     predicted = {t: {"ours": [None] * n_faces, "mixed": [None] * n_faces} for t in BUDGETS}
@@ -257,10 +325,13 @@ def main(argv=None) -> int:
         tr_subjects = [subjects[i] for i in train]
         tr_emotions = [emotions[i] for i in train]
         model = build_expression_model(
-            noisy[train], None, tri, tr_subjects, tr_emotions, tangent=True
+            noisy[train], None, tri, tr_subjects, tr_emotions, tangent=True, align=align
         ).model
         mixed = build_model(noisy[train], None, tri, tangent=True)
         expressive = test[emotions_arr[test] != "neutral"]
+        if not pose:
+            rec = mixed.shape.reconstruct(noisy[expressive].reshape(len(expressive), -1))
+            span_errors.append(errors_mm(rec.reshape(-1, n_points, 3), truth[expressive]))
         for t in BUDGETS:
             k, m = split_budget(model, t)
             splits[t].append((k, m))
@@ -273,8 +344,26 @@ def main(argv=None) -> int:
                 errors_mm(fit.points[[local[i] for i in expressive]], truth[expressive])
             )
             sub = mixed.shape.truncated(min(t, mixed.shape.n_components))
-            rec = sub.reconstruct(noisy[expressive].reshape(len(expressive), -1))
+            if pose:
+                rec = np.stack(
+                    [
+                        with_pose(
+                            lambda y, sub=sub: sub.reconstruct(y.ravel()).reshape(-1, 3),
+                            noisy[i],
+                            scaling=align == "similarity",
+                        )
+                        for i in expressive
+                    ]
+                )
+            else:
+                rec = sub.reconstruct(noisy[expressive].reshape(len(expressive), -1))
             errors[t]["mixed"].append(errors_mm(rec.reshape(-1, n_points, 3), truth[expressive]))
+            # the bound: the expression known exactly, T - 1 identity components
+            identity = model.shape.truncated(min(t - 1, model.shape.n_components))
+            true_neutral = truth[test[emotions_arr[test] == "neutral"][0]]
+            rebuilt = identity.reconstruct(true_neutral.ravel()).reshape(-1, 3)
+            bound = errors_mm(rebuilt, true_neutral)
+            errors[t]["bound"].append(np.tile(bound, len(expressive)))
             # emotion from coefficients, class means from the other subjects
             table = training_coefficients(
                 ours, noisy[train], [ids[i] for i in train], tr_subjects, tr_emotions
@@ -289,13 +378,21 @@ def main(argv=None) -> int:
 
     failed = []
     print("\nheld-out happy + sad reconstruction, per-vertex error vs truth, mm")
+    if span_errors:
+        span = np.concatenate(span_errors)
+        print(f"  the whole training span (mixed, all components): {stats(span)}")
     for t in BUDGETS:
         ours, mix = np.concatenate(errors[t]["ours"]), np.concatenate(errors[t]["mixed"])
         ratio = ours.mean() / mix.mean()
+        bound = np.concatenate(errors[t]["bound"])
         k, m = np.round(np.mean(splits[t], axis=0)).astype(int)
         print(f"  T = {t:3d}  ours (K~{k} + M~{m}): {stats(ours)}")
         print(f"          mixed ({t}):        {stats(mix)}")
         print(f"          ratio ours / mixed (mean): {ratio:.3f}  (<= {TARGET_RECONSTRUCTION})")
+        print(
+            f"          bound (true expression, {t - 1} identity comp. at most): "
+            f"{stats(bound)}; / mixed {bound.mean() / mix.mean():.3f}"
+        )
         if ratio > TARGET_RECONSTRUCTION:
             failed.append(f"reconstruction at T={t}: {ratio:.3f}")
 

@@ -251,6 +251,7 @@ _BUILD_FIELDS = {
     "dtype": ("dtype", lambda v: v),
     "components": ("n_components", lambda v: v),
     "expression": ("expression", lambda v: v),
+    "expression_align": ("expression_align", lambda v: v),
 }
 #: the tables a `--config` file may hold
 _CONFIG_TABLES = ("correspond", "build")
@@ -929,14 +930,23 @@ def build(
             "subjects have a neutral scan; the mixed model then goes to OUT/models/mixed.h5."
         ),
     ] = True,
+    expression_align: Annotated[
+        str,
+        typer.Option(
+            help="none, rigid or similarity: map each scan onto its subject's neutral "
+            "(on the vertices expressions move least) before its expression offset."
+        ),
+    ] = "none",
     config: ConfigOption = None,
 ) -> None:
     """Landmark (where missing) -> correspond -> PCA: OUT/model.h5 and OUT/models/<group>.h5."""
     from morphable.model.build import DTYPES, GROUP_BY
+    from morphable.model.expression import ALIGNMENTS
     from morphable.pipeline.build import build_dataset
 
     _check_choice("--group-by", group_by, GROUP_BY)
     _check_choice("--dtype", dtype, DTYPES)
+    _check_choice("--expression-align", expression_align, ALIGNMENTS)
     tables = _config_tables(config)
     correspond_config = _correspond_config(ctx, tables, config)
     build_config = _build_config(ctx, tables, config)

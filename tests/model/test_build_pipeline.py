@@ -216,3 +216,17 @@ def test_no_expression_keeps_the_mixed_model_in_model_h5(correspond_dir, tmp_pat
     assert result.expression_model is None and result.models["mixed"] == tmp_path / "model.h5"
     assert not read_model_h5(tmp_path / "model.h5").has_expression
     assert not (tmp_path / "coefficients.csv").exists()
+
+
+def test_expression_offsets_aligned_onto_the_neutrals(correspond_dir, tmp_path):
+    config = BuildConfig(group_by="none", evaluate=False, expression_align="similarity")
+    build_models(correspond_dir, tmp_path, config)
+    model = read_model_h5(tmp_path / "model.h5")
+    assert model.expression_alignment == "similarity"
+    summary = json.loads((tmp_path / "build.json").read_text())["expression"]
+    assert summary["offset_alignment"] == "similarity"
+    # each training scan is still reproduced: its pose is fitted with its coefficients
+    rows = list(csv.DictReader((tmp_path / "coefficients.csv").open()))
+    assert max(float(r["residual_mm"]) for r in rows) < 1e-2
+    with pytest.raises(ValueError, match="expression_align"):
+        BuildConfig(expression_align="affine")

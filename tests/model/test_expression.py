@@ -230,15 +230,19 @@ def moved_scans(rng, n_subjects=8):
     for s in range(n_subjects):
         face = mean + np.tensordot(rng.normal(size=3), identity_modes, axes=1)
         for emotion in EMOTIONS:
-            offset = np.zeros((N_POINTS, 3)) if emotion == "neutral" else (
-                rng.uniform(1.0, 2.0) * modes[emotion]
+            offset = (
+                np.zeros((N_POINTS, 3))
+                if emotion == "neutral"
+                else (rng.uniform(1.0, 2.0) * modes[emotion])
             )
             scan = face + offset
             if emotion != "neutral":
                 centre = scan.mean(axis=0)
-                scan = rng.uniform(0.97, 1.06) * (scan - centre) @ _rotation(
-                    rng, rng.uniform(1, 3)
-                ).T + centre + rng.uniform(-5, 5, size=3)
+                scan = (
+                    rng.uniform(0.97, 1.06) * (scan - centre) @ _rotation(rng, rng.uniform(1, 3)).T
+                    + centre
+                    + rng.uniform(-5, 5, size=3)
+                )
             shapes.append(scan)
             offsets.append(offset)
             subjects.append(f"S{s:02d}")
@@ -290,8 +294,9 @@ def test_aligned_expression_offsets_are_free_of_the_scan_motion(rng, tmp_path):
     # subject's neutral and its expression the true offset in the neutral's frame
     fit = model.project_joint(shapes[1])
     assert fit.residual_mm < 1e-6
-    np.testing.assert_allclose(fit.neutral, built.alignments[1].inverse().apply(shapes[0]),
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        fit.neutral, built.alignments[1].inverse().apply(shapes[0]), atol=1e-6
+    )
     face = model.instance(fit.coefficients.identity, expression=fit.coefficients.expression)
     np.testing.assert_allclose(face.points, shapes[0] + offsets[1], atol=1e-6)
     # the choice travels with the model file

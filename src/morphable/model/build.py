@@ -91,6 +91,7 @@ from morphable.model.export import (
     write_mean_and_extremes,
 )
 from morphable.model.expression import (
+    ALIGNMENTS,
     build_expression_model,
     can_build_expression,
     identity_consistency,
@@ -177,6 +178,11 @@ class BuildConfig:
     expression : bool
         Also build identity and expression apart (module docstring) when the faces allow
         it (:func:`~morphable.model.expression.can_build_expression`).
+    expression_align : {"none", "rigid", "similarity"}
+        Map each scan onto its subject's neutral before its expression offset is taken
+        (:func:`~morphable.model.expression.build_expression_model`'s ``align``); recorded
+        in ``model.h5`` and ``build.json``. Default ``"none"``: offsets in the aligned frame
+        of the correspondence (docs/expression.md says what the alignment changes).
     missing : {"keep", "reestimate"}
         What the faces' unobserved vertices (``filled_vertices`` of each registration)
         hold in the PCA: the correspondence stage's prediction as it is (``"keep"``: a
@@ -210,6 +216,7 @@ class BuildConfig:
     dtype: str = "float64"
     expression: bool = True
     missing: str = "keep"
+    expression_align: str = "none"
 
     def __post_init__(self) -> None:
         if self.group_by not in GROUP_BY:
@@ -217,6 +224,10 @@ class BuildConfig:
         for name in ("tangent", "evaluate", "expression"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        if self.expression_align not in ALIGNMENTS:
+            raise ValueError(
+                f"expression_align must be one of {ALIGNMENTS}, got {self.expression_align!r}"
+            )
         if self.n_components is not None and (
             isinstance(self.n_components, bool)
             or not isinstance(self.n_components, int)
@@ -584,7 +595,12 @@ def build_models(
     expression_summary = None
     if with_expression:
         expression_summary = _write_expression(
-            out, data, tangent=tangent, n_components=n_components, dtype=dtype
+            out,
+            data,
+            tangent=tangent,
+            n_components=n_components,
+            dtype=dtype,
+            align=config.expression_align,
         )
 
     if evaluate:
@@ -640,7 +656,13 @@ def build_models(
 
 
 def _write_expression(
-    out: Path, data: TrainingSet, *, tangent: bool, n_components: int | None, dtype: str
+    out: Path,
+    data: TrainingSet,
+    *,
+    tangent: bool,
+    n_components: int | None,
+    dtype: str,
+    align: str = "none",
 ) -> dict:
     """Build identity and expression apart and write ``model.h5``, ``coefficients.csv``,
     the blendshape meshes, the expression previews and (with ``eos-py``) the eos files.
@@ -659,6 +681,7 @@ def _write_expression(
         landmark_indices=data.landmark_indices,
         sample_ids=data.ids,
         dtype=dtype,
+        align=align,
     )
     model = built.model
     write_model_h5(out / "model.h5", model, build_time=REPRODUCIBLE_BUILD_TIME)
@@ -691,6 +714,7 @@ def _write_expression(
         "identity_shape_components": model.shape.n_components,
         "identity_colour_components": model.colour.n_components,
         "expression_components": model.expression.n_components,
+        "offset_alignment": model.expression_alignment,
         "expression_total_variance_mm2": model.expression.total_variance,
         "colour_expression": "not modelled: the colour model is the neutral faces'",
         "blendshapes": list(model.blendshape_names),

@@ -51,8 +51,10 @@ __all__ = [
 
 #: values of :attr:`MorphableModel.expression_alignment`
 EXPRESSION_ALIGNMENTS = ("none", "rigid", "similarity")
-#: pose / coefficient alternations of :meth:`MorphableModel.project_joint` with ``pose``
-POSE_ITERATIONS = 6
+#: most pose / coefficient alternations of :meth:`MorphableModel.project_joint` with
+#: ``pose``; it stops earlier once no vertex of the fitted face moves by POSE_TOLERANCE_MM
+POSE_ITERATIONS = 30
+POSE_TOLERANCE_MM = 1e-5
 
 #: tolerance on |B^T B - I| when a basis is accepted as orthonormal (float64 inputs)
 ORTHONORMAL_TOLERANCE = 1e-6
@@ -789,7 +791,8 @@ class MorphableModel:
             Also fit a rigid motion (a similarity with ``expression_alignment ==
             "similarity"``) from the model's frame to the face's: alternately the face
             is mapped into the model's frame and projected, and the model face is
-            Procrustes-aligned onto the face (:data:`POSE_ITERATIONS` rounds). ``points``,
+            Procrustes-aligned onto the face (until the fitted face stops moving, at
+            most :data:`POSE_ITERATIONS` rounds). ``points``,
             ``neutral`` and ``residual_mm`` are then in the face's frame. Default: where
             the model's expression offsets were aligned (``expression_alignment`` other
             than ``"none"``), whose faces lie in their neutral's frame, not the scan's.
@@ -834,7 +837,9 @@ class MorphableModel:
 
         def solve_one(x: np.ndarray, j: int) -> None:
             sh, ps = system.projections(system.residual_base(x[None]))
-            f, cs[j], e = system.solve(sh, ps, regularisation, float(system.expected_scale(x[None])[0]))
+            f, cs[j], e = system.solve(
+                sh, ps, regularisation, float(system.expected_scale(x[None])[0])
+            )
             ce[j] = e[0]
             neutral[j], face_j = system.face(f, cs[j], e)
             fitted[j] = face_j[0]
@@ -849,7 +854,7 @@ class MorphableModel:
                 continue
             scan = vectors[j].reshape(-1, 3)
             to_scan = None  # model frame -> the face's frame
-            x = vectors[j]
+            x, previous = vectors[j], None
             for _ in range(POSE_ITERATIONS):
                 solve_one(x, j)
                 to_scan = _procrustes(
@@ -858,6 +863,10 @@ class MorphableModel:
                     scaling=self.expression_alignment == "similarity",
                 ).transform
                 x = to_scan.inverse().apply(scan).ravel()
+                placed = to_scan.apply(fitted[j].reshape(-1, 3))
+                if previous is not None and np.abs(placed - previous).max() < POSE_TOLERANCE_MM:
+                    break
+                previous = placed
             solve_one(x, j)
             fitted[j] = to_scan.apply(fitted[j].reshape(-1, 3)).ravel()
             neutral[j] = to_scan.apply(neutral[j].reshape(-1, 3)).ravel()
