@@ -131,16 +131,62 @@ def synthesise(prior, n_subjects: int, noise: float, seed: int):
     return noisy, truth, subjects, emotions, tri, q
 
 
-def aligned_frame(noisy: np.ndarray, truth: np.ndarray, rounds: int = 3) -> None:
+def aligned_frame(noisy: np.ndarray, truth: np.ndarray, rounds: int = 3) -> list:
     """Map each scan (and its truth, by the same similarity) onto the mean of all scans,
-    in place: the pipeline's aligned frame (generalised Procrustes on all vertices)."""
+    in place: the pipeline's aligned frame (generalised Procrustes on all vertices).
+    Returns each scan's similarity (prior frame -> aligned frame)."""
     from morphable.alignment.procrustes import procrustes
 
+    moved = [None] * len(noisy)
     for _ in range(rounds):
         mean = noisy.mean(axis=0)
         for i in range(len(noisy)):
             transform = procrustes(noisy[i], mean).transform
             noisy[i], truth[i] = transform.apply(noisy[i]), transform.apply(truth[i])
+            moved[i] = transform if moved[i] is None else moved[i].compose(transform)
+    return moved
+
+
+def transfer_figures(noisy, prior_truth, moved, tri, subjects, emotions, seed) -> None:
+    """In the aligned frame, with and without the offsets aligned onto the neutrals: each
+    blendshape against the true mean offset, and expression transfer (a scan's expression
+    coefficients on 5 other subjects' neutral identity) against the other subject's true
+    neutral plus the scan's true offset, mm (both in the prior's frame)."""
+    neutral_of = {
+        s: i for i, (s, e) in enumerate(zip(subjects, emotions, strict=True)) if e == "neutral"
+    }
+    expressive = [i for i, e in enumerate(emotions) if e != "neutral"]
+    true_offset = {i: prior_truth[i] - prior_truth[neutral_of[subjects[i]]] for i in expressive}
+    size = [moved[i].scale / moved[neutral_of[subjects[i]]].scale for i in expressive]
+    print(
+        "\nexpression transfer in the aligned frame (each expressive scan's size against its "
+        f"neutral's: {min(size):.3f}-{max(size):.3f})"
+    )
+    for align in ("none", "similarity"):
+        model = build_expression_model(
+            noisy, None, tri, subjects, emotions, tangent=True, align=align
+        ).model
+        fits = model.project_joint(noisy)
+        parts = []
+        for k, name in enumerate(model.blendshape_names):
+            mean = np.mean([true_offset[i] for i in expressive if emotions[i] == name], axis=0)
+            parts.append(f"{name} {errors_mm(model.blendshapes[k], mean).mean():.3f}")
+        rng = np.random.default_rng(seed)
+        errs = []
+        others = sorted(neutral_of)
+        for i in expressive:
+            for o in rng.choice([s for s in others if s != subjects[i]], 5, replace=False):
+                n = neutral_of[o]
+                face = model.instance(
+                    fits.coefficients.identity[n], expression=fits.coefficients.expression[i]
+                ).points
+                back = moved[n].inverse().apply(face)
+                errs.append(errors_mm(back, prior_truth[n] + true_offset[i]).mean())
+        print(
+            f"  offsets aligned {align:10s}: blendshape vs true mean offset, mean per vertex "
+            f"{', '.join(parts)} mm; transfer {np.mean(errs):.3f} mm "
+            f"(p95 {np.percentile(errs, 95):.3f}, max {np.max(errs):.3f})"
+        )
 
 
 def with_pose(reconstruct, scan: np.ndarray, *, scaling: bool) -> np.ndarray:
@@ -294,8 +340,9 @@ def main(argv=None) -> int:
         prior, args.subjects, args.noise, args.seed
     )
     n_faces, n_points = noisy.shape[:2]
+    prior_truth, moved = truth.copy(), None
     if args.frame == "aligned":
-        aligned_frame(noisy, truth)
+        moved = aligned_frame(noisy, truth)
     print(
         f"prior {args.prior}: {args.subjects} subjects x {len(EMOTIONS)} emotions, "
         f"{n_points} face vertices, noise {args.noise} mm/coordinate, seed {args.seed}; "
@@ -461,6 +508,8 @@ def main(argv=None) -> int:
             f"  thesis-style, in-sample {name}: best Fisher ratio {sep.fisher[best]:.2f} "
             f"(component {best + 1}); best one-vs-rest AUC per emotion: {aucs}"
         )
+    if moved is not None:
+        transfer_figures(noisy, prior_truth, moved, tri, subjects, emotions, args.seed)
     if args.fit > 0:
         failed += fitting(prior, args.subjects, args.fit, args.seed)
     print(f"\ntime {time.perf_counter() - start:.1f} s")
