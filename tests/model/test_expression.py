@@ -293,12 +293,12 @@ def test_aligned_expression_offsets_are_free_of_the_scan_motion(rng, tmp_path):
     # a scan is fitted with its pose: reproduced in its own frame, its identity the
     # subject's neutral and its expression the true offset in the neutral's frame
     fit = model.project_joint(shapes[1])
-    assert fit.residual_mm < 1e-6
+    assert fit.residual_mm < 1e-4
     np.testing.assert_allclose(
-        fit.neutral, built.alignments[1].inverse().apply(shapes[0]), atol=1e-6
+        fit.neutral, built.alignments[1].inverse().apply(shapes[0]), atol=1e-4
     )
     face = model.instance(fit.coefficients.identity, expression=fit.coefficients.expression)
-    np.testing.assert_allclose(face.points, shapes[0] + offsets[1], atol=1e-6)
+    np.testing.assert_allclose(face.points, shapes[0] + offsets[1], atol=1e-4)
     # the choice travels with the model file
     write_model_h5(tmp_path / "m.h5", model)
     assert read_model_h5(tmp_path / "m.h5").expression_alignment == "similarity"

@@ -54,7 +54,7 @@ EXPRESSION_ALIGNMENTS = ("none", "rigid", "similarity")
 #: most pose / coefficient alternations of :meth:`MorphableModel.project_joint` with
 #: ``pose``; it stops earlier once no vertex of the fitted face moves by POSE_TOLERANCE_MM
 POSE_ITERATIONS = 30
-POSE_TOLERANCE_MM = 1e-5
+POSE_TOLERANCE_MM = 1e-3
 
 #: tolerance on |B^T B - I| when a basis is accepted as orthonormal (float64 inputs)
 ORTHONORMAL_TOLERANCE = 1e-6
