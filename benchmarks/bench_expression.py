@@ -150,7 +150,7 @@ def aligned_frame(noisy: np.ndarray, truth: np.ndarray, rounds: int = 3) -> list
 def transfer_figures(noisy, prior_truth, moved, tri, subjects, emotions, seed) -> None:
     """In the aligned frame, with and without the offsets aligned onto the neutrals: each
     blendshape against the true mean offset, and expression transfer (a scan's expression
-    coefficients on 5 other subjects' neutral identity) against the other subject's true
+    coefficients on 5 other subjects' neutral identities) against the other subject's true
     neutral plus the scan's true offset, mm (both in the prior's frame)."""
     neutral_of = {
         s: i for i, (s, e) in enumerate(zip(subjects, emotions, strict=True)) if e == "neutral"
@@ -175,7 +175,8 @@ def transfer_figures(noisy, prior_truth, moved, tri, subjects, emotions, seed) -
         errs = []
         others = sorted(neutral_of)
         for i in expressive:
-            for o in rng.choice([s for s in others if s != subjects[i]], 5, replace=False):
+            pool = [s for s in others if s != subjects[i]]
+            for o in rng.choice(pool, min(5, len(pool)), replace=False):
                 n = neutral_of[o]
                 face = model.instance(
                     fits.coefficients.identity[n], expression=fits.coefficients.expression[i]
@@ -411,6 +412,8 @@ def main(argv=None) -> int:
             rebuilt = identity.reconstruct(true_neutral.ravel()).reshape(-1, 3)
             bound = errors_mm(rebuilt, true_neutral)
             errors[t]["bound"].append(np.tile(bound, len(expressive)))
+            if pose:  # a pose fit of every training scan per held-out subject: too slow
+                continue
             # emotion from coefficients, class means from the other subjects
             table = training_coefficients(
                 ours, noisy[train], [ids[i] for i in train], tr_subjects, tr_emotions
@@ -486,7 +489,9 @@ def main(argv=None) -> int:
             print(f"  {name}: " + " ".join(f"{a:.1f}" for a in angles))
 
     print("\nemotion classification, leave one subject out (3 classes, nearest class mean)")
-    for t in BUDGETS:
+    if pose:
+        print("  held out: not computed with --align (a pose fit of every training scan)")
+    for t in BUDGETS if not pose else ():
         acc = {
             who: float(np.mean([p == e for p, e in zip(predicted[t][who], emotions, strict=True)]))
             for who in ("ours", "mixed")
