@@ -60,7 +60,10 @@ each scan aligned onto its subject's neutral before its offset is taken
 (:func:`~morphable.model.expression.align_to_neutral`), whose faces are then in the
 neutral's frame: both models then reconstruct each scan with a fitted pose (the same
 alternation for both; ``project_joint(pose=True)``), so that neither gets freedoms the
-other lacks.
+other lacks; the held-out emotion classification is then skipped (it would need a pose
+fit of every training scan per held-out subject). With ``--frame aligned`` the
+blendshapes and expression transfer (:func:`transfer_figures`) are scored against the
+truth with and without aligned offsets.
 
 Usage: ``python benchmarks/bench_expression.py [--prior ict|procedural] [--subjects 30]
 [--noise 0.3] [--seed 0] [--fit 0] [--frame true|aligned] [--align none|rigid|similarity]``;
