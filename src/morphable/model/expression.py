@@ -87,10 +87,11 @@ def align_to_neutral(
     A registered scan's frame is fixed by aligning the *whole* scan (generalised
     Procrustes), so an expression that opens the mouth or lifts the cheeks also shifts,
     turns and scales the rest of the face; its offset from the neutral then carries that
-    motion besides the expression. Here a Procrustes fit (:func:`~morphable.alignment.
-    procrustes.procrustes`) on all vertices is refitted on the fraction ``keep`` of
-    vertices with the smallest residual, until that set no longer changes (at most
-    ``iterations`` refits): the moving parts of the face (the mouth region) drop out.
+    motion besides the expression. Here a Procrustes fit
+    (:func:`~morphable.alignment.procrustes.procrustes`) on all vertices is refitted on
+    the fraction ``keep`` of vertices with the smallest residual, until that set no longer
+    changes (at most ``iterations`` refits): the moving parts of the face (the mouth
+    region) drop out.
 
     Parameters
     ----------
