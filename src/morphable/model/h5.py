@@ -183,13 +183,18 @@ def _version(path: Path, f: h5py.File, prefix: str) -> tuple[int, int]:
     return int(np.asarray(major[()]).reshape(-1)[0]), int(np.asarray(minor[()]).reshape(-1)[0])
 
 
-def _read_submodel(path: Path, f: h5py.File, group: str) -> tuple[SubModel, np.ndarray, np.ndarray]:
+def _group_mean(path: Path, f: h5py.File, group: str) -> tuple[np.ndarray, tuple[int, int]]:
+    """A statismo group's mean ((3N,) float64) and version, after checking both."""
     if group not in f:
         raise FormatError(path, f"missing group /{group}")
     major, minor = _version(path, f, f"{group}/")
     if (major, minor) not in ((0, 8), (0, 9)) and major != 1:
         raise FormatError(path, f"/{group}: unsupported statismo version {major}.{minor}")
-    mean = _dataset(path, f, f"{group}/model/mean", ndim=1).astype(np.float64)
+    return _dataset(path, f, f"{group}/model/mean", ndim=1).astype(np.float64), (major, minor)
+
+
+def _read_submodel(path: Path, f: h5py.File, group: str) -> tuple[SubModel, np.ndarray, np.ndarray]:
+    mean, (major, minor) = _group_mean(path, f, group)
     basis = _dataset(path, f, f"{group}/model/pcaBasis", ndim=2).astype(np.float64)
     variances = _dataset(path, f, f"{group}/model/pcaVariance", ndim=1).astype(np.float64)
     noise = _dataset(path, f, f"{group}/model/noiseVariance", ndim=1).astype(np.float64)
@@ -395,12 +400,7 @@ def _read_mean(path: Path, f: h5py.File, group: str) -> tuple[np.ndarray, int, n
 
     The checks of :func:`_read_submodel` that do not need the basis's values.
     """
-    if group not in f:
-        raise FormatError(path, f"missing group /{group}")
-    major, minor = _version(path, f, f"{group}/")
-    if (major, minor) not in ((0, 8), (0, 9)) and major != 1:
-        raise FormatError(path, f"/{group}: unsupported statismo version {major}.{minor}")
-    mean = _dataset(path, f, f"{group}/model/mean", ndim=1).astype(np.float64)
+    mean, _ = _group_mean(path, f, group)
     shapes = {}
     for name in ("model/pcaBasis", "representer/points"):
         node = f.get(f"{group}/{name}")
