@@ -193,6 +193,29 @@ def _group_mean(path: Path, f: h5py.File, group: str) -> tuple[np.ndarray, tuple
     return _dataset(path, f, f"{group}/model/mean", ndim=1).astype(np.float64), (major, minor)
 
 
+def _checked_cells(
+    path: Path, group: str, cells: np.ndarray, mean: np.ndarray, basis_shape: tuple, n: int
+) -> np.ndarray:
+    """(3, M) int64 ``cells`` of a group of ``n`` points, after checking them, the mean's
+    length and the basis's rows against ``n``."""
+    if cells.shape[0] != 3:
+        raise FormatError(path, f"/{group}/representer/cells must be (3, M), found {cells.shape}")
+    if cells.dtype.kind not in "iu":
+        raise FormatError(path, f"/{group}/representer/cells must hold integers")
+    if mean.shape != (3 * n,):
+        raise FormatError(path, f"/{group}/model/mean must have {3 * n} values, found {mean.size}")
+    if basis_shape[0] != 3 * n:
+        raise FormatError(
+            path, f"/{group}/model/pcaBasis must be ({3 * n}, K), found {tuple(basis_shape)}"
+        )
+    cells = cells.astype(np.int64)
+    if cells.size and (cells.min() < 0 or cells.max() >= n):
+        raise FormatError(
+            path, f"/{group}/representer/cells: vertex index out of range ({n} points)"
+        )
+    return cells
+
+
 def _read_submodel(path: Path, f: h5py.File, group: str) -> tuple[SubModel, np.ndarray, np.ndarray]:
     mean, (major, minor) = _group_mean(path, f, group)
     basis = _dataset(path, f, f"{group}/model/pcaBasis", ndim=2).astype(np.float64)
@@ -203,16 +226,7 @@ def _read_submodel(path: Path, f: h5py.File, group: str) -> tuple[SubModel, np.n
     if points.shape[0] != 3:
         raise FormatError(path, f"/{group}/representer/points must be (3, N), found {points.shape}")
     n = points.shape[1]
-    if cells.shape[0] != 3:
-        raise FormatError(path, f"/{group}/representer/cells must be (3, M), found {cells.shape}")
-    if cells.dtype.kind not in "iu":
-        raise FormatError(path, f"/{group}/representer/cells must hold integers")
-    if mean.shape != (3 * n,):
-        raise FormatError(path, f"/{group}/model/mean must have {3 * n} values, found {mean.size}")
-    if basis.shape[0] != 3 * n:
-        raise FormatError(
-            path, f"/{group}/model/pcaBasis must be ({3 * n}, K), found {basis.shape}"
-        )
+    cells = _checked_cells(path, group, cells, mean, basis.shape, n)
     k = basis.shape[1]
     if variances.shape != (k,):
         raise FormatError(
@@ -233,11 +247,6 @@ def _read_submodel(path: Path, f: h5py.File, group: str) -> tuple[SubModel, np.n
     if k:  # re-orthonormalise the float32 columns so the in-memory model is exact
         q, r = np.linalg.qr(basis)
         basis = q * np.sign(np.diag(r))
-    cells = cells.astype(np.int64)
-    if cells.size and (cells.min() < 0 or cells.max() >= n):
-        raise FormatError(
-            path, f"/{group}/representer/cells: vertex index out of range ({n} points)"
-        )
     normal_name = f"{_EXTRA}/{group}TangentNormal"
     normal = None
     if normal_name in f:
@@ -414,20 +423,7 @@ def _read_mean(path: Path, f: h5py.File, group: str) -> tuple[np.ndarray, int, n
                           f"found {shapes['representer/points']}")  # fmt: skip
     n = shapes["representer/points"][1]
     cells = _dataset(path, f, f"{group}/representer/cells", ndim=2)
-    if cells.shape[0] != 3:
-        raise FormatError(path, f"/{group}/representer/cells must be (3, M), found {cells.shape}")
-    if cells.dtype.kind not in "iu":
-        raise FormatError(path, f"/{group}/representer/cells must hold integers")
-    if mean.shape != (3 * n,):
-        raise FormatError(path, f"/{group}/model/mean must have {3 * n} values, found {mean.size}")
-    if shapes["model/pcaBasis"][0] != 3 * n:
-        raise FormatError(path, f"/{group}/model/pcaBasis must be ({3 * n}, K), "
-                          f"found {shapes['model/pcaBasis']}")  # fmt: skip
-    cells = cells.astype(np.int64)
-    if cells.size and (cells.min() < 0 or cells.max() >= n):
-        raise FormatError(
-            path, f"/{group}/representer/cells: vertex index out of range ({n} points)"
-        )
+    cells = _checked_cells(path, group, cells, mean, shapes["model/pcaBasis"], n)
     return mean, shapes["model/pcaBasis"][1], cells, n
 
 
