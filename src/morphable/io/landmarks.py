@@ -45,6 +45,7 @@ import io
 import json
 import math
 import os
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -68,6 +69,7 @@ __all__ = [
     "write_bnd",
     "write_csv",
     "write_landmarks",
+    "write_mesh_csv",
     "write_ljson",
     "write_pts",
 ]
@@ -453,6 +455,17 @@ def write_csv(path: str | os.PathLike, landmarks: Landmarks) -> None:
 
     Raises ``ValueError`` for a group name containing ``;`` (the group separator).
     """
+    buffer = io.StringIO(newline="")
+    _write_csv_rows(buffer, landmarks)
+    with atomic_write(path, "w", newline="") as handle:
+        handle.write(buffer.getvalue())
+
+
+def _write_csv_rows(
+    buffer: io.StringIO, landmarks: Landmarks, extra: Mapping[str, Sequence[str]] | None = None
+) -> None:
+    """The CSV of :func:`write_csv` into ``buffer``, with ``extra`` columns (name -> one
+    text per point) after the group (and vertex) column."""
     names = list(landmarks.groups)
     for name in names:
         if _GROUP_SEPARATOR in name:
@@ -462,19 +475,19 @@ def write_csv(path: str | os.PathLike, landmarks: Landmarks) -> None:
         for i in idx.tolist():
             if name not in membership[i]:
                 membership[i].append(name)
+    extra = dict(extra or {})
     columns = ["x", "y", "z"][: landmarks.points.shape[1]] + ["group"]
     if landmarks.vertex_indices is not None:
         columns.append("vertex")
-    buffer = io.StringIO(newline="")
+    columns += list(extra)
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(columns)
     for i, point in enumerate(landmarks.points.tolist()):
         row = [repr(v) for v in point] + [_GROUP_SEPARATOR.join(membership[i])]
         if landmarks.vertex_indices is not None:
             row.append(str(int(landmarks.vertex_indices[i])))
+        row += [str(values[i]) for values in extra.values()]
         writer.writerow(row)
-    with atomic_write(path, "w", newline="") as handle:
-        handle.write(buffer.getvalue())
 
 
 @dataclass(frozen=True, eq=False)
@@ -520,6 +533,32 @@ def read_mesh_csv(path: str | os.PathLike) -> MeshLandmarkFile:
         return tuple(r[columns.index(name)].strip() for r in rows[1:])
 
     return MeshLandmarkFile(landmarks, column("status"), column("source"))
+
+
+def write_mesh_csv(
+    path: str | os.PathLike,
+    landmarks: Landmarks,
+    status: Sequence[str],
+    source: Sequence[str],
+) -> None:
+    """Write mesh landmarks with each point's status and source, atomically: the columns
+    :func:`read_mesh_csv` reads back (``x,y,z,group,status,source``).
+
+    Raises
+    ------
+    ValueError
+        ``landmarks`` is not 3D, or ``status`` / ``source`` do not hold one entry per point.
+    """
+    if landmarks.space != "mesh":
+        raise ValueError(f"mesh landmarks must be 3D, got space {landmarks.space!r}")
+    if len(status) != landmarks.n_points or len(source) != landmarks.n_points:
+        raise ValueError(
+            f"{landmarks.n_points} landmarks but {len(status)} statuses and {len(source)} sources"
+        )
+    buffer = io.StringIO(newline="")
+    _write_csv_rows(buffer, landmarks, {"status": status, "source": source})
+    with atomic_write(path, "w", newline="") as handle:
+        handle.write(buffer.getvalue())
 
 
 # -- dispatch ------------------------------------------------------------------------------
