@@ -106,6 +106,7 @@ _STAGES = {
     "refinement": ("non-rigid refinement", "scans"),
     "subject flow": ("subject flow", "subjects"),
     "landmark prior": ("landmark prior", "scans"),
+    "refining landmarks": ("refining landmarks", "scans"),
     "writing": ("writing registrations", "scans"),
     "read": ("reading registered faces", "faces"),
     "models": ("building models", "models"),
@@ -937,6 +938,19 @@ def build(
             "(on the vertices expressions move least) before its expression offset."
         ),
     ] = "none",
+    refine_landmarks: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="Rounds of model-based landmark refinement: register, fit a shape model of "
+            "the other subjects to each scan, replace landmarks farther than "
+            "--landmark-threshold from its prediction (OUT/refine/), register again.",
+        ),
+    ] = 0,
+    landmark_threshold: Annotated[
+        float,
+        typer.Option(min=0.1, help="With --refine-landmarks: replace beyond this, mm."),
+    ] = 10.0,
     config: ConfigOption = None,
 ) -> None:
     """Landmark (where missing) -> correspond -> PCA: OUT/model.h5 and OUT/models/<group>.h5."""
@@ -961,6 +975,8 @@ def build(
             workers=workers,
             scheduler=scheduler,
             cache=cache_dir,
+            refine_landmarks=refine_landmarks,
+            landmark_threshold_mm=landmark_threshold,
         )
     groups = ", ".join(f"{name} {count}" for name, count in sorted(result.groups.items()))
     _out.print(

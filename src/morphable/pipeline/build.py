@@ -16,11 +16,14 @@ from pathlib import Path
 
 from morphable.correspond.config import CorrespondConfig
 from morphable.correspond.inputs import landmark_path
+from morphable.correspond.model_landmarks import DEFAULT_THRESHOLD_MM
 from morphable.dataset import Dataset, find_scans
+from morphable.errors import MorphableError
 from morphable.model.build import BuildConfig, BuildResult, build_models, failure_rows
 from morphable.model.build_files import write_failures
 from morphable.pipeline.correspond import correspond_dataset
 from morphable.pipeline.landmark import landmark_dataset
+from morphable.pipeline.refine_landmarks import refine_dataset_landmarks, refined_config
 
 __all__ = ["build_dataset"]
 
@@ -35,6 +38,8 @@ def build_dataset(
     workers: int | None = None,
     scheduler: str | None = None,
     cache: Path | None = None,
+    refine_landmarks: int = 0,
+    landmark_threshold_mm: float = DEFAULT_THRESHOLD_MM,
 ) -> BuildResult:
     """Landmark (where files are missing), correspond into ``out/correspond``, build.
 
@@ -61,6 +66,16 @@ def build_dataset(
     cache : Path, keyword-only, optional
         Content-addressed store of finished registrations (e.g. ``out / "cache"``): a
         re-run skips them (:func:`~morphable.pipeline.correspond.correspond_dataset`).
+    refine_landmarks : int, keyword-only
+        Rounds of model-based landmark refinement (issue 18; 0: none). Each round
+        registers the scans into ``out/refine/correspond`` and checks every landmark
+        from an image against a shape model of the other subjects fitted to its scan
+        (:func:`~morphable.pipeline.refine_landmarks.refine_dataset_landmarks`), writing
+        the refined landmarks and ``landmarks_refined.csv`` to ``out/refine/landmarks``;
+        the last correspondence, into ``out/correspond``, reads them. Only for ``.pts``
+        landmark files (3D files are taken as given).
+    landmark_threshold_mm : float, keyword-only
+        A landmark farther than this from the model's prediction is replaced, mm.
 
     Returns
     -------
@@ -72,12 +87,20 @@ def build_dataset(
     Raises
     ------
     MorphableError
-        Fewer than two scans could be landmarked or registered (nothing to build).
+        Fewer than two scans could be landmarked or registered (nothing to build), or
+        ``refine_landmarks`` with 3D landmark files (nothing to refine).
     """
     config = BuildConfig() if config is None else config  # validated before the long run
     if not isinstance(config, BuildConfig):
         raise TypeError(f"config must be a BuildConfig, got {type(config).__name__}")
     correspond_config = correspond_config or CorrespondConfig()
+    if refine_landmarks < 0:
+        raise ValueError(f"refine_landmarks must be >= 0, got {refine_landmarks!r}")
+    if refine_landmarks and not correspond_config.landmark_suffix.lower().endswith(".pts"):
+        raise MorphableError(
+            f"--refine-landmarks: landmark files {correspond_config.landmark_suffix!r} are 3D, "
+            "taken as given; only landmarks from images (.pts) are refined"
+        )
     dataset = find_scans(Path(dataset_dir))
     missing = [s for s in dataset if not landmark_path(s, correspond_config).is_file()]
     if missing and correspond_config.landmark_suffix == ".pts":
@@ -95,15 +118,21 @@ def build_dataset(
         landmark_failed = {s.scan_id: s.error or "no landmarks found" for s in landmarked.failed}
     else:
         landmark_failed = {}
-    correspond_dataset(
-        dataset,
-        Path(out) / "correspond",
-        correspond_config,
-        progress=progress,
-        workers=workers,
-        scheduler=scheduler,
-        cache=cache,
-    )
+    run = {"progress": progress, "workers": workers, "scheduler": scheduler, "cache": cache}
+    final_config = correspond_config
+    for _ in range(refine_landmarks):
+        first = Path(out) / "refine" / "correspond"
+        correspond_dataset(dataset, first, final_config, **run)
+        refined = refine_dataset_landmarks(
+            dataset,
+            first,
+            Path(out) / "refine" / "landmarks",
+            correspond_config,
+            threshold_mm=landmark_threshold_mm,
+            progress=progress,
+        )
+        final_config = refined_config(correspond_config, refined)
+    correspond_dataset(dataset, Path(out) / "correspond", final_config, **run)
     result = build_models(Path(out) / "correspond", out, config, progress=progress)
     failures = failure_rows(result.skipped, result.dropped, landmark_failed)
     if failures != result.failures:
