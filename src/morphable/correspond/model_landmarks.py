@@ -33,6 +33,7 @@ from scipy.spatial import cKDTree
 
 from morphable.alignment.procrustes import procrustes
 from morphable.geometry.closest import closest_points_on_mesh
+from morphable.geometry.validation import frozen
 from morphable.transforms.similarity import Similarity
 
 __all__ = [
@@ -58,9 +59,7 @@ FIT_SAMPLES = 4000
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
-    array = np.array(array, dtype=np.float64)
-    array.flags.writeable = False
-    return array
+    return frozen(np.array(array, dtype=np.float64))  # an own, read-only copy
 
 
 @dataclass(frozen=True, eq=False)

@@ -74,7 +74,6 @@ MAX_TRAINING = 200
 REPORT = "landmarks_refined.csv"
 #: the source of a replaced landmark
 SOURCE_MODEL = "model"
-_MESH_CSV = ".mesh.csv"
 _FRAME_JSON = ".frame.json"
 
 
@@ -110,25 +109,18 @@ def refined_config(config: CorrespondConfig, refined: RefinedLandmarks) -> Corre
     return replace(config, landmarks_dir=refined.landmarks_dir)
 
 
-def _base(config: CorrespondConfig) -> str | None:
-    suffix = config.landmark_suffix
-    return suffix[: -len(".pts")] if suffix.lower().endswith(".pts") else None
+def _sidecars(pts: Path) -> tuple[Path, Path]:
+    """The landmark stage's ``.mesh.csv`` and ``.frame.json`` beside a ``.pts`` file."""
+    return mesh_landmark_path(pts), pts.with_name(pts.name[: -len(".pts")] + _FRAME_JSON)
 
 
-def _copy_landmarks(scan, config: CorrespondConfig, out: Path, base: str | None) -> None:
+def _copy_landmarks(scan, config: CorrespondConfig, out: Path) -> None:
     """Copy a scan's own landmark files (the file, its ``.mesh.csv`` and ``.frame.json``)
-    into ``out`` under the names correspondence looks for, times kept."""
+    into ``out`` under the names correspondence looks for, times kept (which is newer
+    decides whether the ``.mesh.csv`` is current)."""
     source = landmark_path(scan, config)
     target = out / (scan.id + config.landmark_suffix)
-    pairs = [(source, target)]
-    mesh_csv = mesh_landmark_path(source)
-    if mesh_csv is not None and base is not None:
-        pairs.append((mesh_csv, out / (scan.id + base + _MESH_CSV)))
-        pairs.append(
-            (source.with_name(mesh_csv.name[: -len(_MESH_CSV)] + _FRAME_JSON),
-             out / (scan.id + base + _FRAME_JSON))
-        )
-    for src, dst in pairs:
+    for src, dst in zip((source, *_sidecars(source)), (target, *_sidecars(target)), strict=True):
         if src.is_file():
             dst.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst)
@@ -223,8 +215,7 @@ def refine_dataset_landmarks(
         The landmark suffix is not a ``.pts`` family one (3D files are taken as given, so
         there is nothing to refine), or fewer than two subjects were registered.
     """
-    base = _base(config)
-    if base is None:
+    if not config.landmark_suffix.lower().endswith(".pts"):
         raise MorphableError(
             f"landmark files {config.landmark_suffix!r} are 3D, taken as given: "
             "only landmarks from images (.pts) are refined"
@@ -272,13 +263,12 @@ def refine_dataset_landmarks(
             source = tuple(
                 SOURCE_MODEL if r else s for r, s in zip(check.replaced, found.source, strict=True)
             )
-            target = out / (scan_id + base + _MESH_CSV)
-            target.parent.mkdir(parents=True, exist_ok=True)
-            write_mesh_csv(target, Landmarks(check.points, "mesh"), status, source)
-            frame = landmark_path(scan, config)
-            frame = frame.with_name(frame.name[: -len(".pts")] + _FRAME_JSON)
-            if frame.is_file():
-                shutil.copy2(frame, out / (scan_id + base + _FRAME_JSON))
+            mesh_csv, frame = _sidecars(out / (scan_id + config.landmark_suffix))
+            mesh_csv.parent.mkdir(parents=True, exist_ok=True)
+            write_mesh_csv(mesh_csv, Landmarks(check.points, "mesh"), status, source)
+            own_frame = _sidecars(landmark_path(scan, config))[1]
+            if own_frame.is_file():
+                shutil.copy2(own_frame, frame)
             result.replaced[scan_id] = tuple(np.flatnonzero(check.replaced).tolist())
             for j in range(len(check.distance_mm)):
                 distance = float(check.distance_mm[j]) if found.valid[j] else float("nan")
@@ -289,6 +279,6 @@ def refine_dataset_landmarks(
     for scan in dataset:
         if scan.id not in result.replaced:
             result.skipped.setdefault(scan.id, "not registered")
-            _copy_landmarks(scan, config, out, base)
+            _copy_landmarks(scan, config, out)
     report = _write_report(out / REPORT, rows)
     return replace(result, report=report)
