@@ -124,6 +124,8 @@ def _copy_landmarks(scan, config: CorrespondConfig, out: Path) -> None:
         if src.is_file():
             dst.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst)
+        else:  # an earlier round's refined file must not stand in for the scan's own
+            dst.unlink(missing_ok=True)
 
 
 def _training(ids: list[str], subjects: np.ndarray, subject: str) -> list[int]:
