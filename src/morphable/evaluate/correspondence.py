@@ -49,6 +49,7 @@ __all__ = [
     "ErrorSummary",
     "PlausibilitySummary",
     "evaluate_correspondence",
+    "true_surface_in_correspondence",
 ]
 
 #: Regions and the iBUG landmarks that define them.
@@ -222,27 +223,14 @@ def evaluate_correspondence(
         A file is missing, or the run registered no scan with ground truth.
     """
     run, truth = Path(run), Path(truth)
-    summary_path, prior_path = CorrespondFolder(run).summary, truth / "prior.npz"
-    for path in (summary_path, prior_path):
-        if not path.is_file():
-            raise MorphableError(f"{path}: not found")
-    registered = read_summary(run).registered
-    if not registered:
-        raise MorphableError(f"{summary_path}: no registered scans")
-    with np.load(prior_path) as prior:
-        prior_triangles = prior["triangles"].astype(np.int64)
+    registered, prior_triangles = _registered_and_prior(run, truth)
 
     canonical_reg, canonical_true, emotions, ids = [], [], [], []
     surface, surface_covered, per_scan = [], [], {}
     registered_check, faces = None, {}
     for done, entry in enumerate(registered, start=1):
         scan_id = entry["scan"]
-        gt_path = _truth_path(truth, Path(entry["source"]), scan_id)
-        if not gt_path.is_file():
-            raise MorphableError(f"{gt_path}: ground truth not found for scan {scan_id}")
-        with np.load(gt_path) as gt:
-            true_points = gt["points"].astype(np.float64)
-            rotation, translation = gt["rotation"], gt["translation"]
+        true_points, rotation, translation = _scan_truth(truth, entry)
         mesh = read_registered_mesh(run, scan_id)
         hit = closest_points_on_mesh(true_points, prior_triangles, mesh.points)
         covered = _covered(run, scan_id, mesh.n_points)
@@ -266,11 +254,8 @@ def evaluate_correspondence(
 
     reg = np.stack(canonical_reg)  # (k, N, 3)
     tru = np.stack(canonical_true)  # (k, n, 3)
-    mean_reg, mean_true = reg.mean(axis=0), tru.mean(axis=0)
-    location = closest_points_on_mesh(mean_true, prior_triangles, mean_reg)
-    corners = prior_triangles[location.triangles]  # (N, 3)
-    # true surface point of every reference vertex on every scan: (k, N, 3)
-    true_at = np.einsum("nc,kncd->knd", location.barycentric, tru[:, corners])
+    mean_true = tru.mean(axis=0)
+    location, true_at = _true_locations(reg, tru, prior_triangles)
     errors = np.linalg.norm(reg - true_at, axis=2)  # (k, N)
     true_faces = {}
     for k, scan_id in enumerate(ids):
@@ -301,6 +286,85 @@ def evaluate_correspondence(
         vertex_error=errors.mean(axis=0),
         vertex_region=region.astype(str),
     )
+
+
+def true_surface_in_correspondence(run: str | Path, truth: str | Path) -> dict[str, np.ndarray]:
+    """The true surface at every reference vertex of every registered scan, scan frame.
+
+    The truth :func:`evaluate_correspondence` measures the dense correspondence error
+    against: each reference vertex's true location is the closest point of its mean
+    registered position (prior's canonical frame, over all registered scans of ``run``)
+    on the mean true mesh, and on each scan its true point is the scan's true surface at
+    that same prior location, here mapped back into the scan's own frame (the frame of
+    ``registered/<id>.ply``), so that a registration minus its truth is its
+    correspondence error.
+
+    Parameters
+    ----------
+    run : path-like
+        The correspondence output folder (``correspond.json``, ``registered/``).
+    truth : path-like
+        The ``morphable synth`` dataset folder (``prior.npz`` and ``<id>.gt.npz`` files).
+
+    Returns
+    -------
+    dict of str to (N, 3) float64
+        Scan id -> the true surface point of each of the ``N`` reference vertices, mm,
+        in ``correspond.json``'s order of the registered scans.
+
+    Raises
+    ------
+    MorphableError
+        A file is missing, or the run registered no scan with ground truth.
+    """
+    run, truth = Path(run), Path(truth)
+    registered, prior_triangles = _registered_and_prior(run, truth)
+    reg, tru, poses = [], [], []
+    for entry in registered:
+        true_points, rotation, translation = _scan_truth(truth, entry)
+        mesh = read_registered_mesh(run, entry["scan"])
+        reg.append((mesh.points - translation) @ rotation)
+        tru.append((true_points - translation) @ rotation)
+        poses.append((rotation, translation))
+    _, true_at = _true_locations(np.stack(reg), np.stack(tru), prior_triangles)
+    # canonical -> scan frame: q = R p + t
+    return {
+        entry["scan"]: true_at[k] @ rotation.T + translation
+        for k, (entry, (rotation, translation)) in enumerate(zip(registered, poses, strict=True))
+    }
+
+
+def _registered_and_prior(run: Path, truth: Path) -> tuple[list[dict], np.ndarray]:
+    """``correspond.json``'s registered entries and the prior's ``(M, 3)`` triangles."""
+    summary_path, prior_path = CorrespondFolder(run).summary, truth / "prior.npz"
+    for path in (summary_path, prior_path):
+        if not path.is_file():
+            raise MorphableError(f"{path}: not found")
+    registered = read_summary(run).registered
+    if not registered:
+        raise MorphableError(f"{summary_path}: no registered scans")
+    with np.load(prior_path) as prior:
+        return registered, prior["triangles"].astype(np.int64)
+
+
+def _scan_truth(truth: Path, entry: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A registered scan's true points ``(n, 3)`` (scan frame, mm) and its true pose
+    (rotation ``(3, 3)``, translation ``(3,)``: scan = R canonical + t)."""
+    scan_id = entry["scan"]
+    gt_path = _truth_path(truth, Path(entry["source"]), scan_id)
+    if not gt_path.is_file():
+        raise MorphableError(f"{gt_path}: ground truth not found for scan {scan_id}")
+    with np.load(gt_path) as gt:
+        return gt["points"].astype(np.float64), gt["rotation"], gt["translation"]
+
+
+def _true_locations(reg: np.ndarray, tru: np.ndarray, prior_triangles: np.ndarray):
+    """Each reference vertex's true location on the prior (closest point of its mean
+    registered position on the mean true mesh) and its true point on every scan
+    ``(k, N, 3)``, from canonical registrations ``(k, N, 3)`` and truths ``(k, n, 3)``."""
+    location = closest_points_on_mesh(tru.mean(axis=0), prior_triangles, reg.mean(axis=0))
+    corners = prior_triangles[location.triangles]  # (N, 3)
+    return location, np.einsum("nc,kncd->knd", location.barycentric, tru[:, corners])
 
 
 def _covered(run: Path, scan_id: str, n_points: int) -> np.ndarray:
