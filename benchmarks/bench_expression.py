@@ -1,7 +1,10 @@
 """Identity and expression apart (issue 19) against the mixed model, on synthetic faces.
 
-Data: ``--subjects`` subjects x (neutral, happy, sad) drawn from a linear prior (the
-ICT-FaceKit model in ../shared, or the procedural prior), face-region vertices only, in
+Data: ``--subjects`` subjects x (neutral, happy, sad) drawn from a prior (the
+ICT-FaceKit model in ../shared, the procedural prior, or ``varied``: issue 11's third
+population, the procedural prior's heads deformed by a smooth random warp per subject,
+whose expression modes are thus bent by each subject's warp: the "true expression modes"
+below are then the base prior's, unwarped), face-region vertices only, in
 the **true correspondence** (the prior's topology: the landmarks and correspondence are
 the truth, so the figures measure the models, not the registration), plus isotropic
 Gaussian noise of ``--noise`` mm per coordinate on every scan (a registration error; the
@@ -65,7 +68,10 @@ fit of every training scan per held-out subject). With ``--frame aligned`` the
 blendshapes and expression transfer (:func:`transfer_figures`) are scored against the
 truth with and without aligned offsets.
 
-Usage: ``python benchmarks/bench_expression.py [--prior ict|procedural] [--subjects 30]
+:func:`evaluate` computes all but the fitting and transfer figures from any faces and
+their truth; ``bench_expression_pipeline.py`` calls it on registered faces.
+
+Usage: ``python benchmarks/bench_expression.py [--prior ict|procedural|varied] [--subjects 30]
 [--noise 0.3] [--seed 0] [--fit 0] [--frame true|aligned] [--align none|rigid|similarity]``;
 exits 1 when a target is missed, 0 (skipping) where the ICT file is absent.
 """
@@ -125,10 +131,13 @@ def synthesise(prior, n_subjects: int, noise: float, seed: int):
             emotions.append(emotion)
     truth = np.array(truth)
     noisy = truth + rng.normal(scale=noise, size=truth.shape)
-    used = sorted({n for e in EMOTIONS[1:] for term in prior.recipes[e] for n in term.names})
-    index = {n: i for i, n in enumerate(prior.expression_names)}
+    # the varied population (issue 11) warps its base prior's faces, expression and all:
+    # its expression modes are the base's, bent by each subject's warp
+    linear = getattr(prior, "base", prior)
+    used = sorted({n for e in EMOTIONS[1:] for term in linear.recipes[e] for n in term.names})
+    index = {n: i for i, n in enumerate(linear.expression_names)}
     modes = np.stack(
-        [prior.expression_basis[index[n]][keep].astype(np.float64).ravel() for n in used], axis=1
+        [linear.expression_basis[index[n]][keep].astype(np.float64).ravel() for n in used], axis=1
     )
     q, _ = np.linalg.qr(modes)
     return noisy, truth, subjects, emotions, tri, q
@@ -310,51 +319,23 @@ def fitting(prior, n_subjects: int, n_photos: int, seed: int) -> list[str]:
     return failed
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--prior", choices=("ict", "procedural"), default="ict")
-    parser.add_argument("--subjects", type=int, default=30)
-    parser.add_argument("--noise", type=float, default=0.3, help="mm per coordinate")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--fit", type=int, default=0, help="synthetic photographs to fit")
-    parser.add_argument(
-        "--frame",
-        choices=("true", "aligned"),
-        default="true",
-        help="the prior's frame, or each scan aligned onto the mean (the pipeline's)",
-    )
-    parser.add_argument(
-        "--align",
-        choices=("none", "rigid", "similarity"),
-        default="none",
-        help="align each scan onto its subject's neutral before the offset (ours)",
-    )
-    args = parser.parse_args(argv)
-    from morphable.synth.registry import load_prior
-
-    if args.prior == "ict":
-        if not ICT.is_file():
-            print(f"skipped: {ICT} not found")
-            return 0
-        prior = load_prior(ICT)
-    else:
-        prior = load_prior("procedural")
-    start = time.perf_counter()
-    noisy, truth, subjects, emotions, tri, true_space = synthesise(
-        prior, args.subjects, args.noise, args.seed
-    )
-    n_faces, n_points = noisy.shape[:2]
-    prior_truth, moved = truth.copy(), None
-    if args.frame == "aligned":
-        moved = aligned_frame(noisy, truth)
-    print(
-        f"prior {args.prior}: {args.subjects} subjects x {len(EMOTIONS)} emotions, "
-        f"{n_points} face vertices, noise {args.noise} mm/coordinate, seed {args.seed}; "
-        f"true expression subspace: {true_space.shape[1]} modes; frame {args.frame}, "
-        f"offsets aligned: {args.align}"
-    )
-    align = args.align
+def evaluate(
+    noisy: np.ndarray,
+    truth: np.ndarray,
+    subjects: list[str],
+    emotions: list[str],
+    tri: np.ndarray,
+    true_space: np.ndarray | None,
+    *,
+    align: str = "none",
+) -> list[str]:
+    """Print the figures of the module docstring for faces ``noisy`` ``(S, N, 3)`` (what
+    the models are built from, mm) scored against ``truth`` (same shape, same frame);
+    every subject must have exactly one neutral face. ``true_space`` ``(3 N, d)``
+    (orthonormal) or None (then only the leading directions of the true offsets).
+    Returns the targets missed."""
     pose = align != "none"
+    n_faces, n_points = noisy.shape[:2]
     subjects_arr, emotions_arr = np.asarray(subjects), np.asarray(emotions)
     ids = [f"{s}_{e}" for s, e in zip(subjects, emotions, strict=True)]
     full = build_expression_model(
@@ -471,17 +452,29 @@ def main(argv=None) -> int:
     # the recipes move paired modes (left/right) together up to a small asymmetry, so the
     # data excite fewer directions than the modes span: also compare with the leading
     # directions of the true offsets themselves (noise-free truth minus true neutral)
-    offsets = np.concatenate(
-        [truth[3 * s + 1 : 3 * s + 3] - truth[3 * s] for s in range(args.subjects)]
-    ).reshape(2 * args.subjects, -1)
+    neutral_of = {
+        s: i for i, (s, e) in enumerate(zip(subjects, emotions, strict=True)) if e == "neutral"
+    }
+    offsets = np.stack(
+        [
+            (truth[i] - truth[neutral_of[subjects[i]]]).ravel()
+            for i in range(n_faces)
+            if emotions[i] != "neutral"
+        ]
+    )
     u, sv, vt = np.linalg.svd(offsets, full_matrices=False)
     energy = np.cumsum(sv**2) / np.sum(sv**2)
     d_eff = int(np.searchsorted(energy, 0.99) + 1)
     effective = vt[:d_eff].T
-    for label, space in (
-        (f"the span of the {true_space.shape[1]} true expression modes", true_space),
-        (f"the {d_eff} leading directions of the true offsets (99 % of their energy)", effective),
-    ):
+    spaces = (
+        []
+        if true_space is None
+        else [(f"the span of the {true_space.shape[1]} true expression modes", true_space)]
+    )
+    spaces.append(
+        (f"the {d_eff} leading directions of the true offsets (99 % of their energy)", effective)
+    )
+    for label, space in spaces:
         d = space.shape[1]
         print(f"\nprincipal angles to {label}, degrees")
         for name, basis in (
@@ -516,6 +509,53 @@ def main(argv=None) -> int:
             f"  thesis-style, in-sample {name}: best Fisher ratio {sep.fisher[best]:.2f} "
             f"(component {best + 1}); best one-vs-rest AUC per emotion: {aucs}"
         )
+    return failed
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--prior", choices=("ict", "procedural", "varied"), default="ict")
+    parser.add_argument("--subjects", type=int, default=30)
+    parser.add_argument("--noise", type=float, default=0.3, help="mm per coordinate")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--fit", type=int, default=0, help="synthetic photographs to fit")
+    parser.add_argument(
+        "--frame",
+        choices=("true", "aligned"),
+        default="true",
+        help="the prior's frame, or each scan aligned onto the mean (the pipeline's)",
+    )
+    parser.add_argument(
+        "--align",
+        choices=("none", "rigid", "similarity"),
+        default="none",
+        help="align each scan onto its subject's neutral before the offset (ours)",
+    )
+    args = parser.parse_args(argv)
+    from morphable.synth.registry import load_prior
+
+    if args.prior == "ict":
+        if not ICT.is_file():
+            print(f"skipped: {ICT} not found")
+            return 0
+        prior = load_prior(ICT)
+    else:
+        prior = load_prior(args.prior)  # varied: issue 11's population over the procedural
+    start = time.perf_counter()
+    noisy, truth, subjects, emotions, tri, true_space = synthesise(
+        prior, args.subjects, args.noise, args.seed
+    )
+    n_points = noisy.shape[1]
+    prior_truth, moved = truth.copy(), None
+    if args.frame == "aligned":
+        moved = aligned_frame(noisy, truth)
+    print(
+        f"prior {args.prior}: {args.subjects} subjects x {len(EMOTIONS)} emotions, "
+        f"{n_points} face vertices, noise {args.noise} mm/coordinate, seed {args.seed}; "
+        f"true expression subspace: {true_space.shape[1]} modes; frame {args.frame}, "
+        f"offsets aligned: {args.align}"
+    )
+    failed = evaluate(noisy, truth, subjects, emotions, tri, true_space, align=args.align)
     if moved is not None:
         transfer_figures(noisy, prior_truth, moved, tri, subjects, emotions, args.seed)
     if args.fit > 0:
