@@ -328,12 +328,15 @@ def evaluate(
     true_space: np.ndarray | None,
     *,
     align: str = "none",
+    against_faces: bool = False,
 ) -> list[str]:
     """Print the figures of the module docstring for faces ``noisy`` ``(S, N, 3)`` (what
     the models are built from, mm) scored against ``truth`` (same shape, same frame);
     every subject must have exactly one neutral face. ``true_space`` ``(3 N, d)``
     (orthonormal) or None (then only the leading directions of the true offsets).
-    Returns the targets missed."""
+    ``against_faces``: also print the held-out errors against ``noisy`` itself (for
+    registered faces: what the models are given, beside the truth). Returns the targets
+    missed."""
     pose = align != "none"
     n_faces, n_points = noisy.shape[:2]
     subjects_arr, emotions_arr = np.asarray(subjects), np.asarray(emotions)
@@ -343,7 +346,10 @@ def evaluate(
     ).model
     mixed_full = build_model(noisy, None, tri, tangent=True)
 
-    errors = {t: {"ours": [], "mixed": [], "bound": []} for t in BUDGETS}
+    errors = {
+        t: {"ours": [], "mixed": [], "bound": [], "ours_faces": [], "mixed_faces": []}
+        for t in BUDGETS
+    }
     # every component of the mixed model: the whole span of the training faces, which no
     # model of the same faces (ours included: its identity and expression parts lie in it)
     # gets below, whatever its component count
@@ -372,9 +378,9 @@ def evaluate(
             for j, i in enumerate(test):
                 held_neutrals[t][i] = fit.neutral[j]
             local = {i: j for j, i in enumerate(test)}
-            errors[t]["ours"].append(
-                errors_mm(fit.points[[local[i] for i in expressive]], truth[expressive])
-            )
+            placed = fit.points[[local[i] for i in expressive]]
+            errors[t]["ours"].append(errors_mm(placed, truth[expressive]))
+            errors[t]["ours_faces"].append(errors_mm(placed, noisy[expressive]))
             sub = mixed.shape.truncated(min(t, mixed.shape.n_components))
             if pose:
                 rec = np.stack(
@@ -389,7 +395,9 @@ def evaluate(
                 )
             else:
                 rec = sub.reconstruct(noisy[expressive].reshape(len(expressive), -1))
-            errors[t]["mixed"].append(errors_mm(rec.reshape(-1, n_points, 3), truth[expressive]))
+            rec = rec.reshape(-1, n_points, 3)
+            errors[t]["mixed"].append(errors_mm(rec, truth[expressive]))
+            errors[t]["mixed_faces"].append(errors_mm(rec, noisy[expressive]))
             # the bound: the expression known exactly, T - 1 identity components
             identity = model.shape.truncated(min(t - 1, model.shape.n_components))
             true_neutral = truth[test[emotions_arr[test] == "neutral"][0]]
@@ -427,6 +435,13 @@ def evaluate(
             f"          bound (true expression, {t - 1} identity comp. at most): "
             f"{stats(bound)}; / mixed {bound.mean() / mix.mean():.3f}"
         )
+        if against_faces:
+            ours_f = np.concatenate(errors[t]["ours_faces"])
+            mix_f = np.concatenate(errors[t]["mixed_faces"])
+            print(
+                f"          against the faces themselves: ours mean {ours_f.mean():.3f}, "
+                f"mixed {mix_f.mean():.3f}; ratio {ours_f.mean() / mix_f.mean():.3f}"
+            )
         if ratio > TARGET_RECONSTRUCTION:
             failed.append(f"reconstruction at T={t}: {ratio:.3f}")
 

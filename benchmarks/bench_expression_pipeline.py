@@ -117,7 +117,16 @@ def main(argv=None) -> int:
             f"  subjects left out ({len(left_out)}): "
             + "; ".join(f"{k}: {v}" for k, v in left_out.items())
         )
-    failed = evaluate(faces, truth, subjects, emotions, data.triangles, None, align=args.align)
+    failed = evaluate(
+        faces,
+        truth,
+        subjects,
+        emotions,
+        data.triangles,
+        None,
+        align=args.align,
+        against_faces=args.truth is not None,
+    )
     print(f"\ntime {time.perf_counter() - start:.1f} s")
     if failed:
         print("targets missed: " + "; ".join(failed))
