@@ -527,6 +527,26 @@ def evaluate(
     return failed
 
 
+def add_align_argument(parser: argparse.ArgumentParser) -> None:
+    """``--align none|rigid|similarity`` (the offsets of ours aligned onto the neutral)."""
+    parser.add_argument(
+        "--align",
+        choices=("none", "rigid", "similarity"),
+        default="none",
+        help="align each scan onto its subject's neutral before the offset (ours)",
+    )
+
+
+def verdict(failed: list[str], start: float) -> int:
+    """Print the time since ``start`` and the targets missed; the exit status."""
+    print(f"\ntime {time.perf_counter() - start:.1f} s")
+    if failed:
+        print("targets missed: " + "; ".join(failed))
+        return 1
+    print("all targets met")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--prior", choices=("ict", "procedural", "varied"), default="ict")
@@ -540,12 +560,7 @@ def main(argv=None) -> int:
         default="true",
         help="the prior's frame, or each scan aligned onto the mean (the pipeline's)",
     )
-    parser.add_argument(
-        "--align",
-        choices=("none", "rigid", "similarity"),
-        default="none",
-        help="align each scan onto its subject's neutral before the offset (ours)",
-    )
+    add_align_argument(parser)
     args = parser.parse_args(argv)
     from morphable.synth.registry import load_prior
 
@@ -575,12 +590,7 @@ def main(argv=None) -> int:
         transfer_figures(noisy, prior_truth, moved, tri, subjects, emotions, args.seed)
     if args.fit > 0:
         failed += fitting(prior, args.subjects, args.fit, args.seed)
-    print(f"\ntime {time.perf_counter() - start:.1f} s")
-    if failed:
-        print("targets missed: " + "; ".join(failed))
-        return 1
-    print("all targets met")
-    return 0
+    return verdict(failed, start)
 
 
 if __name__ == "__main__":

@@ -46,7 +46,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_expression import evaluate  # noqa: E402
+from bench_expression import add_align_argument, evaluate, verdict  # noqa: E402
 
 from morphable.correspond.folder import CorrespondFolder, read_registered  # noqa: E402
 from morphable.evaluate.correspondence import true_surface_in_correspondence  # noqa: E402
@@ -74,12 +74,7 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--truth", type=Path, help="the morphable synth folder: score against the true surface"
     )
-    parser.add_argument(
-        "--align",
-        choices=("none", "rigid", "similarity"),
-        default="none",
-        help="align each scan onto its subject's neutral before the offset (ours)",
-    )
+    add_align_argument(parser)
     args = parser.parse_args(argv)
     start = time.perf_counter()
     data, skipped = load_training_set(args.correspond)
@@ -127,12 +122,7 @@ def main(argv=None) -> int:
         align=args.align,
         against_faces=args.truth is not None,
     )
-    print(f"\ntime {time.perf_counter() - start:.1f} s")
-    if failed:
-        print("targets missed: " + "; ".join(failed))
-        return 1
-    print("all targets met")
-    return 0
+    return verdict(failed, start)
 
 
 if __name__ == "__main__":

@@ -12,19 +12,8 @@ from morphable.geometry import TexturedMesh
 from morphable.io import write_mesh
 
 
-def _grid(rows=12, cols=10):
-    u, v = np.meshgrid(np.linspace(-60, 60, cols), np.linspace(-80, 80, rows))
-    points = np.stack([u.ravel(), v.ravel(), 20 * np.exp(-(u**2 + v**2).ravel() / 3000)], 1)
-    tris = []
-    for r in range(rows - 1):
-        for c in range(cols - 1):
-            a, b, d, e = r * cols + c, r * cols + c + 1, (r + 1) * cols + c, (r + 1) * cols + c + 1
-            tris += [[a, b, e], [a, e, d]]
-    return points, np.array(tris)
-
-
-def test_progress_ends_at_its_total_and_vertex_errors_are_given(tmp_path):
-    points, tris = _grid()
+def test_progress_ends_at_its_total_and_vertex_errors_are_given(tmp_path, grid):
+    points, tris = grid
     rng = np.random.default_rng(0)
     truth, run = tmp_path / "truth", tmp_path / "run"
     truth.mkdir()

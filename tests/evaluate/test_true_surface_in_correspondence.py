@@ -19,21 +19,10 @@ from morphable.geometry import TexturedMesh
 from morphable.io import write_mesh
 
 
-def _grid(rows=12, cols=10):
-    u, v = np.meshgrid(np.linspace(-60, 60, cols), np.linspace(-80, 80, rows))
-    points = np.stack([u.ravel(), v.ravel(), 20 * np.exp(-(u**2 + v**2).ravel() / 3000)], 1)
-    tris = []
-    for r in range(rows - 1):
-        for c in range(cols - 1):
-            a, b, d, e = r * cols + c, r * cols + c + 1, (r + 1) * cols + c, (r + 1) * cols + c + 1
-            tris += [[a, b, e], [a, e, d]]
-    return points, np.array(tris)
-
-
-def _run(tmp_path, offsets):
+def _run(tmp_path, grid, offsets):
     """Three posed scans of one true face; registration k is the truth moved by
     ``offsets[k]`` (canonical frame, mm)."""
-    points, tris = _grid()
+    points, tris = grid
     rng = np.random.default_rng(1)
     truth, run = tmp_path / "truth", tmp_path / "run"
     truth.mkdir()
@@ -60,10 +49,10 @@ def _run(tmp_path, offsets):
     return run, truth, posed
 
 
-def test_the_truth_is_in_each_scan_frame(tmp_path):
+def test_the_truth_is_in_each_scan_frame(tmp_path, grid):
     # offsets along z that average to zero: each reference vertex's true location is
     # the prior vertex itself, so the truth is the posed true mesh
-    run, truth, posed = _run(tmp_path, [np.array([0, 0, z]) for z in (-0.4, 0.0, 0.4)])
+    run, truth, posed = _run(tmp_path, grid, [np.array([0, 0, z]) for z in (-0.4, 0.0, 0.4)])
     surface = true_surface_in_correspondence(run, truth)
     assert list(surface) == list(posed)
     for scan_id, (true_points, _) in posed.items():
@@ -71,9 +60,9 @@ def test_the_truth_is_in_each_scan_frame(tmp_path):
         np.testing.assert_allclose(surface[scan_id], true_points, atol=1e-6)
 
 
-def test_registration_minus_truth_is_the_correspondence_error(tmp_path):
+def test_registration_minus_truth_is_the_correspondence_error(tmp_path, grid):
     offsets = [np.array([0.3, -0.2, 0.5]), np.array([0.0, 0.1, 1.0]), np.array([-0.6, 0, 0])]
-    run, truth, posed = _run(tmp_path, offsets)
+    run, truth, posed = _run(tmp_path, grid, offsets)
     surface = true_surface_in_correspondence(run, truth)
     evaluation = evaluate_correspondence(run, truth)
     for scan_id, (_, registration) in posed.items():
@@ -83,8 +72,8 @@ def test_registration_minus_truth_is_the_correspondence_error(tmp_path):
         assert error > 0.1  # the offsets are not lost
 
 
-def test_missing_truth_names_the_file(tmp_path):
-    run, truth, posed = _run(tmp_path, [np.zeros(3)] * 2)
+def test_missing_truth_names_the_file(tmp_path, grid):
+    run, truth, _ = _run(tmp_path, grid, [np.zeros(3)] * 2)
     (truth / "S1/Neutral/000.gt.npz").unlink()
     with pytest.raises(MorphableError, match="000.gt.npz"):
         true_surface_in_correspondence(run, truth)
