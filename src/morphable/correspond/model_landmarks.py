@@ -15,9 +15,10 @@ in the same spirit: build, fit the model to each scan, build again.
    ``noise_mm2 / variance`` (the posterior mean of a PPCA model, Tipping and Bishop
    1999); pairs farther than :data:`TRIM_FACTOR` x their median distance (at least
    :data:`TRIM_FLOOR_MM`) are left out, so holes and the hair do not pull.
-3. :func:`check_landmarks`: each landmark against the fitted model's landmark vertex
-   (moved onto the scan surface); farther than ``threshold_mm``, and replaceable (a point
-   from an image, not a hand correction nor a 3D file), it is replaced.
+3. :func:`check_landmarks`: each landmark against its prediction (the fitted model's
+   landmark vertex, moved onto the scan surface by the caller); farther than
+   ``threshold_mm``, and replaceable (a point from an image, not a hand correction nor
+   a 3D file), it is replaced.
 
 Frames: the model (mean, components) is in the correspondence's aligned frame; the
 surface, the pose's output, the fitted points and the landmarks are in the scan's frame;
@@ -214,7 +215,7 @@ class LandmarkCheck:
     points : (l, 3) float64
         The landmarks with the replaced ones at their prediction, mm, scan frame.
     predicted : (l, 3) float64
-        The prediction on the surface, mm, scan frame.
+        The prediction, mm, scan frame.
     distance_mm : (l,) float64
         Each given landmark's distance from its prediction.
     replaced : (l,) bool
@@ -232,7 +233,6 @@ def check_landmarks(
     *,
     replaceable: np.ndarray,
     threshold_mm: float = DEFAULT_THRESHOLD_MM,
-    surface: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> LandmarkCheck:
     """Replace the ``replaceable`` landmarks farther than ``threshold_mm`` from ``predicted``.
 
@@ -243,8 +243,6 @@ def check_landmarks(
     replaceable : (l,) bool
         Landmarks that may be replaced (from an image, present; not corrected by hand).
     threshold_mm : float, keyword-only
-    surface : (points, triangles), keyword-only, optional
-        The scan; the predictions are first moved to their closest surface points.
 
     Returns
     -------
@@ -267,8 +265,6 @@ def check_landmarks(
         )
     if not threshold_mm > 0.0:
         raise ValueError(f"threshold_mm must be > 0, got {threshold_mm!r}")
-    if surface is not None:
-        predicted = closest_points_on_mesh(surface[0], surface[1], predicted).points
     distance = np.linalg.norm(landmarks - predicted, axis=1)
     replaced = replaceable & (distance > threshold_mm)
     points = np.where(replaced[:, None], predicted, landmarks)

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from morphable.correspond.config import CorrespondConfig
 from morphable.correspond.folder import (
@@ -59,6 +60,7 @@ from morphable.correspond.model_landmarks import (
 from morphable.dataset import Dataset
 from morphable.errors import MorphableError
 from morphable.geometry import Landmarks
+from morphable.geometry.closest import closest_points_on_mesh
 from morphable.io.atomic import atomic_write
 from morphable.io.landmarks import write_mesh_csv
 from morphable.pipeline.items import scaled_mesh
@@ -139,6 +141,7 @@ def _check_scan(scan, record, aligned_face, basis, landmark_vertices, config, th
     """One scan's landmarks, the model fitted to it and the check of the first by the second."""
     mesh = scaled_mesh(scan.load(), scan_unit_scale(landmark_path(scan, config)))
     found = scan_landmarks(scan, mesh, config)
+    tree = cKDTree(mesh.points)  # one tree over the scan for the fit and the prediction
     observed = np.ones(len(basis.mean), dtype=bool)
     observed[record.filled_vertices] = False
     start = np.tensordot(basis.components, aligned_face - basis.mean, axes=([1, 2], [0, 1]))
@@ -149,18 +152,18 @@ def _check_scan(scan, record, aligned_face, basis, landmark_vertices, config, th
         record.to_aligned.inverse(),
         coefficients=start,
         observed=observed,
+        tree=tree,
     )
+    predicted = closest_points_on_mesh(  # the landmark vertices moved onto the scan
+        mesh.points, mesh.triangles, fit.points[landmark_vertices], tree=tree
+    ).points
     replaceable = (
         found.valid
         & np.array([s != "manual" for s in found.source])
         & np.array([s != STATUS_GIVEN for s in found.status])
     )
     check = check_landmarks(
-        found.points,
-        fit.points[landmark_vertices],
-        replaceable=replaceable,
-        threshold_mm=threshold_mm,
-        surface=(mesh.points, mesh.triangles),
+        found.points, predicted, replaceable=replaceable, threshold_mm=threshold_mm
     )
     return found, fit, check
 
@@ -238,7 +241,8 @@ def refine_dataset_landmarks(
     )
     scans = {scan.id: scan for scan in dataset}
     landmark_vertices = np.asarray(reference.landmark_vertices)
-    result = RefinedLandmarks(out)
+    replaced: dict[str, tuple[int, ...]] = {}
+    skipped: dict[str, str] = {}
     rows = []
     done = 0
     for subject in sorted(set(subjects.tolist())):
@@ -257,7 +261,7 @@ def refine_dataset_landmarks(
                     threshold_mm,
                 )
             except MorphableError as error:  # one bad scan never stops the batch
-                result.skipped[scan_id] = str(error)
+                skipped[scan_id] = str(error)
                 continue
             status = tuple(
                 "ok" if r else s for r, s in zip(check.replaced, found.status, strict=True)
@@ -271,7 +275,7 @@ def refine_dataset_landmarks(
             own_frame = _sidecars(landmark_path(scan, config))[1]
             if own_frame.is_file():
                 shutil.copy2(own_frame, frame)
-            result.replaced[scan_id] = tuple(np.flatnonzero(check.replaced).tolist())
+            replaced[scan_id] = tuple(np.flatnonzero(check.replaced).tolist())
             for j in range(len(check.distance_mm)):
                 distance = float(check.distance_mm[j]) if found.valid[j] else float("nan")
                 rows.append(
@@ -279,8 +283,7 @@ def refine_dataset_landmarks(
                      found.status[j], fit.residual_mm)
                 )
     for scan in dataset:
-        if scan.id not in result.replaced:
-            result.skipped.setdefault(scan.id, "not registered")
+        if scan.id not in replaced:
+            skipped.setdefault(scan.id, "not registered")
             _copy_landmarks(scan, config, out)
-    report = _write_report(out / REPORT, rows)
-    return replace(result, report=report)
+    return RefinedLandmarks(out, replaced, skipped, _write_report(out / REPORT, rows))
