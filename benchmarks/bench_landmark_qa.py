@@ -22,10 +22,22 @@ each point's distance from the scan surface) and judged by
 
 Printed: flagged clean scans (and their reasons), caught corruptions per kind and overall.
 
+``--detected DIR`` measures instead what the QA of a real landmarking run misses (issue 18's
+"0 points over 15 mm unflagged"): ``DIR`` is the output of ``morphable landmark`` on the
+``--data`` scans (``<scan id>.mesh.csv`` and ``landmarks_qa.json``). Each point is
+compared with the truth ``annotation_3d`` (the convention dlib is trained on); of the
+points more than :data:`GROSS_MM` off, jaw (0-16) and inner (17-67) apart, it counts those
+the landmark file marks off the surface (correspondence treats them as missing), those
+on the surface that the QA flags as gross (farther from their model-predicted position
+than :func:`~morphable.landmarks.qa.gross_thresholds`), and those on the surface that
+it does not flag: the target is 0 of the last. It also counts the points that are on the
+surface, off by more than the limit, and in a scan the QA flags at all (any reason).
+
 Usage::
 
     .venv/bin/python benchmarks/bench_landmark_qa.py [--subjects 10] [--data DIR]
         [--seed 0] [--work /tmp/bench_landmark_qa]
+    .venv/bin/python benchmarks/bench_landmark_qa.py --data DIR --detected LANDMARKS
 """
 
 from __future__ import annotations
@@ -39,11 +51,22 @@ import numpy as np
 from morphable.dataset import find_scans
 from morphable.geometry.closest import closest_points_on_mesh
 from morphable.geometry.landmarks import Landmarks
-from morphable.landmarks.qa import VALID_COUNTS, ScanLandmarks, nose_tip_offset, qa_report
+from morphable.io.landmarks import read_mesh_csv
+from morphable.landmarks.qa import (
+    QA_JSON,
+    VALID_COUNTS,
+    ScanLandmarks,
+    gross_thresholds,
+    nose_tip_offset,
+    qa_report,
+    read_qa_report,
+)
 from morphable.landmarks.render import view_direction
 
 KINDS = ("random", "shifted 10 mm", "upside down", "wrong count", "jaw on the ear")
 SHIFT_MM = 10.0
+#: A detected point farther than this from the truth is a gross error (issue 18), mm.
+GROSS_MM = 15.0
 
 
 def record(scan_id, mesh, points: np.ndarray) -> ScanLandmarks:
@@ -91,13 +114,61 @@ def corrupt(kind: str, truth: np.ndarray, mesh, rng) -> np.ndarray:
     raise ValueError(kind)
 
 
+def detected(data: Path, landmarks: Path) -> None:
+    """Print what the QA of ``morphable landmark``'s run in ``landmarks`` misses."""
+    entries = read_qa_report(landmarks / QA_JSON)
+    groups = {"jaw": np.arange(0, 17), "inner": np.arange(17, 68)}
+    counts = {g: Counter() for g in groups}
+    worst = []
+    for entry in entries:
+        if not entry.point_error_mm:
+            continue  # a failed scan: no landmarks, nothing used
+        found = read_mesh_csv(landmarks / f"{entry.scan_id}.mesh.csv")
+        points = np.asarray(found.landmarks.points)[:68]
+        truth_path = data / f"{entry.scan_id}.gt.npz"
+        with np.load(truth_path) as truth:
+            error = np.linalg.norm(points - truth["annotation_3d"], axis=1)
+        on = np.array([s != "off_surface" for s in found.status[:68]])
+        model = np.array(entry.point_error_mm[:68], dtype=np.float64)
+        gross = np.nan_to_num(model, nan=0.0) > gross_thresholds(len(model))
+        for name, index in groups.items():
+            bad = index[error[index] > GROSS_MM]
+            c = counts[name]
+            c["points"] += len(index)
+            c["over"] += len(bad)
+            c["off surface"] += int((~on[bad]).sum())
+            c["flagged gross"] += int((on[bad] & gross[bad]).sum())
+            c["unflagged"] += int((on[bad] & ~gross[bad]).sum())
+            c["in a flagged scan"] += int(on[bad].sum()) if entry.flagged else 0
+        worst.append((int((on & (error > GROSS_MM) & ~gross).sum()), entry.scan_id))
+    n = sum(1 for e in entries if e.point_error_mm)
+    print(f"{n} landmarked scans under {landmarks} (truth: annotation_3d under {data})")
+    print(f"points over {GROSS_MM:.0f} mm from the truth, and what the landmark files and QA say:")
+    for name, c in counts.items():
+        print(
+            f"  {name:5s}: {c['over']} of {c['points']} over; {c['off surface']} marked off the "
+            f"surface (missing downstream), {c['flagged gross']} on it and flagged gross, "
+            f"**{c['unflagged']} on it and unflagged** (target 0); "
+            f"{c['in a flagged scan']} on it in a scan the QA flags"
+        )
+    print("scans with the most unflagged gross points:",
+          ", ".join(f"{sid} {k}" for k, sid in sorted(worst, reverse=True)[:5] if k))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--subjects", type=int, default=10)
     parser.add_argument("--data", type=Path, help="a `morphable synth` folder (default: made)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--work", type=Path, default=Path("/tmp/bench_landmark_qa"))
+    parser.add_argument("--detected", type=Path, metavar="LANDMARKS",
+                        help="measure the QA of this `morphable landmark` output on --data")
     args = parser.parse_args()
+    if args.detected is not None:
+        if args.data is None:
+            parser.error("--detected needs --data (the synthetic scans and their truth)")
+        detected(args.data, args.detected)
+        return
     data = args.data
     if data is None:
         from morphable.synth import synthesise_dataset

@@ -75,11 +75,13 @@ from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE
 
 __all__ = [
     "GROSS_ERROR_MM",
+    "NOSE_TIP_MM",
     "QA_CSV",
     "QA_JSON",
     "VALID_COUNTS",
     "QAEntry",
     "ScanLandmarks",
+    "gross_thresholds",
     "nose_tip_offset",
     "qa_csv_cells",
     "qa_report",
@@ -487,8 +489,9 @@ def _point_errors(
     return errors
 
 
-def _gross_thresholds(n_points: int) -> np.ndarray:
-    """(l,) mm: :data:`JAW_END_GROSS_ERROR_MM` at the jaw's ends, :data:`JAW_GROSS_ERROR_MM`
+def gross_thresholds(n_points: int) -> np.ndarray:
+    """(l,) mm: how far each point may be from its model-predicted position before it is a
+    gross error: :data:`JAW_END_GROSS_ERROR_MM` at the jaw's ends, :data:`JAW_GROSS_ERROR_MM`
     on the rest of the contour, :data:`GROSS_ERROR_MM` elsewhere."""
     limit = np.full(n_points, GROSS_ERROR_MM)
     limit[: min(17, n_points)] = JAW_GROSS_ERROR_MM
@@ -665,7 +668,7 @@ def qa_report(
                     if not np.isfinite(e).any():
                         continue
                     point_error[sid] = e
-                    excess = np.nan_to_num(e / _gross_thresholds(len(e)), nan=0.0)
+                    excess = np.nan_to_num(e / gross_thresholds(len(e)), nan=0.0)
                     worst = int(np.argmax(excess))
                     if excess[worst] > 1.0:
                         n_bad = int((excess > 1.0).sum())
