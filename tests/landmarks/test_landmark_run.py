@@ -3,6 +3,7 @@ hand corrections kept, bad scans survived, fallback."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,9 @@ from morphable.io import write_mesh
 from morphable.io.landmarks import read_landmarks, write_landmarks
 from morphable.landmarks.detect import NO_FACE, DetectionResult
 from morphable.landmarks.render import map_to_surface, render_frontal
+from morphable.landmarks.qa import NOSE_TIP_MM
 from morphable.landmarks.run import (
+    RETRY_YAWS_DEG,
     is_manual,
     landmark_mesh,
     read_mesh_landmarks,
@@ -30,7 +33,7 @@ def face_mesh(n: int = 16, bump: float = 30.0) -> TexturedMesh:
     xs = np.linspace(-60.0, 60.0, n + 1)
     ys = np.linspace(-80.0, 80.0, n + 1)
     gx, gy = np.meshgrid(xs, ys)
-    gz = bump * np.exp(-(gx**2 + gy**2) / 3000)
+    gz = bump * np.exp(-(gx**2 + gy**2) / 3000) + 20.0 * np.exp(-(gx**2 + gy**2) / 150)  # + nose
     points = np.column_stack([gx.ravel(), gy.ravel(), gz.ravel()])
     cols = n + 1
     tris = []
@@ -44,10 +47,15 @@ def face_mesh(n: int = 16, bump: float = 30.0) -> TexturedMesh:
 
 
 def grid_68(width: int, height: int, shift: float = 0.0) -> np.ndarray:
+    """A 'face' of 68 points in a ``width`` x ``height`` image: a grid, with the nose tip
+    (30) at the centre, where the bump of :func:`face_mesh` is in the texture and in a
+    render."""
     u = np.linspace(0.2, 0.8, 17)
     v = np.linspace(0.2, 0.8, 4)
     gu, gv = np.meshgrid(u, v)
-    return np.column_stack([gu.ravel() * width + shift, gv.ravel() * height])
+    points = np.column_stack([gu.ravel() * width + shift, gv.ravel() * height])
+    points[30] = [0.5 * width + shift, 0.5 * height]
+    return points
 
 
 class FakeLandmarker:
@@ -166,6 +174,61 @@ def test_scheme_112_and_render_fallback():
     # the same surface points.
     back = texture_to_mesh(mesh, result.texture_landmarks)
     np.testing.assert_allclose(back.landmarks.points, result.mesh_landmarks.points, atol=1e-9)
+
+
+class OffNoseLandmarker(FakeLandmarker):
+    """The grid 'face' everywhere, but in the texture its nose tip is ``shift`` px to the
+    side of the mesh's nose: a face found and placed wrong."""
+
+    def __init__(self, shift: float):
+        super().__init__()
+        self.shift = shift
+
+    def detect(self, image):
+        found = super().detect(image)
+        if image.shape[:2] != (TEX_H, TEX_W):
+            return found
+        points = found.landmarks.points.copy()
+        points[30, 0] += self.shift
+        return replace(found, landmarks=Landmarks(points))
+
+
+def _apex_distance(result) -> float:
+    """mm from the landmarks' nose tip to :func:`face_mesh`'s nose apex."""
+    mesh = face_mesh()
+    apex = mesh.points[np.argmax(mesh.points[:, 2])]
+    return float(np.linalg.norm(result.mesh_landmarks.points[30] - apex))
+
+
+def test_a_texture_face_off_the_scan_s_nose_is_checked_against_turned_renders():
+    landmarker = OffNoseLandmarker(shift=20.0)  # 20 px of a 96 px texture: 25 mm
+    result = landmark_mesh(face_mesh(), landmarker=landmarker, up=np.array([0.0, 1.0, 0.0]))
+    # texture, then one render per turn
+    assert len(landmarker.calls) == 1 + len(RETRY_YAWS_DEG)
+    assert result.source == "render" and result.view.startswith("render ")
+    assert "texture detection's nose tip 2" in result.note and f"kept {result.view}" in result.note
+    assert _apex_distance(result) < NOSE_TIP_MM
+    # the kept render's texture pixels are what the .pts will hold, and map back onto it
+    back = texture_to_mesh(face_mesh(), result.texture_landmarks)
+    np.testing.assert_allclose(back.landmarks.points, result.mesh_landmarks.points, atol=1e-6)
+
+
+def test_a_texture_face_on_the_scan_s_nose_is_kept_without_renders():
+    landmarker = OffNoseLandmarker(shift=2.0)
+    result = landmark_mesh(face_mesh(), landmarker=landmarker, up=np.array([0.0, 1.0, 0.0]))
+    assert len(landmarker.calls) == 1
+    assert result.source == "texture" and result.view == "texture" and result.note == ""
+
+
+def test_the_turned_view_is_recorded_in_the_frame_file(dataset_root, tmp_path):
+    import json
+
+    out = tmp_path / "out"
+    config = LandmarkConfig(up=(0.0, 1.0, 0.0))  # the grid 'face' has no eyes over a mouth
+    landmark_dataset(find_scans(dataset_root), config, out=out, landmarker=OffNoseLandmarker(20.0))
+    document = json.loads((out / "A" / "000.frame.json").read_text())
+    assert document["view"].startswith("render ") and "nose tip" in document["view_note"]
+    assert document["source"] == "render"
 
 
 def test_no_face_anywhere_is_reported():

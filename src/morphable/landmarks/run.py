@@ -10,7 +10,13 @@ For each scan:
    clearly not a frontal projection (:func:`~morphable.landmarks.render.texture_projection_r2`
    below :data:`MIN_PROJECTION_R2`: an atlas); if no face is found there, or more than
    :data:`MAX_OFF_SURFACE` of the points fall off the textured surface, render the mesh
-   frontally and detect in the render (:mod:`morphable.landmarks.render`).
+   frontally and detect in the render (:mod:`morphable.landmarks.render`). A texture
+   detection whose nose-tip landmark lies more than
+   :data:`~morphable.landmarks.qa.NOSE_TIP_MM` from the scan's geometric nose tip (a
+   face found but placed wrong, which the QA would flag) is checked against renders
+   turned by :data:`RETRY_YAWS_DEG` about the scan's up: the render detection whose nose
+   tip lies closest to the scan's replaces it when that one is within the limit, and the
+   choice is recorded (``view``, ``note``).
 2. For the 112-point scheme, place the 44 extra eye and lip points on the contours
    through the detected points (:func:`~morphable.landmarks.schemes.propose_112`), in
    the image they were detected in.
@@ -40,7 +46,9 @@ stem — so ``F001/Happy/000.wrl`` gives ``F001/Happy/000.pts``)
 ``<base>.frame.json``
     The scan's unit and orientation (:mod:`morphable.landmarks.orientation`): ``unit``,
     ``scale_to_mm``, ``up``, ``forward`` (scan frame), how each was found, plus the
-    landmarks' ``source``, ``score``, ``scheme`` and ``coordinates`` (always
+    landmarks' ``source``, ``score``, ``scheme``, ``view`` (the image they were detected
+    in, :attr:`MeshLandmarking.view`; with ``view_note`` when turned renders were tried
+    for a texture detection off the scan's nose) and ``coordinates`` (always
     ``"mm, scan frame"``: the ``.mesh.csv`` points are the scan's coordinates times
     ``scale_to_mm``; divide by it to get back to the file's unit).
 ``landmarks_qa.csv``, ``landmarks_qa.json``
@@ -85,7 +93,7 @@ from morphable.landmarks.orientation import (
     frame_from_extent,
     frame_from_landmarks,
 )
-from morphable.landmarks.qa import VALID_COUNTS, ScanLandmarks, nose_tip_offset
+from morphable.landmarks.qa import NOSE_TIP_MM, VALID_COUNTS, ScanLandmarks, nose_tip_offset
 from morphable.landmarks.render import (
     DEFAULT_SIZE,
     map_to_surface,
@@ -105,6 +113,7 @@ __all__ = [
     "MANUAL_SUFFIX",
     "MAX_OFF_SURFACE",
     "MIN_PROJECTION_R2",
+    "RETRY_YAWS_DEG",
     "SCHEMES",
     "MeshLandmarking",
     "is_manual",
@@ -134,6 +143,9 @@ FRAME_SUFFIX = ".frame.json"
 _MAX_MESSAGE = 240
 #: The landmark schemes: 68 iBUG points, or 112 (iBUG + 44 eye and lip points).
 SCHEMES = (68, 112)
+#: Turns (degrees about the scan's up) of the renders tried when a texture detection's
+#: nose tip is off the scan's (:func:`landmark_mesh`).
+RETRY_YAWS_DEG = (-20.0, 0.0, 20.0)
 
 
 def printable(text: str, *, limit: int = _MAX_MESSAGE) -> str:
@@ -187,6 +199,13 @@ class MeshLandmarking:
     frame : ScanFrame or None
         The scan's unit and orientation; the mesh landmarks are in mm
         (``frame.scale`` x the scan's coordinates). None only on failure.
+    view : str
+        The image the points were detected in: ``"texture"``, ``"render"`` (the upright
+        frontal render), ``"render +20 deg"`` (a render turned about the scan's up), or
+        ``""`` (given or failed).
+    note : str
+        When the texture's detection failed the nose-tip test: the views tried, their
+        nose-tip offsets and the one kept (empty otherwise).
     """
 
     texture_landmarks: Landmarks | None
@@ -200,6 +219,8 @@ class MeshLandmarking:
     error: str = ""
     distance_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
     frame: ScanFrame | None = None
+    view: str = ""
+    note: str = ""
 
 
 def _failed(error: str) -> MeshLandmarking:
@@ -208,6 +229,7 @@ def _failed(error: str) -> MeshLandmarking:
 
 
 def _from_texture(mesh, texture_lm, mapping, source, score) -> MeshLandmarking:
+    """Texture landmarks mapped onto ``mesh``; ``view`` "texture" unless given by hand."""
     mapped = texture_to_mesh(mesh, texture_lm, method=mapping)
     vertex = (
         mapped.landmarks.vertex_indices
@@ -224,6 +246,7 @@ def _from_texture(mesh, texture_lm, mapping, source, score) -> MeshLandmarking:
         source,
         score,
         distance_px=np.asarray(mapped.distance_px, dtype=np.float64),
+        view="texture" if source == "texture" else "",
     )
 
 
@@ -258,7 +281,8 @@ def landmark_mesh(
     unit: str | None = None,
     up: np.ndarray | None = None,
 ) -> MeshLandmarking:
-    """Landmark one mesh: texture first, an upright render as the fallback.
+    """Landmark one mesh: texture first, an upright render as the fallback, turned
+    renders when the texture's face is off the scan's nose (module docstring, step 1).
 
     Parameters
     ----------
@@ -308,7 +332,12 @@ def landmark_mesh(
             )
             off = sum(s == STATUS_OFF_SURFACE for s in result.status)
             if off <= MAX_OFF_SURFACE * len(result.status):
-                return _in_mm(result, mesh, _frame_of(mesh, result, unit, up))
+                frame = _frame_of(mesh, result, unit, up)
+                if _nose_tip_mm(mesh, result, frame) > NOSE_TIP_MM:
+                    result, frame = _turned_views(
+                        mesh, result, frame, landmarker, scheme, mapping, render_size, unit, up
+                    )
+                return _in_mm(result, mesh, frame)
             reasons.append(f"texture: {off} of {len(result.status)} points off the surface")
         else:
             reasons.append(f"texture: {found.reason}")
@@ -323,6 +352,17 @@ def landmark_mesh(
     if not found.found:
         reasons.append(f"render ({search.n_tried} orientations tried): {found.reason}")
         return _failed("; ".join(reasons))
+    result = _from_render(mesh, view, found, scheme, mapping)
+    if frame.up_source == "assumed" and mapping != "nearest":
+        # the search found no face; the upright render did
+        frame = frame_from_landmarks(
+            mesh, result.mesh_landmarks.points[:68], forward=view.rotation[2], unit=unit, up=up
+        )
+    return _in_mm(result, mesh, frame)
+
+
+def _from_render(mesh, view, found, scheme, mapping, name="render") -> MeshLandmarking:
+    """The detection ``found`` in the render ``view`` carried back onto ``mesh``."""
     render_lm = _scheme(found.landmarks, scheme)
     surface = map_to_surface(view, mesh, render_lm.points)
     status = tuple(STATUS_OK if d == 0.0 else STATUS_OFF_SURFACE for d in surface.distance_px)
@@ -331,8 +371,8 @@ def landmark_mesh(
         texture_lm = Landmarks(surface.texture_pixels, "image", render_lm.groups)
         if mapping == "nearest":
             result = _from_texture(mesh, texture_lm, mapping, "render", found.score)
-            return _in_mm(result, mesh, frame)
-    result = MeshLandmarking(
+            return replace(result, view=name)
+    return MeshLandmarking(
         texture_lm,
         Landmarks(surface.points, "mesh", render_lm.groups),
         surface.triangle,
@@ -342,12 +382,62 @@ def landmark_mesh(
         "render",
         found.score,
         distance_px=np.asarray(surface.distance_px, dtype=np.float64),
+        view=name,
     )
-    if frame.up_source == "assumed":  # the search found no face; the upright render did
-        frame = frame_from_landmarks(
-            mesh, surface.points[:68], forward=view.rotation[2], unit=unit, up=up
-        )
-    return _in_mm(result, mesh, frame)
+
+
+def _nose_tip_mm(mesh: TexturedMesh, result: MeshLandmarking, frame: ScanFrame) -> float:
+    """How far ``result``'s nose-tip landmark is from the scan's geometric nose tip, mm
+    (:func:`~morphable.landmarks.qa.nose_tip_offset`; NaN for a wrong count)."""
+    points = result.mesh_landmarks.points
+    if len(points) not in VALID_COUNTS:
+        return float("nan")
+    return frame.scale * nose_tip_offset(mesh.points, points, np.asarray(frame.forward))
+
+
+def _turned_views(
+    mesh, texture_result, frame, landmarker, scheme, mapping, render_size, unit, up
+) -> tuple[MeshLandmarking, ScanFrame]:
+    """The texture detection, or the render detection at one of :data:`RETRY_YAWS_DEG`
+    whose nose tip lies closest to the scan's, when that one passes the test the texture
+    failed (within :data:`~morphable.landmarks.qa.NOSE_TIP_MM`).
+
+    Called for a texture detection whose nose-tip landmark is more than
+    :data:`~morphable.landmarks.qa.NOSE_TIP_MM` from the scan's nose tip (a face found
+    but placed wrong): the QA would flag it, and a view of the same surface turned by a
+    few tens of degrees often puts the detector's face where the geometry is.
+    """
+    axis = np.asarray(frame.up, dtype=np.float64)
+    forward = np.asarray(frame.forward, dtype=np.float64)
+    best, best_frame = texture_result, frame
+    best_mm = _nose_tip_mm(mesh, texture_result, frame)
+    tried = [f"texture {best_mm:.1f} mm"]
+    for yaw in RETRY_YAWS_DEG:
+        direction = _rotation_about(axis, yaw) @ forward
+        view = render_frontal(mesh, direction=direction, up=axis, size=render_size)
+        found = landmarker.detect(view.image)
+        if not found.found:
+            tried.append(f"render {yaw:+.0f} deg: no face")
+            continue
+        name = f"render {yaw:+.0f} deg"
+        candidate = _from_render(mesh, view, found, scheme, mapping, name)
+        candidate_frame = _frame_of(mesh, candidate, unit, up)
+        offset = _nose_tip_mm(mesh, candidate, candidate_frame)
+        tried.append(f"{name} {offset:.1f} mm")
+        if offset <= NOSE_TIP_MM and offset < best_mm:
+            best, best_frame, best_mm = candidate, candidate_frame, offset
+    note = (
+        f"texture detection's nose tip {tried[0].split()[1]} mm from the scan's (over "
+        f"{NOSE_TIP_MM:.0f} mm); nose-tip offsets tried: {', '.join(tried)}; kept {best.view}"
+    )
+    return replace(best, note=note), best_frame
+
+
+def _rotation_about(axis: np.ndarray, degrees: float) -> np.ndarray:
+    """(3, 3) rotation by ``degrees`` about the unit ``axis`` (Rodrigues)."""
+    a = np.radians(degrees)
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(a) * k + (1.0 - np.cos(a)) * (k @ k)
 
 
 def landmark_paths(dataset: Dataset, scan: Scan, out: Path | None) -> dict[str, Path]:

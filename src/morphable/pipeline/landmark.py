@@ -176,6 +176,8 @@ def _landmark_scan(
         score=None if not np.isfinite(result.score) else float(result.score),
         scheme=result.mesh_landmarks.n_points,
         coordinates="mm, scan frame",
+        view=result.view,
+        **({"view_note": result.note} if result.note else {}),
     )
     files.append(paths["frame"])
     return scan_result(scan.id, mesh, result, manual=manual, files=tuple(files))
