@@ -410,8 +410,8 @@ def _turned_views(
     axis = np.asarray(frame.up, dtype=np.float64)
     forward = np.asarray(frame.forward, dtype=np.float64)
     best, best_frame = texture_result, frame
-    best_mm = _nose_tip_mm(mesh, texture_result, frame)
-    tried = [f"texture {best_mm:.1f} mm"]
+    best_mm = first_mm = _nose_tip_mm(mesh, texture_result, frame)
+    tried = [f"texture {first_mm:.1f} mm"]
     for yaw in RETRY_YAWS_DEG:
         direction = _rotation_about(axis, yaw) @ forward
         view = render_frontal(mesh, direction=direction, up=axis, size=render_size)
@@ -427,7 +427,7 @@ def _turned_views(
         if offset <= NOSE_TIP_MM and offset < best_mm:
             best, best_frame, best_mm = candidate, candidate_frame, offset
     note = (
-        f"texture detection's nose tip {tried[0].split()[1]} mm from the scan's (over "
+        f"texture detection's nose tip {first_mm:.1f} mm from the scan's (over "
         f"{NOSE_TIP_MM:.0f} mm); nose-tip offsets tried: {', '.join(tried)}; kept {best.view}"
     )
     return replace(best, note=note), best_frame
