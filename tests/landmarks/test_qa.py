@@ -212,3 +212,30 @@ def test_qa_report_reader_names_the_file_and_line(tmp_path):
     (tmp_path / "x.json").write_text('{"scan_id": "a"}')
     with pytest.raises(FormatError, match="list"):
         read_qa_report(tmp_path / "x.json")
+
+
+def test_the_chin_is_held_to_the_inner_points_gross_limit_the_sliding_contour_is_not(rng):
+    from morphable.landmarks.qa import (
+        GROSS_ERROR_MM,
+        JAW_END_GROSS_ERROR_MM,
+        JAW_GROSS_ERROR_MM,
+        gross_thresholds,
+    )
+
+    limit = gross_thresholds(68)
+    assert set(limit[5:12]) == {GROSS_ERROR_MM} and set(limit[17:]) == {GROSS_ERROR_MM}
+    assert set(limit[[2, 3, 4, 12, 13, 14]]) == {JAW_GROSS_ERROR_MM}
+    assert set(limit[[0, 1, 15, 16]]) == {JAW_END_GROSS_ERROR_MM}
+    shapes = scan_batch(rng, n=20, noise=0.002)
+    direction = np.array([0.0, 1.0, 0.0])
+    chin, contour = shapes[4].copy(), shapes[9].copy()
+    chin[8] += 25.0 * direction  # the chin point on the neck
+    contour[3] += 25.0 * direction  # a cheek outline point, within what yaw moves it
+    shapes[4], shapes[9] = chin, contour
+    results = [
+        ScanLandmarks(f"s{i:02d}", mesh_landmarks=Landmarks(s, "mesh"), source="texture")
+        for i, s in enumerate(shapes)
+    ]
+    report = {e.scan_id: e for e in qa_report(results)}
+    assert any(r.startswith("gross error: point 8 ") for r in report["s04"].reasons)
+    assert not any(r.startswith("gross error") for r in report["s09"].reasons)

@@ -20,8 +20,9 @@ Severity 1, gross (listed before every other flag)
       size differs from the batch median by more than :data:`SIZE_RATIO`;
     * a gross point: a point more than :data:`GROSS_ERROR_MM` from the position the
       batch's landmark model predicts for it (below; :data:`JAW_GROSS_ERROR_MM` for
-      the jaw contour, whose marked position moves with the head's yaw, and
-      :data:`JAW_END_GROSS_ERROR_MM` for its ends by the ears);
+      the jaw contour, 2-4 and 12-14, whose marked position moves with the head's yaw,
+      and :data:`JAW_END_GROSS_ERROR_MM` for its ends by the ears; the lower jaw and
+      chin, 5-11, which face the camera, are held to :data:`GROSS_ERROR_MM`);
     * mesh landmarks off the scan's surface (when the surface distances are known):
       median distance above :data:`SURFACE_TOLERANCE_MM`.
 Severity 2, flagged
@@ -102,7 +103,7 @@ MIN_BATCH = 5
 VALID_COUNTS = (68, 112)
 #: A point farther than this from its model-predicted position is a gross error, mm.
 GROSS_ERROR_MM = 15.0
-#: The same for the jaw contour (0-16), mm: where an annotator marks the visible face
+#: The same for the jaw contour (2-4, 12-14), mm: where an annotator marks the visible face
 #: outline moves over the cheek with the head's yaw; set above how far true annotations of
 #: synthetic scans lie from a leave-one-out model's prediction (docs/landmark-scheme.md).
 JAW_GROSS_ERROR_MM = 40.0
@@ -111,6 +112,11 @@ JAW_GROSS_ERROR_MM = 40.0
 #: just beyond them.
 JAW_END_GROSS_ERROR_MM = 20.0
 _JAW_ENDS = (0, 1, 15, 16)
+#: The lower jaw and chin (5-11) face the camera for the usual head turns (they are not
+#: part of the sliding contour, :data:`morphable.correspond.inputs.CONTOUR_SEMILANDMARKS`):
+#: they get :data:`GROSS_ERROR_MM`. True annotations of 90 synthetic scans (varied
+#: population) lie at most 5.7-10.5 mm from their leave-one-out prediction there.
+_CHIN = tuple(range(5, 12))
 #: Texture-space distance from the textured surface within which a point is snapped
 #: onto it rather than flagged, pixels.
 SURFACE_TOLERANCE_PX = 3.0
@@ -496,6 +502,7 @@ def gross_thresholds(n_points: int) -> np.ndarray:
     limit = np.full(n_points, GROSS_ERROR_MM)
     limit[: min(17, n_points)] = JAW_GROSS_ERROR_MM
     limit[[i for i in _JAW_ENDS if i < n_points]] = JAW_END_GROSS_ERROR_MM
+    limit[[i for i in _CHIN if i < n_points]] = GROSS_ERROR_MM
     return limit
 
 
@@ -676,7 +683,7 @@ def qa_report(
                             f"gross error: point {worst} {e[worst]:.0f} mm from its"
                             f" model-predicted position ({n_bad} point(s) over"
                             f" the gross-error limit: {GROSS_ERROR_MM:.0f} mm, on the jaw"
-                            f" {JAW_END_GROSS_ERROR_MM:.0f}-{JAW_GROSS_ERROR_MM:.0f})"
+                            f" contour {JAW_END_GROSS_ERROR_MM:.0f}-{JAW_GROSS_ERROR_MM:.0f})"
                         )
     entries = []
     for r in results:
