@@ -18,6 +18,7 @@ from morphable.landmarks.detect import NO_FACE, DetectionResult
 from morphable.landmarks.render import map_to_surface, render_frontal
 from morphable.landmarks.qa import NOSE_TIP_MM
 from morphable.landmarks.run import (
+    RETRY_GAIN,
     RETRY_YAWS_DEG,
     is_manual,
     landmark_mesh,
@@ -178,18 +179,18 @@ def test_scheme_112_and_render_fallback():
 
 class OffNoseLandmarker(FakeLandmarker):
     """The grid 'face' everywhere, but in the texture its nose tip is ``shift`` px to the
-    side of the mesh's nose: a face found and placed wrong."""
+    side of the mesh's nose (a face found and placed wrong), in renders ``render_shift``
+    px."""
 
-    def __init__(self, shift: float):
+    def __init__(self, shift: float, render_shift: float = 0.0):
         super().__init__()
-        self.shift = shift
+        self.shift, self.render_shift = shift, render_shift
 
     def detect(self, image):
         found = super().detect(image)
-        if image.shape[:2] != (TEX_H, TEX_W):
-            return found
         points = found.landmarks.points.copy()
-        points[30, 0] += self.shift
+        in_texture = image.shape[:2] == (TEX_H, TEX_W)
+        points[30, 0] += self.shift if in_texture else self.render_shift
         return replace(found, landmarks=Landmarks(points))
 
 
@@ -211,6 +212,22 @@ def test_a_texture_face_off_the_scan_s_nose_is_checked_against_turned_renders():
     # the kept render's texture pixels are what the .pts will hold, and map back onto it
     back = texture_to_mesh(face_mesh(), result.texture_landmarks)
     np.testing.assert_allclose(back.landmarks.points, result.mesh_landmarks.points, atol=1e-6)
+
+
+def test_a_render_replaces_the_texture_only_for_a_clear_gain():
+    # texture 9.8 mm off the nose, the frontal render 6.8 mm: within the limit, but not
+    # half the texture's offset, so the texture stays (and says what was tried)
+    result = landmark_mesh(
+        face_mesh(), landmarker=OffNoseLandmarker(5.0, 16.0), up=np.array([0.0, 1.0, 0.0])
+    )
+    assert result.view == "texture" and "kept texture" in result.note
+    assert "render +0 deg 6.8 mm" in result.note and "texture 9.8 mm" in result.note
+    assert RETRY_GAIN == 0.5
+    # the same texture against a render on the nose: replaced
+    result = landmark_mesh(
+        face_mesh(), landmarker=OffNoseLandmarker(5.0, 0.0), up=np.array([0.0, 1.0, 0.0])
+    )
+    assert result.view == "render +0 deg"
 
 
 def test_a_texture_face_on_the_scan_s_nose_is_kept_without_renders():

@@ -15,8 +15,10 @@ For each scan:
    :data:`~morphable.landmarks.qa.NOSE_TIP_MM` from the scan's geometric nose tip (a
    face found but placed wrong, which the QA would flag) is checked against renders
    turned by :data:`RETRY_YAWS_DEG` about the scan's up: the render detection whose nose
-   tip lies closest to the scan's replaces it when that one is within the limit, and the
-   choice is recorded (``view``, ``note``).
+   tip lies closest to the scan's replaces it when that one is within the limit and at
+   most :data:`RETRY_GAIN` of the texture's offset (and has no more than
+   :data:`MAX_OFF_SURFACE` of its points off the surface), and the choice is recorded
+   (``view``, ``note``).
 2. For the 112-point scheme, place the 44 extra eye and lip points on the contours
    through the detected points (:func:`~morphable.landmarks.schemes.propose_112`), in
    the image they were detected in.
@@ -113,6 +115,7 @@ __all__ = [
     "MANUAL_SUFFIX",
     "MAX_OFF_SURFACE",
     "MIN_PROJECTION_R2",
+    "RETRY_GAIN",
     "RETRY_YAWS_DEG",
     "SCHEMES",
     "MeshLandmarking",
@@ -146,6 +149,11 @@ SCHEMES = (68, 112)
 #: Turns (degrees about the scan's up) of the renders tried when a texture detection's
 #: nose tip is off the scan's (:func:`landmark_mesh`).
 RETRY_YAWS_DEG = (-20.0, 0.0, 20.0)
+#: A turned render's detection replaces the texture's only when its nose tip is at most
+#: this fraction of the texture's distance from the scan's: a clear gain, not a borderline
+#: one (true annotations themselves lie up to 9 mm off by this test on some scans; a
+#: texture detection at 8.9 mm replaced by a render at 4.9 mm was worse everywhere else).
+RETRY_GAIN = 0.5
 
 
 def printable(text: str, *, limit: int = _MAX_MESSAGE) -> str:
@@ -400,7 +408,9 @@ def _turned_views(
 ) -> tuple[MeshLandmarking, ScanFrame]:
     """The texture detection, or the render detection at one of :data:`RETRY_YAWS_DEG`
     whose nose tip lies closest to the scan's, when that one passes the test the texture
-    failed (within :data:`~morphable.landmarks.qa.NOSE_TIP_MM`).
+    failed (within :data:`~morphable.landmarks.qa.NOSE_TIP_MM`, and at most
+    :data:`RETRY_GAIN` of the texture's offset) and the one it passed (at most
+    :data:`MAX_OFF_SURFACE` of its points off the surface).
 
     Called for a texture detection whose nose-tip landmark is more than
     :data:`~morphable.landmarks.qa.NOSE_TIP_MM` from the scan's nose tip (a face found
@@ -421,10 +431,14 @@ def _turned_views(
             continue
         name = f"render {yaw:+.0f} deg"
         candidate = _from_render(mesh, view, found, scheme, mapping, name)
+        off = sum(s == STATUS_OFF_SURFACE for s in candidate.status)
+        if off > MAX_OFF_SURFACE * len(candidate.status):  # the texture's own test
+            tried.append(f"{name}: {off} points off the surface")
+            continue
         candidate_frame = _frame_of(mesh, candidate, unit, up)
         offset = _nose_tip_mm(mesh, candidate, candidate_frame)
         tried.append(f"{name} {offset:.1f} mm")
-        if offset <= NOSE_TIP_MM and offset < best_mm:
+        if offset <= min(NOSE_TIP_MM, RETRY_GAIN * first_mm) and offset < best_mm:
             best, best_frame, best_mm = candidate, candidate_frame, offset
     note = (
         f"texture detection's nose tip {first_mm:.1f} mm from the scan's (over "
