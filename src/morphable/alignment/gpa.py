@@ -8,6 +8,7 @@ from typing import Literal
 import numpy as np
 
 from morphable.geometry.landmarks import IBUG_68_GROUPS
+from morphable.geometry.validation import frozen_copy
 from morphable.transforms.similarity import Similarity
 
 __all__ = ["GPAResult", "face_frame_rotation", "gpa", "post_align", "rescale"]
@@ -19,12 +20,6 @@ IBUG_PREFIXED_SIZES = (68, 112)
 DEGENERATE_SIZE_RTOL = 1e-12
 
 OrientScheme = Literal["auto", "ibug68", "pca"]
-
-
-def _readonly(array: np.ndarray) -> np.ndarray:
-    array = np.array(array, dtype=np.float64)
-    array.flags.writeable = False
-    return array
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,10 +173,10 @@ def gpa(
     )
     distances = np.sqrt(((aligned - mean) ** 2).sum(axis=(1, 2)))
     result = GPAResult(
-        _readonly(aligned),
-        _readonly(mean),
+        frozen_copy(aligned),
+        frozen_copy(mean),
         transforms,
-        _readonly(distances),
+        frozen_copy(distances),
         n_iter,
         converged,
         change,
@@ -199,10 +194,10 @@ def _apply_similarity(result: GPAResult, similarity: Similarity, **changes) -> G
     linear = similarity.scale * similarity.rotation
     return replace(
         result,
-        aligned=_readonly(result.aligned @ linear.T),
-        mean=_readonly(result.mean @ linear.T),
+        aligned=frozen_copy(result.aligned @ linear.T),
+        mean=frozen_copy(result.mean @ linear.T),
         transforms=tuple(t.compose(similarity) for t in result.transforms),
-        procrustes_distances=_readonly(result.procrustes_distances * similarity.scale),
+        procrustes_distances=frozen_copy(result.procrustes_distances * similarity.scale),
         **changes,
     )
 

@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 
 from morphable.alignment.procrustes import procrustes
 from morphable.geometry.closest import closest_points_on_mesh
-from morphable.geometry.validation import frozen
+from morphable.geometry.validation import frozen_copy
 from morphable.transforms.similarity import Similarity
 
 __all__ = [
@@ -57,10 +57,6 @@ TRIM_FACTOR = 3.0
 TRIM_FLOOR_MM = 2.0
 #: model vertices used for the fit (spread evenly over the observed ones)
 FIT_SAMPLES = 4000
-
-
-def _frozen(array: np.ndarray) -> np.ndarray:
-    return frozen(np.array(array, dtype=np.float64))  # an own, read-only copy
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,7 +105,7 @@ def shape_basis(faces: np.ndarray, *, n_components: int) -> ShapeBasis:
     variance = s**2 / (k - 1)
     keep = min(n_components, k - 1, int(np.sum(variance > 1e-12 * max(variance[0], 1e-300))))
     return ShapeBasis(
-        _frozen(mean), _frozen(vt[:keep].reshape(keep, n, 3)), _frozen(variance[:keep])
+        frozen_copy(mean), frozen_copy(vt[:keep].reshape(keep, n, 3)), frozen_copy(variance[:keep])
     )
 
 
@@ -203,7 +199,7 @@ def fit_to_surface(
         rows = components.reshape(-1, 3, q)[kept].reshape(-1, q)
         c = np.linalg.solve(rows.T @ rows + prior, rows.T @ target.ravel())
     fitted = pose.apply(basis.instance(c))
-    return SurfaceFit(_frozen(fitted), pose, _frozen(c), residual)
+    return SurfaceFit(frozen_copy(fitted), pose, frozen_copy(c), residual)
 
 
 @dataclass(frozen=True, eq=False)
@@ -268,4 +264,6 @@ def check_landmarks(
     distance = np.linalg.norm(landmarks - predicted, axis=1)
     replaced = replaceable & (distance > threshold_mm)
     points = np.where(replaced[:, None], predicted, landmarks)
-    return LandmarkCheck(_frozen(points), _frozen(predicted), _frozen(distance), replaced)
+    return LandmarkCheck(
+        frozen_copy(points), frozen_copy(predicted), frozen_copy(distance), replaced
+    )

@@ -12,6 +12,21 @@ def frozen(array: np.ndarray) -> np.ndarray:
     return view
 
 
+def frozen_copy(array, dtype=np.float64) -> np.ndarray:
+    """A read-only copy of ``array`` as ``dtype``: never aliases the caller's array.
+
+    Examples
+    --------
+    >>> a = np.zeros(3)
+    >>> b = frozen_copy(a)
+    >>> bool(b.flags.writeable), bool(a.flags.writeable), b is a
+    (False, True, False)
+    """
+    copy = np.array(array, dtype=dtype, copy=True)
+    copy.flags.writeable = False
+    return copy
+
+
 def as_frozen(value, name: str, *, dtype, shape: tuple, finite: bool = False) -> np.ndarray:
     """Convert ``value`` to a read-only array of ``dtype`` and check its shape.
 

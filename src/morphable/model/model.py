@@ -34,6 +34,7 @@ from scipy import stats
 
 from morphable.alignment.procrustes import procrustes as _procrustes
 from morphable.geometry import Landmarks, TexturedMesh
+from morphable.geometry.validation import frozen_copy
 from morphable.model.pca import PCAResult, fit_pca, normalise_signs, to_tangent
 
 __all__ = [
@@ -58,12 +59,6 @@ POSE_TOLERANCE_MM = 1e-3
 
 #: tolerance on |B^T B - I| when a basis is accepted as orthonormal (float64 inputs)
 ORTHONORMAL_TOLERANCE = 1e-6
-
-
-def _frozen(a, dtype=np.float64) -> np.ndarray:
-    a = np.array(a, dtype=dtype, copy=True)
-    a.flags.writeable = False
-    return a
 
 
 def mahalanobis(coefficients: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -188,9 +183,9 @@ class SubModel:
     tangent_normal: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        mean = _frozen(self.mean)
-        basis = _frozen(self.basis)
-        variances = _frozen(self.variances)
+        mean = frozen_copy(self.mean)
+        basis = frozen_copy(self.basis)
+        variances = frozen_copy(self.variances)
         if mean.ndim != 1 or mean.size == 0 or mean.size % 3:
             raise ValueError(f"mean must have shape (3N,), got {mean.shape}")
         d = mean.size
@@ -212,7 +207,7 @@ class SubModel:
             raise ValueError(f"noise_variance must be finite and >= 0, got {noise}")
         normal = None
         if self.tangent_normal is not None:
-            normal = _frozen(self.tangent_normal)
+            normal = frozen_copy(self.tangent_normal)
             if normal.shape != (d,) or not np.isfinite(normal).all():
                 raise ValueError(f"tangent_normal must be a finite ({d},) vector")
         object.__setattr__(self, "mean", mean)
@@ -492,7 +487,7 @@ class MorphableModel:
         tri = np.asarray(self.triangles)
         if tri.size and not np.issubdtype(tri.dtype, np.integer):
             raise ValueError(f"triangles must hold integers, got {tri.dtype}")
-        tri = _frozen(tri.reshape(-1, 3) if tri.size == 0 else tri, np.int64)
+        tri = frozen_copy(tri.reshape(-1, 3) if tri.size == 0 else tri, np.int64)
         if tri.ndim != 2 or tri.shape[1] != 3:
             raise ValueError(f"triangles must have shape (M, 3), got {tri.shape}")
         if tri.size and (tri.min() < 0 or tri.max() >= n):
@@ -502,7 +497,7 @@ class MorphableModel:
             idx = np.asarray(self.landmark_indices)
             if idx.size and not np.issubdtype(idx.dtype, np.integer):
                 raise ValueError("landmark_indices must hold integers")
-            idx = _frozen(idx, np.int64)
+            idx = frozen_copy(idx, np.int64)
             if idx.ndim != 1 or (idx.size and (idx.min() < 0 or idx.max() >= n)):
                 raise ValueError(f"landmark_indices must be (L,) vertex indices in [0, {n})")
             object.__setattr__(self, "landmark_indices", idx)
@@ -531,7 +526,7 @@ class MorphableModel:
         else:
             if self.expression is None:
                 raise ValueError("blendshapes need an expression model")
-            shapes = _frozen(self.blendshapes)
+            shapes = frozen_copy(self.blendshapes)
             if shapes.ndim != 3 or shapes.shape[1:] != (n, 3):
                 raise ValueError(f"blendshapes must have shape (B, {n}, 3), got {shapes.shape}")
             if not np.isfinite(shapes).all():

@@ -8,6 +8,7 @@ import numba
 import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
+from morphable.geometry.validation import frozen_copy
 from morphable.transforms.base import as_points, find_coincident_pair
 
 __all__ = ["PiecewiseAffine"]
@@ -177,10 +178,10 @@ class PiecewiseAffine:
         homogeneous = np.concatenate([corners, np.ones((len(triangles), 3, 1))], axis=2)
         matrices = np.linalg.solve(homogeneous, target[triangles]).transpose(0, 2, 1)
         return cls(
-            _readonly(source),
-            _readonly(target),
-            _readonly(triangles, np.int64),
-            _readonly(matrices),
+            frozen_copy(source),
+            frozen_copy(target),
+            frozen_copy(triangles, np.int64),
+            frozen_copy(matrices),
             bool(extrapolate),
             delaunay,
         )
@@ -222,9 +223,3 @@ class PiecewiseAffine:
             f"PiecewiseAffine(n_landmarks={len(self.source)}, n_triangles={len(self.triangles)}, "
             f"extrapolate={self.extrapolate})"
         )
-
-
-def _readonly(array: np.ndarray, dtype=np.float64) -> np.ndarray:
-    array = np.array(array, dtype=dtype)
-    array.flags.writeable = False
-    return array

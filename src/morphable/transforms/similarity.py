@@ -6,18 +6,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from morphable.geometry.validation import frozen_copy
 from morphable.transforms.base import as_points
 
 __all__ = ["Similarity"]
 
 #: Largest ``|R^T R - I|`` entry accepted for a rotation (orthogonality check).
 ORTHOGONALITY_TOLERANCE = 1e-8
-
-
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array = np.array(array, dtype=np.float64)  # own copy: never alias the caller's array
-    array.flags.writeable = False
-    return array
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,9 +66,9 @@ class Similarity:
         translation = np.asarray(translation, dtype=np.float64)
         if translation.shape != (d,) or not np.isfinite(translation).all():
             raise ValueError(f"translation must be a finite ({d},) vector, got {translation}")
-        object.__setattr__(self, "rotation", _frozen(rotation))
+        object.__setattr__(self, "rotation", frozen_copy(rotation))
         object.__setattr__(self, "scale", scale)
-        object.__setattr__(self, "translation", _frozen(translation))
+        object.__setattr__(self, "translation", frozen_copy(translation))
 
     # -- construction ---------------------------------------------------------------------
 

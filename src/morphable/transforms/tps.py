@@ -18,6 +18,7 @@ import numba
 import numpy as np
 import scipy.linalg
 
+from morphable.geometry.validation import frozen_copy
 from morphable.transforms.base import as_points, find_coincident_pair
 
 __all__ = ["ThinPlateSpline", "tps_system"]
@@ -176,7 +177,7 @@ class ThinPlateSpline:
         elif lam.shape != (n,):
             raise ValueError(f"regularisation must be a number or ({n},), got {lam.shape}")
         else:
-            regularisation = _readonly(lam.copy())
+            regularisation = frozen_copy(lam.copy())
         if not (np.isfinite(lam).all() and (lam >= 0).all()):
             raise ValueError(f"regularisation must be >= 0, got {regularisation}")
         if n < d + 1:
@@ -208,7 +209,7 @@ class ThinPlateSpline:
         if not np.isfinite(solution).all():
             raise ValueError("thin-plate spline system is singular (non-finite solution)")
         weights, affine = solution[:n], solution[n:]
-        frozen = [_readonly(a) for a in (source, target, shift, weights, affine)]
+        frozen = [frozen_copy(a) for a in (source, target, shift, weights, affine)]
         return cls(frozen[0], frozen[1], regularisation, frozen[2], scale, frozen[3], frozen[4])
 
     @property
@@ -258,9 +259,3 @@ class ThinPlateSpline:
             f"ThinPlateSpline(dim={self.dim}, n_landmarks={len(self.source)}, "
             f"regularisation={_describe(self.regularisation)})"
         )
-
-
-def _readonly(array: np.ndarray) -> np.ndarray:
-    array = np.array(array, dtype=np.float64)
-    array.flags.writeable = False
-    return array
