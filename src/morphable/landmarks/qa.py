@@ -39,7 +39,10 @@ Severity 2, flagged
       edge) and inner-lip points (60-67 and 104-111: over an open mouth's hole) are
       counted in ``n_off_surface`` only;
     * the nose-tip landmark (30) farther than :data:`NOSE_TIP_MM` from the scan's
-      geometric nose tip (when measured, see :func:`nose_tip_offset`).
+      geometric nose tip (when measured, see :func:`nose_tip_offset`);
+    * the lip line (inner-lip midpoints 62, 66) farther than :data:`MOUTH_MM` above or
+      below the scan's, found on its midline profile (when measured: only when the
+      nose tip passes its test, see :func:`morphable.landmarks.profile.mouth_offset`).
 
 The landmark model
     Per scan, a point-distribution model of the *other* scans of the batch (those whose
@@ -127,6 +130,11 @@ MIN_INNER_OFF = 3
 SURFACE_TOLERANCE_MM = 2.0
 #: Largest distance of the nose-tip landmark from the geometric nose tip, mm.
 NOSE_TIP_MM = 8.0
+#: A mouth whose lip line (inner-lip midpoints) lies farther than this from the scan's
+#: (:func:`morphable.landmarks.profile.mouth_offset`) is flagged, mm. The landmark stage
+#: moves a detected mouth that is off by more than 4 mm; this catches the others (hand-
+#: marked files, files from elsewhere).
+MOUTH_MM = 8.0
 #: Largest rotation of a shape's alignment to the mean away from the batch's, degrees.
 MAX_ROTATION_DEG = 60.0
 #: Plausible distance of the outer eye corners (iBUG 36 and 45) in mm: adults measure
@@ -195,6 +203,9 @@ class ScanLandmarks:
         (landmarks mapped by this package lie on it by construction).
     nose_tip_mm : float
         Distance of the nose-tip landmark from the geometric nose tip, mm (NaN unknown).
+    mouth_mm : float
+        How far the landmarks' lip line lies above the scan's (negative: below), mm
+        (:func:`morphable.landmarks.profile.mouth_offset`; NaN unknown).
     up : (3,) tuple of float or None
         The scan's up direction, scan frame (:mod:`morphable.landmarks.orientation`).
     unit : str
@@ -214,6 +225,7 @@ class ScanLandmarks:
     distance_px: tuple[float, ...] = ()
     surface_mm: tuple[float, ...] = ()
     nose_tip_mm: float = float("nan")
+    mouth_mm: float = float("nan")
     up: tuple[float, float, float] | None = None
     unit: str = ""
     manual: bool = False
@@ -713,6 +725,11 @@ def qa_report(
             if math.isfinite(r.nose_tip_mm) and r.nose_tip_mm > NOSE_TIP_MM:
                 reasons.append(
                     f"nose-tip landmark {r.nose_tip_mm:.0f} mm from the scan's nose tip"
+                )
+            if math.isfinite(r.mouth_mm) and abs(r.mouth_mm) > MOUTH_MM:
+                reasons.append(
+                    f"mouth {abs(r.mouth_mm):.0f} mm {'above' if r.mouth_mm > 0 else 'below'}"
+                    " the scan's lip line"
                 )
             if reasons and severity == CLEAN:
                 severity = FLAGGED

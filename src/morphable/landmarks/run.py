@@ -26,7 +26,16 @@ For each scan:
    landmarks are carried back through the render's buffers (with ``"nearest"`` the
    resulting texture pixels then go through the thesis's nearest-vertex rule, so both
    sources give vertex landmarks).
-4. The stage (:mod:`morphable.pipeline.landmark`) writes the files below and, for the
+4. Check the mouth against the scan's lip line (:mod:`morphable.landmarks.profile`): a
+   detected mouth (outer and inner lips) whose lip line lies more than
+   :data:`MOUTH_MOVE_MM` above or below the scan's is moved along the scan's up by that
+   offset and put back on the surface (its texture points follow through the UVs;
+   points that were off the surface, over an open mouth's gap, stay missing);
+   the offset found and the move are recorded (``mouth_offset_mm``, ``mouth_note``).
+   The scan's lip line is read from the nose down, so this is done only when the
+   nose-tip landmark passes its test (within :data:`~morphable.landmarks.qa.NOSE_TIP_MM`
+   of the scan's nose tip). Landmarks given by hand are never moved.
+5. The stage (:mod:`morphable.pipeline.landmark`) writes the files below and, for the
    batch, the QA report (:mod:`morphable.landmarks.qa`).
 
 Files (``base`` is ``out / <scan id>`` or, without ``out``, the scan's own folder and
@@ -50,7 +59,9 @@ stem — so ``F001/Happy/000.wrl`` gives ``F001/Happy/000.pts``)
     ``scale_to_mm``, ``up``, ``forward`` (scan frame), how each was found, plus the
     landmarks' ``source``, ``score``, ``scheme``, ``view`` (the image they were detected
     in, :attr:`MeshLandmarking.view`; with ``view_note`` when turned renders were tried
-    for a texture detection off the scan's nose) and ``coordinates`` (always
+    for a texture detection off the scan's nose), ``mouth_offset_mm`` (how far the
+    detected lip line lay above the scan's, when measured) with ``mouth_note`` when the
+    mouth was moved onto it, and ``coordinates`` (always
     ``"mm, scan frame"``: the ``.mesh.csv`` points are the scan's coordinates times
     ``scale_to_mm``; divide by it to get back to the file's unit).
 ``landmarks_qa.csv``, ``landmarks_qa.json``
@@ -85,6 +96,8 @@ import numpy as np
 
 from morphable.dataset import Dataset, Scan
 from morphable.errors import FormatError, MorphableError
+from morphable.geometry.closest import closest_points_on_mesh
+from morphable.geometry.conventions import uv_to_pixel
 from morphable.geometry.landmarks import Landmarks
 from morphable.geometry.mesh import TexturedMesh
 from morphable.io.atomic import atomic_write
@@ -95,6 +108,7 @@ from morphable.landmarks.orientation import (
     frame_from_extent,
     frame_from_landmarks,
 )
+from morphable.landmarks.profile import midline_frame, mouth_offset
 from morphable.landmarks.qa import NOSE_TIP_MM, VALID_COUNTS, ScanLandmarks, nose_tip_offset
 from morphable.landmarks.render import (
     DEFAULT_SIZE,
@@ -115,6 +129,7 @@ __all__ = [
     "MANUAL_SUFFIX",
     "MAX_OFF_SURFACE",
     "MIN_PROJECTION_R2",
+    "MOUTH_MOVE_MM",
     "RETRY_GAIN",
     "RETRY_YAWS_DEG",
     "SCHEMES",
@@ -154,6 +169,11 @@ RETRY_YAWS_DEG = (-20.0, 0.0, 20.0)
 #: one (true annotations themselves lie up to 9 mm off by this test on some scans; a
 #: texture detection at 8.9 mm replaced by a render at 4.9 mm was worse everywhere else).
 RETRY_GAIN = 0.5
+#: A detected mouth whose lip line lies farther than this above or below the scan's
+#: (:func:`~morphable.landmarks.profile.mouth_offset`) is moved onto it, mm. The scan's
+#: lip line was found within 1.5 mm of the true one on every scan of the varied
+#: population (30 x 3); a detector's mouth was up to 26 mm off.
+MOUTH_MOVE_MM = 4.0
 
 
 def printable(text: str, *, limit: int = _MAX_MESSAGE) -> str:
@@ -214,6 +234,12 @@ class MeshLandmarking:
     note : str
         When the texture's detection failed the nose-tip test: the views tried, their
         nose-tip offsets and the one kept (empty otherwise).
+    mouth_offset_mm : float
+        How far the detected lip line lay above the scan's (negative: below), mm, before
+        any move (:func:`~morphable.landmarks.profile.mouth_offset`; NaN when not
+        measured).
+    mouth_note : str
+        When the mouth was moved onto the scan's lip line: by how much (empty otherwise).
     """
 
     texture_landmarks: Landmarks | None
@@ -229,6 +255,8 @@ class MeshLandmarking:
     frame: ScanFrame | None = None
     view: str = ""
     note: str = ""
+    mouth_offset_mm: float = float("nan")
+    mouth_note: str = ""
 
 
 def _failed(error: str) -> MeshLandmarking:
@@ -345,7 +373,7 @@ def landmark_mesh(
                     result, frame = _turned_views(
                         mesh, result, frame, landmarker, scheme, mapping, render_size, unit, up
                     )
-                return _in_mm(result, mesh, frame)
+                return _on_lip_line(mesh, _in_mm(result, mesh, frame))
             reasons.append(f"texture: {off} of {len(result.status)} points off the surface")
         else:
             reasons.append(f"texture: {found.reason}")
@@ -366,7 +394,7 @@ def landmark_mesh(
         frame = frame_from_landmarks(
             mesh, result.mesh_landmarks.points[:68], forward=view.rotation[2], unit=unit, up=up
         )
-    return _in_mm(result, mesh, frame)
+    return _on_lip_line(mesh, _in_mm(result, mesh, frame))
 
 
 def _from_render(mesh, view, found, scheme, mapping, name="render") -> MeshLandmarking:
@@ -445,6 +473,75 @@ def _turned_views(
         f"{NOSE_TIP_MM:.0f} mm); nose-tip offsets tried: {', '.join(tried)}; kept {best.view}"
     )
     return replace(best, note=note), best_frame
+
+
+def _mouth_indices(landmarks: Landmarks) -> np.ndarray:
+    """The outer- and inner-lip points (iBUG 48-67, and the 112 scheme's extra lip points)."""
+    lips = [idx for name, idx in landmarks.groups.items() if name.endswith("_lips")
+            or name.endswith("_lips_extra")]  # fmt: skip
+    return np.unique(np.concatenate(lips)) if lips else np.arange(48, 68)
+
+
+def _on_lip_line(mesh: TexturedMesh, result: MeshLandmarking) -> MeshLandmarking:
+    """``result`` (mm) with its mouth moved onto the scan's lip line when the detected one
+    is more than :data:`MOUTH_MOVE_MM` off it (module docstring, step 4); the offset is
+    recorded either way."""
+    lm, frame = result.mesh_landmarks, result.frame
+    if lm is None or frame is None or lm.n_points not in SCHEMES:
+        return result
+    points = frame.to_mm(mesh.points)
+    up, forward = np.asarray(frame.up), np.asarray(frame.forward)
+    if not nose_tip_offset(points, lm.points, forward) <= NOSE_TIP_MM:
+        return result  # the profile is read from the nose down: not from a misplaced nose
+    offset = mouth_offset(points, lm.points, up, forward)
+    result = replace(result, mouth_offset_mm=offset)
+    if not abs(offset) > MOUTH_MOVE_MM:  # NaN: no lip line found, nothing to move
+        return result
+    mouth = _mouth_indices(lm)
+    # points off the surface (over an open mouth's gap) are missing downstream: left alone
+    mouth = mouth[[result.status[i] != STATUS_OFF_SURFACE for i in mouth.tolist()]]
+    target = lm.points[mouth] - offset * midline_frame(lm.points, up, forward)[0]
+    surface = closest_points_on_mesh(points, mesh.triangles, target)
+    triangle, barycentric = result.triangle.copy(), result.barycentric.copy()
+    triangle[mouth], barycentric[mouth] = surface.triangles, surface.barycentric
+    vertex = result.vertex.copy()
+    moved = surface.points
+    if len(vertex) and int(vertex.min()) >= 0:  # "nearest": vertex landmarks stay vertices
+        vertex[mouth] = mesh.triangles[surface.triangles, np.argmax(surface.barycentric, 1)]
+        barycentric[mouth] = np.eye(3)[np.argmax(surface.barycentric, 1)]
+        moved = points[vertex[mouth]]
+    mesh_points = lm.points.copy()
+    mesh_points[mouth] = moved
+    texture = result.texture_landmarks
+    if texture is not None and mesh.uv is not None and mesh.texture is not None:
+        corners = mesh.triangles_uv if mesh.triangles_uv is not None else mesh.triangles
+        uv = np.einsum("pk,pkd->pd", barycentric[mouth], mesh.uv[corners[triangle[mouth]]])
+        height, width = mesh.texture.shape[:2]
+        pixels = texture.points.copy()
+        pixels[mouth] = uv_to_pixel(uv, width, height)
+        texture = Landmarks(pixels, "image", texture.groups)
+    status = list(result.status)
+    for i in mouth.tolist():
+        status[i] = STATUS_OK
+    distance = np.asarray(result.distance_px, dtype=np.float64).copy()
+    distance[mouth[mouth < len(distance)]] = 0.0
+    direction = "down" if offset > 0 else "up"
+    return replace(
+        result,
+        texture_landmarks=texture,
+        mesh_landmarks=Landmarks(
+            mesh_points, "mesh", lm.groups, None if lm.vertex_indices is None else vertex
+        ),
+        triangle=triangle,
+        barycentric=barycentric,
+        vertex=vertex,
+        status=tuple(status),
+        distance_px=distance,
+        mouth_note=(
+            f"mouth moved {abs(offset):.1f} mm {direction} onto the scan's lip line (its lip"
+            f" line was over {MOUTH_MOVE_MM:g} mm off)"
+        ),
+    )
 
 
 def _rotation_about(axis: np.ndarray, degrees: float) -> np.ndarray:
@@ -567,11 +664,13 @@ def scan_result(
         return ScanLandmarks(scan_id, error=printable(result.error or "no landmarks"),
                              manual=manual)
     frame = result.frame
-    nose = float("nan")
+    nose = mouth = float("nan")
     if result.mesh_landmarks.n_points in VALID_COUNTS:
-        nose = nose_tip_offset(
-            frame.to_mm(mesh.points), result.mesh_landmarks.points, np.asarray(frame.forward)
-        )
+        points, landmarks = frame.to_mm(mesh.points), result.mesh_landmarks.points
+        forward = np.asarray(frame.forward)
+        nose = nose_tip_offset(points, landmarks, forward)
+        if nose <= NOSE_TIP_MM:  # the lip line is found from the nose down
+            mouth = mouth_offset(points, landmarks, np.asarray(frame.up), forward)
     return ScanLandmarks(
         scan_id,
         result.texture_landmarks,
@@ -583,6 +682,7 @@ def scan_result(
         tuple(files),
         distance_px=tuple(float(v) for v in result.distance_px),
         nose_tip_mm=nose,
+        mouth_mm=mouth,
         up=frame.up,
         unit=frame.unit,
         manual=manual,

@@ -178,6 +178,12 @@ def _landmark_scan(
         coordinates="mm, scan frame",
         view=result.view,
         **({"view_note": result.note} if result.note else {}),
+        **(
+            {"mouth_offset_mm": round(float(result.mouth_offset_mm), 2)}
+            if np.isfinite(result.mouth_offset_mm)
+            else {}
+        ),
+        **({"mouth_note": result.mouth_note} if result.mouth_note else {}),
     )
     files.append(paths["frame"])
     return scan_result(scan.id, mesh, result, manual=manual, files=tuple(files))
