@@ -18,7 +18,10 @@ each point's distance from the scan surface) and judged by
     their centre;
   - ``wrong count``: 5 to 67 of the points kept (a scheme has 68 or 112);
   - ``jaw on the ear``: one end of the jaw (point 0 or 16) moved onto the scan's ear:
-    the vertex farthest out on that side within 20 mm of the eyes' height.
+    the vertex farthest out on that side within 20 mm of the eyes' height;
+  - ``mouth 12 mm high``: the lips (48-67) lifted 12 mm along up and put back on the
+    surface (a detector's shape prior on a long lower face; not one of issue 18's five
+    kinds, so the total is printed with and without it).
 
 Printed: flagged clean scans (and their reasons), caught corruptions per kind and overall.
 
@@ -52,7 +55,9 @@ from morphable.dataset import find_scans
 from morphable.geometry.closest import closest_points_on_mesh
 from morphable.geometry.landmarks import Landmarks
 from morphable.io.landmarks import read_mesh_csv
+from morphable.landmarks.profile import mouth_offset
 from morphable.landmarks.qa import (
+    NOSE_TIP_MM,
     QA_JSON,
     VALID_COUNTS,
     ScanLandmarks,
@@ -63,7 +68,11 @@ from morphable.landmarks.qa import (
 )
 from morphable.landmarks.render import view_direction
 
-KINDS = ("random", "shifted 10 mm", "upside down", "wrong count", "jaw on the ear")
+KINDS = (
+    "random", "shifted 10 mm", "upside down", "wrong count", "jaw on the ear", "mouth 12 mm high"
+)  # fmt: skip
+#: How far the ``mouth 12 mm high`` corruption lifts the lips (48-67), mm.
+MOUTH_MM = 12.0
 SHIFT_MM = 10.0
 #: A detected point farther than this from the truth is a gross error (issue 18), mm.
 GROSS_MM = 15.0
@@ -75,12 +84,17 @@ def record(scan_id, mesh, points: np.ndarray) -> ScanLandmarks:
         return ScanLandmarks(scan_id, error=f"landmark file has {len(points)} points")
     surface = closest_points_on_mesh(mesh.points, mesh.triangles, points)
     forward = view_direction(mesh)
+    nose = nose_tip_offset(mesh.points, points, forward)
+    mouth = float("nan")  # as the landmark stage measures it: from a nose that passes
+    if nose <= NOSE_TIP_MM:
+        mouth = mouth_offset(mesh.points, points, np.array([0.0, 1.0, 0.0]), forward)
     return ScanLandmarks(
         scan_id,
         mesh_landmarks=Landmarks(points, "mesh"),
         source="manual",
         surface_mm=tuple(float(v) for v in surface.distances),
-        nose_tip_mm=nose_tip_offset(mesh.points, points, forward),
+        nose_tip_mm=nose,
+        mouth_mm=mouth,
         up=(0.0, 1.0, 0.0),
         unit="mm",
         manual=True,
@@ -101,6 +115,12 @@ def corrupt(kind: str, truth: np.ndarray, mesh, rng) -> np.ndarray:
     if kind == "wrong count":
         keep = np.sort(rng.choice(len(truth), size=int(rng.integers(5, 68)), replace=False))
         return truth[keep]
+    if kind == "mouth 12 mm high":
+        out = truth.copy()
+        out[48:68] += MOUTH_MM * up
+        surface = closest_points_on_mesh(mesh.points, mesh.triangles, out[48:68])
+        out[48:68] = surface.points  # a detector's points lie on the surface
+        return out
     if kind == "jaw on the ear":
         side = int(rng.choice([0, 16]))
         right = np.cross(up, view_direction(mesh))
@@ -204,10 +224,14 @@ def main() -> None:
             caught[kind] += entry.flagged
             if not entry.flagged:
                 missed.append(f"{scan.id} {kind}")
-    n, c = sum(total.values()), sum(caught.values())
     for kind in KINDS:
         print(f"  {kind}: {caught[kind]}/{total[kind]} caught")
-    print(f"corrupted: {c}/{n} caught ({100 * c / n:.1f} %, target >= 95 %)")
+    issue = KINDS[:5]  # issue 18's five kinds; the target is stated over them
+    n, c = sum(total[k] for k in issue), sum(caught[k] for k in issue)
+    print(f"corrupted (issue 18's five kinds): {c}/{n} caught ({100 * c / n:.1f} %,"
+          " target >= 95 %)")
+    n, c = sum(total.values()), sum(caught.values())
+    print(f"corrupted (all {len(KINDS)} kinds): {c}/{n} caught ({100 * c / n:.1f} %)")
     for line in missed:
         print(f"  missed: {line}")
 
