@@ -18,7 +18,13 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["lip_line_height", "midline_frame", "midline_profile", "mouth_offset"]
+__all__ = [
+    "geometric_nose_tip",
+    "lip_line_height",
+    "midline_frame",
+    "midline_profile",
+    "mouth_offset",
+]
 
 #: Half-width of the midline strip, mm.
 STRIP_MM = 2.5
@@ -72,9 +78,26 @@ def midline_frame(
     return up, ahead, lateral
 
 
-def _nose_tip(points: np.ndarray, landmark: np.ndarray, forward: np.ndarray) -> np.ndarray:
-    near = points[np.linalg.norm(points - landmark, axis=1) <= NOSE_RADIUS_MM]
-    return landmark if not len(near) else near[int(np.argmax(near @ forward))]
+def geometric_nose_tip(
+    points: np.ndarray, landmark: np.ndarray, forward: np.ndarray, *, radius: float
+) -> np.ndarray | None:
+    """The scan's nose tip: the vertex most advanced along ``forward`` within ``radius``
+    mm of the nose-tip ``landmark`` (iBUG 30), (3,) mm; None when no vertex is that near.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        Scan vertices, mm.
+    landmark : (3,) float
+        The nose-tip landmark, mm.
+    forward : (3,) float
+        Unit direction the face looks in (scan frame).
+    radius : float, keyword-only
+        Search radius, mm.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    near = points[np.linalg.norm(points - np.asarray(landmark, dtype=np.float64), axis=1) <= radius]
+    return None if not len(near) else near[int(np.argmax(near @ np.asarray(forward)))]
 
 
 def midline_profile(
@@ -115,7 +138,8 @@ def midline_profile(
     pts = np.asarray(points, dtype=np.float64)
     lm = np.asarray(landmarks, dtype=np.float64)
     up, forward, lateral = midline_frame(lm, up, forward)
-    tip = _nose_tip(pts, lm[_NOSE_TIP], forward)
+    tip = geometric_nose_tip(pts, lm[_NOSE_TIP], forward, radius=NOSE_RADIUS_MM)
+    tip = lm[_NOSE_TIP] if tip is None else tip
     centre = float(np.mean(lm[list(_MIDLINE_NOSE)] @ lateral)) + aside_mm
     rel = pts - tip
     height, depth = rel @ up, rel @ forward

@@ -75,6 +75,7 @@ import numpy as np
 from morphable.alignment.procrustes import procrustes
 from morphable.geometry.landmarks import Landmarks
 from morphable.io.atomic import atomic_write
+from morphable.landmarks.profile import geometric_nose_tip
 from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE
 
 __all__ = [
@@ -544,12 +545,8 @@ def nose_tip_offset(
         NaN when no vertex lies within ``radius``.
     """
     tip = np.asarray(landmarks, dtype=np.float64)[_NOSE_TIP]
-    points = np.asarray(mesh_points, dtype=np.float64)
-    near = points[np.linalg.norm(points - tip, axis=1) <= radius]
-    if not len(near):
-        return float("nan")
-    best = near[int(np.argmax(near @ np.asarray(forward, dtype=np.float64)))]
-    return float(np.linalg.norm(best - tip))
+    best = geometric_nose_tip(mesh_points, tip, forward, radius=radius)
+    return float("nan") if best is None else float(np.linalg.norm(best - tip))
 
 
 def _up_label(up) -> str:
