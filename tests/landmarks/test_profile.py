@@ -1,4 +1,4 @@
-"""The scan's lip line from its midline profile, and the mouth moved onto it."""
+"""The scan's lip line and chin from its midline profile; the mouth and chin moved onto them."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from morphable.geometry.landmarks import Landmarks
 from morphable.landmarks.detect import DetectionResult
 from morphable.landmarks.profile import lip_line_height, midline_frame, mouth_offset
-from morphable.landmarks.qa import MOUTH_MM, ScanLandmarks, qa_report
+from morphable.landmarks.qa import CHIN_NECK_MM, GROSS, MOUTH_MM, ScanLandmarks, qa_report
 from morphable.landmarks.run import MOUTH_MOVE_MM, landmark_mesh
 from morphable.synth import ScannerConfig, procedural_prior, synthesise_scan
 from morphable.synth.conditions import PRESETS, mouth_opens
@@ -167,3 +167,32 @@ def test_a_lip_line_must_run_across_the_mouth():
     assert mouth_offset(points, landmarks, up, forward) == pytest.approx(9.0, abs=1.0)
     points, landmarks = _height_field(local_notch=True)
     assert np.isnan(mouth_offset(points, landmarks, up, forward))
+
+
+def test_a_chin_found_on_the_neck_is_moved_to_the_scans_menton(scans):
+    for result in scans[:3]:
+        truth = result.truth
+        on_face = landmark_mesh(result.mesh, landmarker=_MouthHigh(truth.annotation_2d, 0.0))
+        assert on_face.chin_depth_mm < CHIN_NECK_MM and on_face.chin_note == ""
+        landmarker = _MouthHigh(truth.annotation_2d, px=0.0)
+        landmarker.points[8, 1] += 30.0  # the chin's outline 30 px down the image: the neck
+        out = landmark_mesh(result.mesh, landmarker=landmarker)
+        assert out.chin_depth_mm > CHIN_NECK_MM and "on the neck" in out.chin_note
+        assert np.linalg.norm(out.mesh_landmarks.points[8] - truth.annotation_3d[8]) < 15.0
+        others = np.arange(68) != 8
+        np.testing.assert_allclose(
+            out.mesh_landmarks.points[others], on_face.mesh_landmarks.points[others]
+        )
+        assert out.texture_landmarks.points[8, 1] < landmarker.points[8, 1]  # back up the image
+
+
+def test_qa_flags_a_chin_on_the_neck(scans):
+    shape = Landmarks(scans[0].truth.annotation_3d, "mesh")
+    records = [
+        ScanLandmarks(name, mesh_landmarks=shape, source="texture", chin_mm=mm)
+        for name, mm in (("neck", CHIN_NECK_MM + 20), ("chin", CHIN_NECK_MM - 20))
+    ]
+    entries = {e.scan_id: e for e in qa_report(records)}
+    assert entries["neck"].severity == GROSS
+    assert any("on the neck" in r for r in entries["neck"].reasons)
+    assert not entries["chin"].flagged

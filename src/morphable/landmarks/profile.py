@@ -22,6 +22,8 @@ __all__ = [
     "geometric_nose_tip",
     "lip_line_height",
     "midline_frame",
+    "chin_depth",
+    "menton",
     "midline_profile",
     "mouth_offset",
 ]
@@ -30,12 +32,18 @@ __all__ = [
 STRIP_MM = 2.5
 #: The profile's extent below the nose tip, mm (heights ``-PROFILE_MM`` to ``-3``).
 PROFILE_MM = 75.0
+#: The chin's profile reaches this far below the nose tip, mm.
+CHIN_PROFILE_MM = 110.0
+#: The chin's front (pogonion) is looked for this far below the lip line, mm.
+CHIN_SEARCH_MM = (5.0, 50.0)
+#: The chin ends below where the profile falls this far behind the chin's front, mm.
+MENTON_MM = 25.0
 #: Where the subnasale is looked for: heights below the nose tip, mm.
 SUBNASALE_MM = (-32.0, -6.0)
 #: Radius about the nose-tip landmark searched for the geometric nose tip, mm (small: a
 #: pitch error of ``up`` tilts forward, and a wide search would find the lips).
 NOSE_RADIUS_MM = 10.0
-#: Fewest filled 1 mm bins for a profile to be read.
+#: Fewest filled bins for a profile to be read.
 MIN_BINS = 15
 #: Fewest empty bins in a row read as the open lip gap.
 MIN_GAP_BINS = 2
@@ -53,6 +61,7 @@ AGREE_MM = 2.5
 _NOSE_TIP = 30
 _MIDLINE_NOSE = (27, 28, 29, 30, 33)  # nose bridge, tip and subnasale: the midline's x
 _INNER_LIPS = (62, 66)  # upper and lower inner-lip midpoints: the landmarks' stomion
+_CHIN = 8
 _EYE_CORNERS = (36, 45)
 
 
@@ -66,6 +75,7 @@ def midline_frame(
     can put 20-40° off; up is the scan's ``up`` made orthogonal to it, and forward
     completes the frame on ``forward``'s side. ``landmarks``: (l >= 46, 3) mm.
     """
+    landmarks = np.asarray(landmarks, dtype=np.float64)
     lateral = landmarks[_EYE_CORNERS[1]] - landmarks[_EYE_CORNERS[0]]
     up = np.asarray(up, dtype=np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):  # coincident corners: NaN
@@ -107,6 +117,7 @@ def midline_profile(
     forward: np.ndarray,
     *,
     aside_mm: float = 0.0,
+    below_mm: float = PROFILE_MM,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The surface's most forward depth in height bins along the face's midline.
 
@@ -121,13 +132,15 @@ def midline_profile(
         The scan's up and the direction the face looks in (scan frame).
     aside_mm : float, keyword-only
         The strip's offset from the midline along the eye corners' direction, mm.
+    below_mm : float, keyword-only
+        How far below the nose tip the profile reaches, mm.
 
     Returns
     -------
     heights : (b,) float
         Bin centres, mm along up from the geometric nose tip (the vertex most advanced
         along forward within :data:`NOSE_RADIUS_MM` of landmark 30), from
-        ``-PROFILE_MM`` up to ``-3``, 1 mm apart or, on a coarser scan, the median
+        ``-below_mm`` up to ``-3``, 1 mm apart or, on a coarser scan, the median
         spacing of the strip's vertices.
     depths : (b,) float
         The most forward vertex of each bin, mm along forward from the nose tip; NaN
@@ -143,7 +156,7 @@ def midline_profile(
     centre = float(np.mean(lm[list(_MIDLINE_NOSE)] @ lateral)) + aside_mm
     rel = pts - tip
     height, depth = rel @ up, rel @ forward
-    lo, hi = -PROFILE_MM, -3.0
+    lo, hi = -float(below_mm), -3.0
     keep = (np.abs(pts @ lateral - centre) < STRIP_MM) & (height > lo - 2.0) & (height < hi + 2.0)
     step = 1.0
     if keep.sum() > 1:  # bins no finer than the scan's vertex spacing in the strip
@@ -264,13 +277,98 @@ def mouth_offset(
     unit_up = midline_frame(lm, up, forward)[0]
     if not np.isfinite(unit_up).all():  # degenerate landmarks: no midline
         return float("nan")
-    heights, depths, tip = midline_profile(points, lm, up, forward)
-    scan = lip_line_height(heights, depths)
+    tip = midline_profile(points, lm, up, forward)[2]
+    mine = float((lm[list(_INNER_LIPS)].mean(axis=0) - tip) @ unit_up)
+    return mine - _confirmed_lip_line(points, lm, up, forward)
+
+
+def _confirmed_lip_line(
+    points: np.ndarray, landmarks: np.ndarray, up: np.ndarray, forward: np.ndarray
+) -> float:
+    """The midline's lip line (mm below the nose tip) when a strip beside it finds it too
+    (:func:`mouth_offset`), else NaN."""
+    scan = lip_line_height(*midline_profile(points, landmarks, up, forward)[:2])
     beside = [
-        lip_line_height(*midline_profile(points, lm, up, forward, aside_mm=side)[:2])
+        lip_line_height(*midline_profile(points, landmarks, up, forward, aside_mm=side)[:2])
         for side in (-SIDE_MM, SIDE_MM)
     ]
     if not any(abs(h - scan) <= AGREE_MM for h in beside):  # NaN compares False
         return float("nan")  # the lip line runs across the mouth; a notch that does not is not it
-    mine = float((lm[list(_INNER_LIPS)].mean(axis=0) - tip) @ unit_up)
-    return mine - scan
+    return scan
+
+
+def _chin_profile(points, landmarks, up, forward):
+    """The chin's midline profile and the index of its front (pogonion), or None."""
+    heights, depths, tip = midline_profile(points, landmarks, up, forward, below_mm=CHIN_PROFILE_MM)
+    lips = _confirmed_lip_line(points, landmarks, up, forward)
+    near, far = CHIN_SEARCH_MM
+    window = (heights < lips - near) & (heights > lips - far) & np.isfinite(depths)
+    if not window.any():  # NaN lips: no window
+        return None
+    return heights, depths, tip, int(np.argmax(np.where(window, depths, -np.inf)))
+
+
+def chin_depth(
+    points: np.ndarray, landmarks: np.ndarray, up: np.ndarray, forward: np.ndarray
+) -> float:
+    """How far the chin landmark (iBUG 8) lies behind the front of the scan's chin, mm.
+
+    The chin's front (pogonion) is the most forward point of the midline profile
+    (:func:`midline_profile`, reaching :data:`CHIN_PROFILE_MM` below the nose tip) between
+    :data:`CHIN_SEARCH_MM` below the scan's lip line (:func:`lip_line_height`, confirmed
+    as :func:`mouth_offset` confirms it). A chin landmark on the face lies under the
+    chin's front, 18-33 mm behind it in true annotations of three synthetic populations;
+    one on the neck (a texture's chin outline mapped onto the neck behind it) lies
+    50-120 mm behind.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        Scan vertices, mm.
+    landmarks : (l >= 67, 3) float
+        Mesh landmarks, mm, iBUG order.
+    up, forward : (3,) float
+        The scan's up and forward (scan frame).
+
+    Returns
+    -------
+    float
+        mm along the face's forward (positive: behind); NaN when there is no confirmed lip
+        line or no profile below it.
+    """
+    lm = np.asarray(landmarks, dtype=np.float64)
+    unit_up, ahead, _ = midline_frame(lm, up, forward)
+    if not np.isfinite(unit_up).all():
+        return float("nan")
+    chin = _chin_profile(points, lm, up, forward)
+    if chin is None:
+        return float("nan")
+    _, depths, tip, front = chin
+    return float(depths[front] - (lm[_CHIN] - tip) @ ahead)
+
+
+def menton(
+    points: np.ndarray, landmarks: np.ndarray, up: np.ndarray, forward: np.ndarray
+) -> np.ndarray | None:
+    """Where the scan's chin ends below: (3,) mm on the midline, or None.
+
+    Walking down the chin's midline profile (:func:`chin_depth`) from its front, the last
+    bin still within :data:`MENTON_MM` of the front's depth, before the surface turns back
+    to the neck. True chin annotations (iBUG 8) lie a median 3-6 mm and at most 24 mm
+    from it on three synthetic populations; it stands in for a chin landmark found on
+    the neck. Arguments as :func:`chin_depth`; the point is on the midline plane, not
+    necessarily on the surface.
+    """
+    lm = np.asarray(landmarks, dtype=np.float64)
+    unit_up, ahead, lateral = midline_frame(lm, up, forward)
+    if not np.isfinite(unit_up).all():
+        return None
+    chin = _chin_profile(points, lm, up, forward)
+    if chin is None:
+        return None
+    heights, depths, tip, j = chin
+    floor = depths[j] - MENTON_MM
+    while j > 0 and np.isfinite(depths[j - 1]) and depths[j - 1] > floor:  # bins run upwards
+        j -= 1
+    aside = float(np.mean(lm[list(_MIDLINE_NOSE)] @ lateral) - tip @ lateral)
+    return tip + heights[j] * unit_up + depths[j] * ahead + aside * lateral

@@ -24,7 +24,10 @@ Severity 1, gross (listed before every other flag)
       and :data:`JAW_END_GROSS_ERROR_MM` for its ends by the ears; the lower jaw and
       chin, 5-11, which face the camera, are held to :data:`GROSS_ERROR_MM`);
     * mesh landmarks off the scan's surface (when the surface distances are known):
-      median distance above :data:`SURFACE_TOLERANCE_MM`.
+      median distance above :data:`SURFACE_TOLERANCE_MM`;
+    * the chin landmark (8) on the neck: more than :data:`CHIN_NECK_MM` behind the
+      front of the scan's chin (when measured: only when the nose tip passes its test,
+      see :func:`morphable.landmarks.profile.chin_depth`).
 Severity 2, flagged
     * the landmark shape is an outlier: after similarity (Procrustes) alignment to the
       batch's robust mean shape its RMS residual is more than ``z_threshold`` robust
@@ -136,6 +139,12 @@ NOSE_TIP_MM = 8.0
 #: moves a detected mouth that is off by more than 4 mm; this catches the others (hand-
 #: marked files, files from elsewhere).
 MOUTH_MM = 8.0
+#: A chin landmark (iBUG 8) farther than this behind the front of the scan's chin
+#: (:func:`morphable.landmarks.profile.chin_depth`) lies on the neck: a gross error, mm.
+#: True annotations lie at most 33 mm behind on three synthetic populations, and dlib's
+#: chins within 15 mm of the truth at most 42 mm; those on the neck lie 50-120 mm behind.
+#: The landmark stage moves a detected one to the scan's menton.
+CHIN_NECK_MM = 50.0
 #: Largest rotation of a shape's alignment to the mean away from the batch's, degrees.
 MAX_ROTATION_DEG = 60.0
 #: Plausible distance of the outer eye corners (iBUG 36 and 45) in mm: adults measure
@@ -207,6 +216,9 @@ class ScanLandmarks:
     mouth_mm : float
         How far the landmarks' lip line lies above the scan's (negative: below), mm
         (:func:`morphable.landmarks.profile.mouth_offset`; NaN unknown).
+    chin_mm : float
+        How far the chin landmark lies behind the front of the scan's chin, mm
+        (:func:`morphable.landmarks.profile.chin_depth`; NaN unknown).
     up : (3,) tuple of float or None
         The scan's up direction, scan frame (:mod:`morphable.landmarks.orientation`).
     unit : str
@@ -227,6 +239,7 @@ class ScanLandmarks:
     surface_mm: tuple[float, ...] = ()
     nose_tip_mm: float = float("nan")
     mouth_mm: float = float("nan")
+    chin_mm: float = float("nan")
     up: tuple[float, float, float] | None = None
     unit: str = ""
     manual: bool = False
@@ -595,6 +608,11 @@ def _intrinsic_checks(r: ScanLandmarks) -> list[str]:
                 f"wrong unit: outer eye corners {span:.3g} apart, {lo:.0f}-{hi:.0f} mm expected"
                 + (f" (scan unit recorded: {r.unit})" if r.unit else "")
             )
+    if math.isfinite(r.chin_mm) and r.chin_mm > CHIN_NECK_MM:
+        reasons.append(
+            f"chin landmark (8) {r.chin_mm:.0f} mm behind the front of the scan's chin:"
+            " on the neck"
+        )
     if len(r.surface_mm):
         median = float(np.median(r.surface_mm))
         if median > SURFACE_TOLERANCE_MM:

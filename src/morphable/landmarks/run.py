@@ -32,9 +32,15 @@ For each scan:
    offset and put back on the surface (its texture points follow through the UVs;
    points that were off the surface, over an open mouth's gap, stay missing);
    the offset found and the move are recorded (``mouth_offset_mm``, ``mouth_note``).
-   The scan's lip line is read from the nose down, so this is done only when the
-   nose-tip landmark passes its test (within :data:`~morphable.landmarks.qa.NOSE_TIP_MM`
-   of the scan's nose tip). Landmarks given by hand are never moved.
+   Then the chin: a chin landmark (iBUG 8) more than
+   :data:`~morphable.landmarks.qa.CHIN_NECK_MM` behind the front of the scan's chin is
+   on the neck (a texture's chin outline mapped onto the neck behind it) and is moved
+   to the scan's menton, where its midline profile turns
+   back to the neck (:func:`~morphable.landmarks.profile.menton`; ``chin_depth_mm``,
+   ``chin_note``). The profile is read from the nose down, so both are done only when
+   the nose-tip landmark passes its test (within
+   :data:`~morphable.landmarks.qa.NOSE_TIP_MM` of the scan's nose tip). Landmarks given
+   by hand are never moved.
 5. The stage (:mod:`morphable.pipeline.landmark`) writes the files below and, for the
    batch, the QA report (:mod:`morphable.landmarks.qa`).
 
@@ -61,7 +67,8 @@ stem — so ``F001/Happy/000.wrl`` gives ``F001/Happy/000.pts``)
     in, :attr:`MeshLandmarking.view`; with ``view_note`` when turned renders were tried
     for a texture detection off the scan's nose), ``mouth_offset_mm`` (how far the
     detected lip line lay above the scan's, when measured) with ``mouth_note`` when the
-    mouth was moved onto it, and ``coordinates`` (always
+    mouth was moved onto it, ``chin_depth_mm`` and ``chin_note`` likewise for the chin,
+    and ``coordinates`` (always
     ``"mm, scan frame"``: the ``.mesh.csv`` points are the scan's coordinates times
     ``scale_to_mm``; divide by it to get back to the file's unit).
 ``landmarks_qa.csv``, ``landmarks_qa.json``
@@ -108,8 +115,14 @@ from morphable.landmarks.orientation import (
     frame_from_extent,
     frame_from_landmarks,
 )
-from morphable.landmarks.profile import midline_frame, mouth_offset
-from morphable.landmarks.qa import NOSE_TIP_MM, VALID_COUNTS, ScanLandmarks, nose_tip_offset
+from morphable.landmarks.profile import chin_depth, menton, midline_frame, mouth_offset
+from morphable.landmarks.qa import (
+    CHIN_NECK_MM,
+    NOSE_TIP_MM,
+    VALID_COUNTS,
+    ScanLandmarks,
+    nose_tip_offset,
+)
 from morphable.landmarks.render import (
     DEFAULT_SIZE,
     map_to_surface,
@@ -174,6 +187,7 @@ RETRY_GAIN = 0.5
 #: lip line was found within 1.5 mm of the true one on every scan of the varied
 #: population (30 x 3); a detector's mouth was up to 26 mm off.
 MOUTH_MOVE_MM = 4.0
+_CHIN = 8  # iBUG's chin (menton) point
 
 
 def printable(text: str, *, limit: int = _MAX_MESSAGE) -> str:
@@ -240,6 +254,13 @@ class MeshLandmarking:
         measured).
     mouth_note : str
         When the mouth was moved onto the scan's lip line: by how much (empty otherwise).
+    chin_depth_mm : float
+        How far the detected chin landmark (iBUG 8) lay behind the front of the scan's
+        chin, mm, before any move (:func:`~morphable.landmarks.profile.chin_depth`; NaN
+        when not measured).
+    chin_note : str
+        When the chin landmark was moved off the neck to the scan's menton (empty
+        otherwise).
     """
 
     texture_landmarks: Landmarks | None
@@ -257,6 +278,8 @@ class MeshLandmarking:
     note: str = ""
     mouth_offset_mm: float = float("nan")
     mouth_note: str = ""
+    chin_depth_mm: float = float("nan")
+    chin_note: str = ""
 
 
 def _failed(error: str) -> MeshLandmarking:
@@ -373,7 +396,7 @@ def landmark_mesh(
                     result, frame = _turned_views(
                         mesh, result, frame, landmarker, scheme, mapping, render_size, unit, up
                     )
-                return _on_lip_line(mesh, _in_mm(result, mesh, frame))
+                return _on_chin(mesh, _on_lip_line(mesh, _in_mm(result, mesh, frame)))
             reasons.append(f"texture: {off} of {len(result.status)} points off the surface")
         else:
             reasons.append(f"texture: {found.reason}")
@@ -394,7 +417,7 @@ def landmark_mesh(
         frame = frame_from_landmarks(
             mesh, result.mesh_landmarks.points[:68], forward=view.rotation[2], unit=unit, up=up
         )
-    return _on_lip_line(mesh, _in_mm(result, mesh, frame))
+    return _on_chin(mesh, _on_lip_line(mesh, _in_mm(result, mesh, frame)))
 
 
 def _from_render(mesh, view, found, scheme, mapping, name="render") -> MeshLandmarking:
@@ -501,31 +524,74 @@ def _on_lip_line(mesh: TexturedMesh, result: MeshLandmarking) -> MeshLandmarking
     # points off the surface (over an open mouth's gap) are missing downstream: left alone
     mouth = mouth[[result.status[i] != STATUS_OFF_SURFACE for i in mouth.tolist()]]
     target = lm.points[mouth] - offset * midline_frame(lm.points, up, forward)[0]
-    surface = closest_points_on_mesh(points, mesh.triangles, target)
+    direction = "down" if offset > 0 else "up"
+    note = (
+        f"mouth moved {abs(offset):.1f} mm {direction} onto the scan's lip line (its lip"
+        f" line was over {MOUTH_MOVE_MM:g} mm off)"
+    )
+    return replace(_moved(mesh, result, points, mouth, target), mouth_note=note)
+
+
+def _on_chin(mesh: TexturedMesh, result: MeshLandmarking) -> MeshLandmarking:
+    """``result`` (mm) with a chin landmark found on the neck (more than
+    :data:`~morphable.landmarks.qa.CHIN_NECK_MM` behind the chin's front) moved to the
+    scan's menton (module docstring, step 4); the depth is recorded either way."""
+    lm, frame = result.mesh_landmarks, result.frame
+    if lm is None or frame is None or lm.n_points not in SCHEMES:
+        return result
+    points = frame.to_mm(mesh.points)
+    up, forward = np.asarray(frame.up), np.asarray(frame.forward)
+    if not nose_tip_offset(points, lm.points, forward) <= NOSE_TIP_MM:
+        return result
+    depth = chin_depth(points, lm.points, up, forward)
+    result = replace(result, chin_depth_mm=depth)
+    if not depth > CHIN_NECK_MM or result.status[_CHIN] == STATUS_OFF_SURFACE:
+        return result
+    end = menton(points, lm.points, up, forward)
+    if end is None:
+        return result
+    note = (
+        f"chin landmark ({_CHIN}) was {depth:.0f} mm behind the chin's front (over"
+        f" {CHIN_NECK_MM:g} mm: on the neck); moved to the scan's menton"
+    )
+    return replace(_moved(mesh, result, points, np.array([_CHIN]), end[None]), chin_note=note)
+
+
+def _moved(
+    mesh: TexturedMesh,
+    result: MeshLandmarking,
+    points: np.ndarray,
+    index: np.ndarray,
+    targets: np.ndarray,
+) -> MeshLandmarking:
+    """``result`` with its points ``index`` moved to the surface points nearest ``targets``
+    ((k, 3) mm; ``points`` the scan's vertices in mm): surface anchors, status and
+    texture pixels (through the UVs) follow; vertex landmarks stay vertices."""
+    lm = result.mesh_landmarks
+    surface = closest_points_on_mesh(points, mesh.triangles, targets)
     triangle, barycentric = result.triangle.copy(), result.barycentric.copy()
-    triangle[mouth], barycentric[mouth] = surface.triangles, surface.barycentric
+    triangle[index], barycentric[index] = surface.triangles, surface.barycentric
     vertex = result.vertex.copy()
     moved = surface.points
     if len(vertex) and int(vertex.min()) >= 0:  # "nearest": vertex landmarks stay vertices
-        vertex[mouth] = mesh.triangles[surface.triangles, np.argmax(surface.barycentric, 1)]
-        barycentric[mouth] = np.eye(3)[np.argmax(surface.barycentric, 1)]
-        moved = points[vertex[mouth]]
+        vertex[index] = mesh.triangles[surface.triangles, np.argmax(surface.barycentric, 1)]
+        barycentric[index] = np.eye(3)[np.argmax(surface.barycentric, 1)]
+        moved = points[vertex[index]]
     mesh_points = lm.points.copy()
-    mesh_points[mouth] = moved
+    mesh_points[index] = moved
     texture = result.texture_landmarks
     if texture is not None and mesh.uv is not None and mesh.texture is not None:
         corners = mesh.triangles_uv if mesh.triangles_uv is not None else mesh.triangles
-        uv = np.einsum("pk,pkd->pd", barycentric[mouth], mesh.uv[corners[triangle[mouth]]])
+        uv = np.einsum("pk,pkd->pd", barycentric[index], mesh.uv[corners[triangle[index]]])
         height, width = mesh.texture.shape[:2]
         pixels = texture.points.copy()
-        pixels[mouth] = uv_to_pixel(uv, width, height)
+        pixels[index] = uv_to_pixel(uv, width, height)
         texture = Landmarks(pixels, "image", texture.groups)
     status = list(result.status)
-    for i in mouth.tolist():
+    for i in index.tolist():
         status[i] = STATUS_OK
     distance = np.asarray(result.distance_px, dtype=np.float64).copy()
-    distance[mouth[mouth < len(distance)]] = 0.0
-    direction = "down" if offset > 0 else "up"
+    distance[index[index < len(distance)]] = 0.0
     return replace(
         result,
         texture_landmarks=texture,
@@ -537,10 +603,6 @@ def _on_lip_line(mesh: TexturedMesh, result: MeshLandmarking) -> MeshLandmarking
         vertex=vertex,
         status=tuple(status),
         distance_px=distance,
-        mouth_note=(
-            f"mouth moved {abs(offset):.1f} mm {direction} onto the scan's lip line (its lip"
-            f" line was over {MOUTH_MOVE_MM:g} mm off)"
-        ),
     )
 
 
@@ -664,13 +726,14 @@ def scan_result(
         return ScanLandmarks(scan_id, error=printable(result.error or "no landmarks"),
                              manual=manual)
     frame = result.frame
-    nose = mouth = float("nan")
+    nose = mouth = chin = float("nan")
     if result.mesh_landmarks.n_points in VALID_COUNTS:
         points, landmarks = frame.to_mm(mesh.points), result.mesh_landmarks.points
         forward = np.asarray(frame.forward)
         nose = nose_tip_offset(points, landmarks, forward)
-        if nose <= NOSE_TIP_MM:  # the lip line is found from the nose down
+        if nose <= NOSE_TIP_MM:  # the lip line and the chin are found from the nose down
             mouth = mouth_offset(points, landmarks, np.asarray(frame.up), forward)
+            chin = chin_depth(points, landmarks, np.asarray(frame.up), forward)
     return ScanLandmarks(
         scan_id,
         result.texture_landmarks,
@@ -683,6 +746,7 @@ def scan_result(
         distance_px=tuple(float(v) for v in result.distance_px),
         nose_tip_mm=nose,
         mouth_mm=mouth,
+        chin_mm=chin,
         up=frame.up,
         unit=frame.unit,
         manual=manual,

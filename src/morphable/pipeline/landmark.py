@@ -184,6 +184,12 @@ def _landmark_scan(
             else {}
         ),
         **({"mouth_note": result.mouth_note} if result.mouth_note else {}),
+        **(
+            {"chin_depth_mm": round(float(result.chin_depth_mm), 2)}
+            if np.isfinite(result.chin_depth_mm)
+            else {}
+        ),
+        **({"chin_note": result.chin_note} if result.chin_note else {}),
     )
     files.append(paths["frame"])
     return scan_result(scan.id, mesh, result, manual=manual, files=tuple(files))
