@@ -55,7 +55,7 @@ from morphable.dataset import find_scans
 from morphable.geometry.closest import closest_points_on_mesh
 from morphable.geometry.landmarks import Landmarks
 from morphable.io.landmarks import read_mesh_csv
-from morphable.landmarks.profile import mouth_offset
+from morphable.landmarks.profile import chin_depth, mouth_offset
 from morphable.landmarks.qa import (
     NOSE_TIP_MM,
     QA_JSON,
@@ -85,9 +85,11 @@ def record(scan_id, mesh, points: np.ndarray) -> ScanLandmarks:
     surface = closest_points_on_mesh(mesh.points, mesh.triangles, points)
     forward = view_direction(mesh)
     nose = nose_tip_offset(mesh.points, points, forward)
-    mouth = float("nan")  # as the landmark stage measures it: from a nose that passes
+    mouth = chin = float("nan")  # as the landmark stage measures them: from a nose that passes
     if nose <= NOSE_TIP_MM:
-        mouth = mouth_offset(mesh.points, points, np.array([0.0, 1.0, 0.0]), forward)
+        up = np.array([0.0, 1.0, 0.0])
+        mouth = mouth_offset(mesh.points, points, up, forward)
+        chin = chin_depth(mesh.points, points, up, forward)
     return ScanLandmarks(
         scan_id,
         mesh_landmarks=Landmarks(points, "mesh"),
@@ -95,6 +97,7 @@ def record(scan_id, mesh, points: np.ndarray) -> ScanLandmarks:
         surface_mm=tuple(float(v) for v in surface.distances),
         nose_tip_mm=nose,
         mouth_mm=mouth,
+        chin_mm=chin,
         up=(0.0, 1.0, 0.0),
         unit="mm",
         manual=True,

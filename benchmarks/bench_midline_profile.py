@@ -1,4 +1,5 @@
-"""The scan's lip line against the truth, and a detector's mouth against it (issue 18).
+"""The scan's midline profile (issue 18): its lip line and chin against the truth, and a
+detector's mouth and chin against them.
 
 On ``morphable synth`` scans (``<scan>.gt.npz`` ``annotation_3d``: the true iBUG points,
 mm, scan frame) and a ``morphable landmark`` output folder of the same scans (each scan's
@@ -16,13 +17,21 @@ detected points), per scan:
   lip line, so pass the folder of a run without the move (an earlier commit) to see the
   detector's own error; the script also counts the moves each ``frame.json`` records.
 
+* **the chin**: how far the true chin point (iBUG 8) lies behind the front of the scan's
+  chin (:func:`~morphable.landmarks.profile.chin_depth`), how far the detector's lies,
+  split by whether it is within :data:`GROSS_MM` of the truth, so the separation at
+  :data:`~morphable.landmarks.qa.CHIN_NECK_MM` shows; and how far the scan's menton
+  (:func:`~morphable.landmarks.profile.menton`, the stand-in for a chin on the neck)
+  is from the true chin point.
+
 Printed: the found rate and the error (mean, p95, max) of the lip line, the detector's
-vertical error and how closely the profile measures it, and how many scans a move at
-:data:`~morphable.landmarks.run.MOUTH_MOVE_MM` would touch and get right.
+vertical error and how closely the profile measures it, how many scans a move at
+:data:`~morphable.landmarks.run.MOUTH_MOVE_MM` would touch and get right; then the
+chin's figures.
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_lip_line.py DATA LANDMARKS
+    .venv/bin/python benchmarks/bench_midline_profile.py DATA LANDMARKS
 """
 
 from __future__ import annotations
@@ -35,13 +44,15 @@ import numpy as np
 
 from morphable.dataset import find_scans
 from morphable.io.landmarks import read_mesh_csv
-from morphable.landmarks.profile import midline_frame, mouth_offset
-from morphable.landmarks.qa import NOSE_TIP_MM, nose_tip_offset
+from morphable.landmarks.profile import chin_depth, menton, midline_frame, mouth_offset
+from morphable.landmarks.qa import CHIN_NECK_MM, NOSE_TIP_MM, nose_tip_offset
 from morphable.landmarks.run import MOUTH_MOVE_MM
 
 INNER_LIPS = [62, 66]
 #: A measured offset within this of the true error is a right measurement, mm.
 RIGHT_MM = 3.0
+#: A detected chin point farther than this from the truth is a gross error, mm.
+GROSS_MM = 15.0
 
 
 def _summary(values: np.ndarray) -> str:
@@ -57,6 +68,7 @@ def main() -> int:
     parser.add_argument("landmarks", type=Path, help="morphable landmark --out folder")
     args = parser.parse_args()
     found, true_error, measured, moves = [], [], [], []
+    chin_truth, chin_detected, chin_error, menton_error = [], [], [], []
     for scan in find_scans(args.data):
         frame_path = args.landmarks / f"{scan.id}.frame.json"
         mesh_path = args.landmarks / f"{scan.id}.mesh.csv"
@@ -79,6 +91,11 @@ def main() -> int:
         true_error.append(float(lips))
         nose_ok = nose_tip_offset(points, detected, forward) <= NOSE_TIP_MM
         measured.append(mouth_offset(points, detected, up, forward) if nose_ok else np.nan)
+        chin_truth.append(chin_depth(points, truth, up, forward))
+        chin_detected.append(chin_depth(points, detected, up, forward) if nose_ok else np.nan)
+        chin_error.append(float(np.linalg.norm(detected[8] - truth[8])))
+        end = menton(points, truth, up, forward)
+        menton_error.append(np.nan if end is None else float(np.linalg.norm(end - truth[8])))
     found, true_error, measured = map(np.asarray, (found, true_error, measured))
     n = len(found)
     print(f"{n} scans under {args.data}, landmarks and frames from {args.landmarks}")
@@ -95,6 +112,19 @@ def main() -> int:
           f"measured within {RIGHT_MM:g} mm; scans truly > {MOUTH_MOVE_MM:g} mm off: "
           f"{int(need.sum())}")
     print(f"moves recorded in the folder's frame.json files: {len(moves)}")
+    chin_truth, chin_detected, chin_error, menton_error = map(
+        np.asarray, (chin_truth, chin_detected, chin_error, menton_error)
+    )
+    good, bad = chin_error <= GROSS_MM, chin_error > GROSS_MM
+    print(f"chin point behind the chin's front: truth {_summary(chin_truth)}; detected, within "
+          f"{GROSS_MM:g} mm of the truth ({int(good.sum())}): {_summary(chin_detected[good])}")
+    caught = bad & (chin_detected > CHIN_NECK_MM)
+    false = good & (chin_detected > CHIN_NECK_MM)
+    print(f"detected chins over {GROSS_MM:g} mm off: {int(bad.sum())}, of them more than "
+          f"{CHIN_NECK_MM:g} mm behind (on the neck): {int(caught.sum())}; good ones that far "
+          f"behind: {int(false.sum())}; truth that far behind: "
+          f"{int((chin_truth > CHIN_NECK_MM).sum())}")
+    print(f"the scan's menton from the true chin point: {_summary(menton_error)}")
     return 0
 
 
