@@ -505,17 +505,28 @@ def _mouth_indices(landmarks: Landmarks) -> np.ndarray:
     return np.unique(np.concatenate(lips)) if lips else np.arange(48, 68)
 
 
+def _profile_inputs(mesh: TexturedMesh, result: MeshLandmarking):
+    """(scan points in mm, mesh landmarks, up, forward) for the midline-profile checks, or
+    None when they do not apply: no landmarks or frame, a wrong count, or a nose tip off
+    the scan's (the profile is read from the nose down)."""
+    lm, frame = result.mesh_landmarks, result.frame
+    if lm is None or frame is None or lm.n_points not in SCHEMES:
+        return None
+    points = frame.to_mm(mesh.points)
+    forward = np.asarray(frame.forward)
+    if not nose_tip_offset(points, lm.points, forward) <= NOSE_TIP_MM:
+        return None
+    return points, lm, np.asarray(frame.up), forward
+
+
 def _on_lip_line(mesh: TexturedMesh, result: MeshLandmarking) -> MeshLandmarking:
     """``result`` (mm) with its mouth moved onto the scan's lip line when the detected one
     is more than :data:`MOUTH_MOVE_MM` off it (module docstring, step 4); the offset is
     recorded either way."""
-    lm, frame = result.mesh_landmarks, result.frame
-    if lm is None or frame is None or lm.n_points not in SCHEMES:
+    inputs = _profile_inputs(mesh, result)
+    if inputs is None:
         return result
-    points = frame.to_mm(mesh.points)
-    up, forward = np.asarray(frame.up), np.asarray(frame.forward)
-    if not nose_tip_offset(points, lm.points, forward) <= NOSE_TIP_MM:
-        return result  # the profile is read from the nose down: not from a misplaced nose
+    points, lm, up, forward = inputs
     offset = mouth_offset(points, lm.points, up, forward)
     result = replace(result, mouth_offset_mm=offset)
     if not abs(offset) > MOUTH_MOVE_MM:  # NaN: no lip line found, nothing to move
@@ -536,13 +547,10 @@ def _on_chin(mesh: TexturedMesh, result: MeshLandmarking) -> MeshLandmarking:
     """``result`` (mm) with a chin landmark found on the neck (more than
     :data:`~morphable.landmarks.qa.CHIN_NECK_MM` behind the chin's front) moved to the
     scan's menton (module docstring, step 4); the depth is recorded either way."""
-    lm, frame = result.mesh_landmarks, result.frame
-    if lm is None or frame is None or lm.n_points not in SCHEMES:
+    inputs = _profile_inputs(mesh, result)
+    if inputs is None:
         return result
-    points = frame.to_mm(mesh.points)
-    up, forward = np.asarray(frame.up), np.asarray(frame.forward)
-    if not nose_tip_offset(points, lm.points, forward) <= NOSE_TIP_MM:
-        return result
+    points, lm, up, forward = inputs
     depth = chin_depth(points, lm.points, up, forward)
     result = replace(result, chin_depth_mm=depth)
     if not depth > CHIN_NECK_MM or result.status[_CHIN] == STATUS_OFF_SURFACE:
