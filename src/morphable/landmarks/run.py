@@ -184,8 +184,9 @@ RETRY_YAWS_DEG = (-20.0, 0.0, 20.0)
 RETRY_GAIN = 0.5
 #: A detected mouth whose lip line lies farther than this above or below the scan's
 #: (:func:`~morphable.landmarks.profile.mouth_offset`) is moved onto it, mm. The scan's
-#: lip line was found within 1.5 mm of the true one on every scan of the varied
-#: population (30 x 3); a detector's mouth was up to 26 mm off.
+#: lip line was found within 2.1 mm of the true one on 149 of 150 synthetic scans of three
+#: populations (``benchmarks/bench_midline_profile.py``); a detector's mouth was up to
+#: 27 mm off.
 MOUTH_MOVE_MM = 4.0
 _CHIN = 8  # iBUG's chin (menton) point
 
