@@ -15,10 +15,14 @@ nose tip (negative below it), depths along its forward.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import partial
+
 import numpy as np
 from scipy.spatial import cKDTree
 
 __all__ = [
+    "MidlineReading",
     "geometric_nose_tip",
     "lip_line_height",
     "midline_frame",
@@ -26,6 +30,7 @@ __all__ = [
     "menton",
     "midline_profile",
     "mouth_offset",
+    "read_midline",
 ]
 
 #: Half-width of the midline strip, mm.
@@ -246,6 +251,93 @@ def lip_line_height(heights: np.ndarray, depths: np.ndarray) -> float:
     return float(heights[gap].mean()) if len(gap) >= MIN_GAP_BINS else float("nan")
 
 
+@dataclass(frozen=True, eq=False)
+class MidlineReading:
+    """What a scan's midline profile shows, read once (:func:`read_midline`).
+
+    It depends on the landmarks only through the nose (27-30, 33) and the outer eye
+    corners (36, 45), which place the strip and its frame, so one reading serves to judge
+    the mouth and the chin, before and after either is moved.
+
+    Attributes
+    ----------
+    tip : (3,) float
+        The geometric nose tip, mm (the profile's origin).
+    up, forward, lateral : (3,) float
+        The face's unit frame (:func:`midline_frame`).
+    lip_line : float
+        The scan's lip line, mm along ``up`` from ``tip``, confirmed by a strip beside the
+        midline (:func:`mouth_offset`); NaN when not found or not confirmed.
+    chin_front : float
+        Depth of the chin's front (pogonion), mm along ``forward`` from ``tip``: the most
+        forward point of the profile (reaching :data:`CHIN_PROFILE_MM` below the nose
+        tip) between :data:`CHIN_SEARCH_MM` below the lip line; NaN without one.
+    menton : (3,) float or None
+        Where the chin ends below (:func:`menton`), mm; None without a chin front.
+    """
+
+    tip: np.ndarray
+    up: np.ndarray
+    forward: np.ndarray
+    lateral: np.ndarray
+    lip_line: float
+    chin_front: float
+    menton: np.ndarray | None
+
+    def mouth_offset(self, landmarks: np.ndarray) -> float:
+        """:func:`mouth_offset` of ``landmarks`` ((l >= 67, 3) mm, iBUG order)."""
+        lips = np.asarray(landmarks, dtype=np.float64)[list(_INNER_LIPS)].mean(axis=0)
+        return float((lips - self.tip) @ self.up) - self.lip_line
+
+    def chin_depth(self, landmarks: np.ndarray) -> float:
+        """:func:`chin_depth` of ``landmarks`` ((l >= 9, 3) mm, iBUG order)."""
+        chin = np.asarray(landmarks, dtype=np.float64)[_CHIN]
+        return float(self.chin_front - (chin - self.tip) @ self.forward)
+
+
+def read_midline(
+    points: np.ndarray, landmarks: np.ndarray, up: np.ndarray, forward: np.ndarray
+) -> MidlineReading | None:
+    """Read the scan's midline profile: its lip line, chin front and menton.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        Scan vertices, mm.
+    landmarks : (l >= 46, 3) float
+        Mesh landmarks, mm, iBUG order (the nose and eye corners are used).
+    up, forward : (3,) float
+        The scan's up and forward (scan frame).
+
+    Returns
+    -------
+    MidlineReading or None
+        None when the eye corners coincide (no midline).
+    """
+    lm = np.asarray(landmarks, dtype=np.float64)
+    unit_up, ahead, lateral = midline_frame(lm, up, forward)
+    if not np.isfinite(unit_up).all():  # degenerate landmarks: no midline
+        return None
+    profile = partial(midline_profile, points, lm, up, forward)
+    heights, depths, tip = profile()
+    scan = lip_line_height(heights, depths)
+    beside = [lip_line_height(*profile(aside_mm=side)[:2]) for side in (-SIDE_MM, SIDE_MM)]
+    if not any(abs(h - scan) <= AGREE_MM for h in beside):  # NaN compares False
+        scan = float("nan")  # the lip line runs across the mouth; a notch that does not is not it
+    heights, depths, _ = profile(below_mm=CHIN_PROFILE_MM)
+    near, far = CHIN_SEARCH_MM
+    window = (heights < scan - near) & (heights > scan - far) & np.isfinite(depths)
+    front, end = float("nan"), None
+    if window.any():  # NaN lip line: no window
+        j = int(np.argmax(np.where(window, depths, -np.inf)))
+        front = float(depths[j])
+        while j > 0 and np.isfinite(depths[j - 1]) and depths[j - 1] > front - MENTON_MM:
+            j -= 1  # bins run upwards: walk down to where the chin turns back to the neck
+        aside = float(np.mean(lm[list(_MIDLINE_NOSE)] @ lateral) - tip @ lateral)
+        end = tip + heights[j] * unit_up + depths[j] * ahead + aside * lateral
+    return MidlineReading(tip, unit_up, ahead, lateral, scan, front, end)
+
+
 def mouth_offset(
     points: np.ndarray, landmarks: np.ndarray, up: np.ndarray, forward: np.ndarray
 ) -> float:
@@ -256,16 +348,8 @@ def mouth_offset(
     when the profile of a strip :data:`SIDE_MM` to one side or the other finds it too
     (within :data:`AGREE_MM`): the lips meet along a line across the mouth, while a notch
     of the philtrum or of a pressed lip is local. Both heights are measured along ``up``
-    from the geometric nose tip.
-
-    Parameters
-    ----------
-    points : (n, 3) float
-        Scan vertices, mm.
-    landmarks : (l >= 67, 3) float
-        Mesh landmarks, mm, iBUG order.
-    up, forward : (3,) float
-        The scan's up and forward (scan frame).
+    from the geometric nose tip. Arguments as :func:`read_midline` (landmarks
+    (l >= 67, 3)).
 
     Returns
     -------
@@ -273,39 +357,8 @@ def mouth_offset(
         NaN when the profile shows no lip line, the strips beside it do not confirm it,
         or the eye corners coincide.
     """
-    lm = np.asarray(landmarks, dtype=np.float64)
-    unit_up = midline_frame(lm, up, forward)[0]
-    if not np.isfinite(unit_up).all():  # degenerate landmarks: no midline
-        return float("nan")
-    tip = midline_profile(points, lm, up, forward)[2]
-    mine = float((lm[list(_INNER_LIPS)].mean(axis=0) - tip) @ unit_up)
-    return mine - _confirmed_lip_line(points, lm, up, forward)
-
-
-def _confirmed_lip_line(
-    points: np.ndarray, landmarks: np.ndarray, up: np.ndarray, forward: np.ndarray
-) -> float:
-    """The midline's lip line (mm below the nose tip) when a strip beside it finds it too
-    (:func:`mouth_offset`), else NaN."""
-    scan = lip_line_height(*midline_profile(points, landmarks, up, forward)[:2])
-    beside = [
-        lip_line_height(*midline_profile(points, landmarks, up, forward, aside_mm=side)[:2])
-        for side in (-SIDE_MM, SIDE_MM)
-    ]
-    if not any(abs(h - scan) <= AGREE_MM for h in beside):  # NaN compares False
-        return float("nan")  # the lip line runs across the mouth; a notch that does not is not it
-    return scan
-
-
-def _chin_profile(points, landmarks, up, forward):
-    """The chin's midline profile and the index of its front (pogonion), or None."""
-    heights, depths, tip = midline_profile(points, landmarks, up, forward, below_mm=CHIN_PROFILE_MM)
-    lips = _confirmed_lip_line(points, landmarks, up, forward)
-    near, far = CHIN_SEARCH_MM
-    window = (heights < lips - near) & (heights > lips - far) & np.isfinite(depths)
-    if not window.any():  # NaN lips: no window
-        return None
-    return heights, depths, tip, int(np.argmax(np.where(window, depths, -np.inf)))
+    reading = read_midline(points, landmarks, up, forward)
+    return float("nan") if reading is None else reading.mouth_offset(landmarks)
 
 
 def chin_depth(
@@ -319,16 +372,7 @@ def chin_depth(
     as :func:`mouth_offset` confirms it). A chin landmark on the face lies under the
     chin's front, 18-33 mm behind it in true annotations of three synthetic populations;
     one on the neck (a texture's chin outline mapped onto the neck behind it) lies
-    50-120 mm behind.
-
-    Parameters
-    ----------
-    points : (n, 3) float
-        Scan vertices, mm.
-    landmarks : (l >= 67, 3) float
-        Mesh landmarks, mm, iBUG order.
-    up, forward : (3,) float
-        The scan's up and forward (scan frame).
+    50-120 mm behind. Arguments as :func:`read_midline` (landmarks (l >= 67, 3)).
 
     Returns
     -------
@@ -336,15 +380,8 @@ def chin_depth(
         mm along the face's forward (positive: behind); NaN when there is no confirmed lip
         line or no profile below it.
     """
-    lm = np.asarray(landmarks, dtype=np.float64)
-    unit_up, ahead, _ = midline_frame(lm, up, forward)
-    if not np.isfinite(unit_up).all():
-        return float("nan")
-    chin = _chin_profile(points, lm, up, forward)
-    if chin is None:
-        return float("nan")
-    _, depths, tip, front = chin
-    return float(depths[front] - (lm[_CHIN] - tip) @ ahead)
+    reading = read_midline(points, landmarks, up, forward)
+    return float("nan") if reading is None else reading.chin_depth(landmarks)
 
 
 def menton(
@@ -356,19 +393,8 @@ def menton(
     bin still within :data:`MENTON_MM` of the front's depth, before the surface turns back
     to the neck. True chin annotations (iBUG 8) lie a median 3-6 mm and at most 24 mm
     from it on three synthetic populations; it stands in for a chin landmark found on
-    the neck. Arguments as :func:`chin_depth`; the point is on the midline plane, not
+    the neck. Arguments as :func:`read_midline`; the point is on the midline plane, not
     necessarily on the surface.
     """
-    lm = np.asarray(landmarks, dtype=np.float64)
-    unit_up, ahead, lateral = midline_frame(lm, up, forward)
-    if not np.isfinite(unit_up).all():
-        return None
-    chin = _chin_profile(points, lm, up, forward)
-    if chin is None:
-        return None
-    heights, depths, tip, j = chin
-    floor = depths[j] - MENTON_MM
-    while j > 0 and np.isfinite(depths[j - 1]) and depths[j - 1] > floor:  # bins run upwards
-        j -= 1
-    aside = float(np.mean(lm[list(_MIDLINE_NOSE)] @ lateral) - tip @ lateral)
-    return tip + heights[j] * unit_up + depths[j] * ahead + aside * lateral
+    reading = read_midline(points, landmarks, up, forward)
+    return None if reading is None else reading.menton

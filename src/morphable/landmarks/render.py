@@ -39,6 +39,7 @@ __all__ = [
     "map_to_surface",
     "render_frontal",
     "skin_like",
+    "texture_pixels_at",
     "texture_projection_r2",
     "view_direction",
 ]
@@ -346,12 +347,32 @@ def map_to_surface(view: FrontalView, mesh: TexturedMesh, pixels: np.ndarray) ->
             weights[k] = cw[best]
             distance[k] = cd[best]
     points = np.einsum("pk,pkd->pd", weights, mesh.points[mesh.triangles[triangle]])
-    texture_pixels = None
-    if mesh.uv is not None and mesh.texture is not None:
-        uv = np.einsum("pk,pkd->pd", weights, mesh.corner_uv[triangle])
-        h, w = mesh.texture.shape[:2]
-        texture_pixels = uv_to_pixel(uv, w, h)
+    texture_pixels = texture_pixels_at(mesh, triangle, weights)
     return SurfacePoints(points, triangle, weights, texture_pixels, distance)
+
+
+def texture_pixels_at(
+    mesh: TexturedMesh, triangle: np.ndarray, barycentric: np.ndarray
+) -> np.ndarray | None:
+    """Texture-image pixels of surface points given as triangles and barycentric weights.
+
+    Parameters
+    ----------
+    mesh : TexturedMesh
+    triangle : (p,) int
+    barycentric : (p, 3) float
+
+    Returns
+    -------
+    (p, 2) float64 or None
+        Pixels (conventions of :func:`~morphable.geometry.conventions.uv_to_pixel`);
+        None when the mesh has no texture image or coordinates.
+    """
+    if mesh.uv is None or mesh.texture is None:
+        return None
+    uv = np.einsum("pk,pkd->pd", barycentric, mesh.corner_uv[triangle])
+    h, w = mesh.texture.shape[:2]
+    return uv_to_pixel(uv, w, h)
 
 
 def texture_projection_r2(mesh: TexturedMesh, direction: np.ndarray | str = "auto") -> float:

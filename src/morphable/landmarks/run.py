@@ -104,7 +104,6 @@ import numpy as np
 from morphable.dataset import Dataset, Scan
 from morphable.errors import FormatError, MorphableError
 from morphable.geometry.closest import closest_points_on_mesh
-from morphable.geometry.conventions import uv_to_pixel
 from morphable.geometry.landmarks import Landmarks
 from morphable.geometry.mesh import TexturedMesh
 from morphable.io.atomic import atomic_write
@@ -115,7 +114,7 @@ from morphable.landmarks.orientation import (
     frame_from_extent,
     frame_from_landmarks,
 )
-from morphable.landmarks.profile import chin_depth, menton, midline_frame, mouth_offset
+from morphable.landmarks.profile import read_midline
 from morphable.landmarks.qa import (
     CHIN_NECK_MM,
     NOSE_TIP_MM,
@@ -127,6 +126,7 @@ from morphable.landmarks.render import (
     DEFAULT_SIZE,
     map_to_surface,
     render_frontal,
+    texture_pixels_at,
     texture_projection_r2,
 )
 from morphable.landmarks.schemes import landmark_names, propose_112
@@ -397,7 +397,7 @@ def landmark_mesh(
                     result, frame = _turned_views(
                         mesh, result, frame, landmarker, scheme, mapping, render_size, unit, up
                     )
-                return _on_chin(mesh, _on_lip_line(mesh, _in_mm(result, mesh, frame)))
+                return _on_midline(mesh, _in_mm(result, mesh, frame))
             reasons.append(f"texture: {off} of {len(result.status)} points off the surface")
         else:
             reasons.append(f"texture: {found.reason}")
@@ -418,7 +418,7 @@ def landmark_mesh(
         frame = frame_from_landmarks(
             mesh, result.mesh_landmarks.points[:68], forward=view.rotation[2], unit=unit, up=up
         )
-    return _on_chin(mesh, _on_lip_line(mesh, _in_mm(result, mesh, frame)))
+    return _on_midline(mesh, _in_mm(result, mesh, frame))
 
 
 def _from_render(mesh, view, found, scheme, mapping, name="render") -> MeshLandmarking:
@@ -506,64 +506,47 @@ def _mouth_indices(landmarks: Landmarks) -> np.ndarray:
     return np.unique(np.concatenate(lips)) if lips else np.arange(48, 68)
 
 
-def _profile_inputs(mesh: TexturedMesh, result: MeshLandmarking):
-    """(scan points in mm, mesh landmarks, up, forward) for the midline-profile checks, or
-    None when they do not apply: no landmarks or frame, a wrong count, or a nose tip off
-    the scan's (the profile is read from the nose down)."""
+def _on_midline(mesh: TexturedMesh, result: MeshLandmarking) -> MeshLandmarking:
+    """``result`` (mm) checked against the scan's midline profile (module docstring,
+    step 4): its mouth moved onto the scan's lip line when more than
+    :data:`MOUTH_MOVE_MM` off it, then its chin landmark moved to the scan's menton when
+    it lies on the neck (more than :data:`~morphable.landmarks.qa.CHIN_NECK_MM` behind
+    the chin's front); the offset and depth are recorded either way. One reading of the
+    profile serves both: it depends on the nose and eye corners, which neither moves."""
     lm, frame = result.mesh_landmarks, result.frame
     if lm is None or frame is None or lm.n_points not in SCHEMES:
-        return None
+        return result
     points = frame.to_mm(mesh.points)
-    forward = np.asarray(frame.forward)
+    up, forward = np.asarray(frame.up), np.asarray(frame.forward)
     if not nose_tip_offset(points, lm.points, forward) <= NOSE_TIP_MM:
-        return None
-    return points, lm, np.asarray(frame.up), forward
-
-
-def _on_lip_line(mesh: TexturedMesh, result: MeshLandmarking) -> MeshLandmarking:
-    """``result`` (mm) with its mouth moved onto the scan's lip line when the detected one
-    is more than :data:`MOUTH_MOVE_MM` off it (module docstring, step 4); the offset is
-    recorded either way."""
-    inputs = _profile_inputs(mesh, result)
-    if inputs is None:
+        return result  # the profile is read from the nose down: not from a misplaced nose
+    reading = read_midline(points, lm.points, up, forward)
+    if reading is None:
         return result
-    points, lm, up, forward = inputs
-    offset = mouth_offset(points, lm.points, up, forward)
+    offset = reading.mouth_offset(lm.points)
     result = replace(result, mouth_offset_mm=offset)
-    if not abs(offset) > MOUTH_MOVE_MM:  # NaN: no lip line found, nothing to move
-        return result
-    mouth = _mouth_indices(lm)
-    # points off the surface (over an open mouth's gap) are missing downstream: left alone
-    mouth = mouth[[result.status[i] != STATUS_OFF_SURFACE for i in mouth.tolist()]]
-    target = lm.points[mouth] - offset * midline_frame(lm.points, up, forward)[0]
-    direction = "down" if offset > 0 else "up"
-    note = (
-        f"mouth moved {abs(offset):.1f} mm {direction} onto the scan's lip line (its lip"
-        f" line was over {MOUTH_MOVE_MM:g} mm off)"
-    )
-    return replace(_moved(mesh, result, points, mouth, target), mouth_note=note)
-
-
-def _on_chin(mesh: TexturedMesh, result: MeshLandmarking) -> MeshLandmarking:
-    """``result`` (mm) with a chin landmark found on the neck (more than
-    :data:`~morphable.landmarks.qa.CHIN_NECK_MM` behind the chin's front) moved to the
-    scan's menton (module docstring, step 4); the depth is recorded either way."""
-    inputs = _profile_inputs(mesh, result)
-    if inputs is None:
-        return result
-    points, lm, up, forward = inputs
-    depth = chin_depth(points, lm.points, up, forward)
+    if abs(offset) > MOUTH_MOVE_MM:  # NaN: no lip line found, nothing to move
+        mouth = _mouth_indices(lm)
+        # points off the surface (over an open mouth's gap) are missing downstream
+        mouth = mouth[[result.status[i] != STATUS_OFF_SURFACE for i in mouth.tolist()]]
+        target = lm.points[mouth] - offset * reading.up
+        direction = "down" if offset > 0 else "up"
+        note = (
+            f"mouth moved {abs(offset):.1f} mm {direction} onto the scan's lip line (its lip"
+            f" line was over {MOUTH_MOVE_MM:g} mm off)"
+        )
+        result = replace(_moved(mesh, result, points, mouth, target), mouth_note=note)
+    depth = reading.chin_depth(result.mesh_landmarks.points)
     result = replace(result, chin_depth_mm=depth)
-    if not depth > CHIN_NECK_MM or result.status[_CHIN] == STATUS_OFF_SURFACE:
-        return result
-    end = menton(points, lm.points, up, forward)
-    if end is None:
-        return result
-    note = (
-        f"chin landmark ({_CHIN}) was {depth:.0f} mm behind the chin's front (over"
-        f" {CHIN_NECK_MM:g} mm: on the neck); moved to the scan's menton"
-    )
-    return replace(_moved(mesh, result, points, np.array([_CHIN]), end[None]), chin_note=note)
+    on_neck = depth > CHIN_NECK_MM and result.status[_CHIN] != STATUS_OFF_SURFACE
+    if on_neck and reading.menton is not None:
+        note = (
+            f"chin landmark ({_CHIN}) was {depth:.0f} mm behind the chin's front (over"
+            f" {CHIN_NECK_MM:g} mm: on the neck); moved to the scan's menton"
+        )
+        chin = np.array([_CHIN])
+        result = replace(_moved(mesh, result, points, chin, reading.menton[None]), chin_note=note)
+    return result
 
 
 def _moved(
@@ -589,12 +572,10 @@ def _moved(
     mesh_points = lm.points.copy()
     mesh_points[index] = moved
     texture = result.texture_landmarks
-    if texture is not None and mesh.uv is not None and mesh.texture is not None:
-        corners = mesh.triangles_uv if mesh.triangles_uv is not None else mesh.triangles
-        uv = np.einsum("pk,pkd->pd", barycentric[index], mesh.uv[corners[triangle[index]]])
-        height, width = mesh.texture.shape[:2]
+    at = texture_pixels_at(mesh, triangle[index], barycentric[index])
+    if texture is not None and at is not None:
         pixels = texture.points.copy()
-        pixels[index] = uv_to_pixel(uv, width, height)
+        pixels[index] = at
         texture = Landmarks(pixels, "image", texture.groups)
     status = list(result.status)
     for i in index.tolist():
@@ -741,8 +722,9 @@ def scan_result(
         forward = np.asarray(frame.forward)
         nose = nose_tip_offset(points, landmarks, forward)
         if nose <= NOSE_TIP_MM:  # the lip line and the chin are found from the nose down
-            mouth = mouth_offset(points, landmarks, np.asarray(frame.up), forward)
-            chin = chin_depth(points, landmarks, np.asarray(frame.up), forward)
+            reading = read_midline(points, landmarks, np.asarray(frame.up), forward)
+            if reading is not None:
+                mouth, chin = reading.mouth_offset(landmarks), reading.chin_depth(landmarks)
     return ScanLandmarks(
         scan_id,
         result.texture_landmarks,
