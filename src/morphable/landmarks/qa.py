@@ -82,7 +82,9 @@ from morphable.landmarks.profile import geometric_nose_tip
 from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE
 
 __all__ = [
+    "CHIN_NECK_MM",
     "GROSS_ERROR_MM",
+    "MOUTH_MM",
     "NOSE_TIP_MM",
     "QA_CSV",
     "QA_JSON",
