@@ -39,8 +39,12 @@ For each scan:
    back to the neck (:func:`~morphable.landmarks.profile.menton`; ``chin_depth_mm``,
    ``chin_note``). The profile is read from the nose down, so both are done only when
    the nose-tip landmark passes its test (within
-   :data:`~morphable.landmarks.qa.NOSE_TIP_MM` of the scan's nose tip). Landmarks given
-   by hand are never moved.
+   :data:`~morphable.landmarks.qa.NOSE_TIP_MM` of the scan's nose tip). Last, for
+   points detected in the texture, the jaw contour: a point that the texture maps onto a
+   surface behind the face's outline (the neck, an ear; the surface jumps forward on the
+   way to the nose in the image) is moved onto the outline
+   (:func:`~morphable.landmarks.outline.behind_outline`; ``outline_note``). Landmarks
+   given by hand are never moved.
 5. The stage (:mod:`morphable.pipeline.landmark`) writes the files below and, for the
    batch, the QA report (:mod:`morphable.landmarks.qa`).
 
@@ -68,6 +72,7 @@ stem — so ``F001/Happy/000.wrl`` gives ``F001/Happy/000.pts``)
     for a texture detection off the scan's nose), ``mouth_offset_mm`` (how far the
     detected lip line lay above the scan's, when measured) with ``mouth_note`` when the
     mouth was moved onto it, ``chin_depth_mm`` and ``chin_note`` likewise for the chin,
+    ``outline_note`` when jaw points were moved off a surface behind the outline,
     and ``coordinates`` (always
     ``"mm, scan frame"``: the ``.mesh.csv`` points are the scan's coordinates times
     ``scale_to_mm``; divide by it to get back to the file's unit).
@@ -114,6 +119,8 @@ from morphable.landmarks.orientation import (
     frame_from_extent,
     frame_from_landmarks,
 )
+from morphable.landmarks.outline import JUMP_MM as OUTLINE_JUMP_MM
+from morphable.landmarks.outline import behind_outline
 from morphable.landmarks.profile import read_midline
 from morphable.landmarks.qa import (
     CHIN_NECK_MM,
@@ -262,6 +269,10 @@ class MeshLandmarking:
     chin_note : str
         When the chin landmark was moved off the neck to the scan's menton (empty
         otherwise).
+    outline_note : str
+        When jaw-contour points detected in the texture lay on a surface behind the
+        face's outline and were moved onto it: which, and how far the surface jumped
+        (empty otherwise).
     """
 
     texture_landmarks: Landmarks | None
@@ -281,6 +292,7 @@ class MeshLandmarking:
     mouth_note: str = ""
     chin_depth_mm: float = float("nan")
     chin_note: str = ""
+    outline_note: str = ""
 
 
 def _failed(error: str) -> MeshLandmarking:
@@ -397,7 +409,7 @@ def landmark_mesh(
                     result, frame = _turned_views(
                         mesh, result, frame, landmarker, scheme, mapping, render_size, unit, up
                     )
-                return _on_midline(mesh, _in_mm(result, mesh, frame))
+                return _on_outline(mesh, _on_midline(mesh, _in_mm(result, mesh, frame)))
             reasons.append(f"texture: {off} of {len(result.status)} points off the surface")
         else:
             reasons.append(f"texture: {found.reason}")
@@ -497,6 +509,38 @@ def _turned_views(
         f"{NOSE_TIP_MM:.0f} mm); nose-tip offsets tried: {', '.join(tried)}; kept {best.view}"
     )
     return replace(best, note=note), best_frame
+
+
+def _on_outline(mesh: TexturedMesh, result: MeshLandmarking) -> MeshLandmarking:
+    """``result`` (mm) with its jaw-contour points that the texture mapped onto a surface
+    behind the face's outline (the neck, an ear) moved onto the outline
+    (:func:`~morphable.landmarks.outline.behind_outline`; module docstring, step 4).
+    Only for points detected in the texture itself: a render's points come from its own
+    depth buffer, and hand-placed points are never moved."""
+    lm, frame, texture = result.mesh_landmarks, result.frame, result.texture_landmarks
+    if result.view != "texture" or lm is None or frame is None or texture is None:
+        return result
+    if lm.n_points not in SCHEMES:
+        return result
+    crossings = behind_outline(
+        mesh,
+        texture.points,
+        lm.points,
+        result.status,
+        np.asarray(frame.forward),
+        scale_to_mm=frame.scale,
+    )
+    if not crossings:
+        return result
+    index = np.array([c.index for c in crossings])
+    targets = np.stack([c.point for c in crossings])
+    jumps = ", ".join(f"{c.index} ({c.jump_mm:.0f} mm)" for c in crossings)
+    note = (
+        f"jaw point(s) {jumps} lay behind the face's outline (the surface jumps forward"
+        f" by over {OUTLINE_JUMP_MM:g} mm on the way to the nose); moved onto the outline"
+    )
+    moved = _moved(mesh, result, frame.to_mm(mesh.points), index, targets)
+    return replace(moved, outline_note=note)
 
 
 def _mouth_indices(landmarks: Landmarks) -> np.ndarray:

@@ -190,6 +190,7 @@ def _landmark_scan(
             else {}
         ),
         **({"chin_note": result.chin_note} if result.chin_note else {}),
+        **({"outline_note": result.outline_note} if result.outline_note else {}),
     )
     files.append(paths["frame"])
     return scan_result(scan.id, mesh, result, manual=manual, files=tuple(files))
