@@ -28,7 +28,10 @@ Printed: flagged clean scans (and their reasons), caught corruptions per kind an
 ``--detected DIR`` measures instead what the QA of a real landmarking run misses (issue 18's
 "0 points over 15 mm unflagged"): ``DIR`` is the output of ``morphable landmark`` on the
 ``--data`` scans (``<scan id>.mesh.csv`` and ``landmarks_qa.json``). Each point is
-compared with the truth ``annotation_3d`` (the convention dlib is trained on); of the
+compared with the truth ``annotation_3d`` (the convention dlib is trained on; ``--truth
+landmarks_3d`` takes the anatomical points instead, which differ on the cheek contour
+of a turned head: the annotation marches its points to the outline, up to the front of
+the ears); of the
 points more than :data:`GROSS_MM` off, jaw (0-16) and inner (17-67) apart, it counts those
 the landmark file marks off the surface (correspondence treats them as missing), those
 on the surface that the QA flags as gross (farther from their model-predicted position
@@ -137,8 +140,9 @@ def corrupt(kind: str, truth: np.ndarray, mesh, rng) -> np.ndarray:
     raise ValueError(kind)
 
 
-def detected(data: Path, landmarks: Path) -> None:
-    """Print what the QA of ``morphable landmark``'s run in ``landmarks`` misses."""
+def detected(data: Path, landmarks: Path, truth_key: str = "annotation_3d") -> None:
+    """Print what the QA of ``morphable landmark``'s run in ``landmarks`` misses, against
+    the truth ``truth_key`` of each ``.gt.npz``."""
     entries = read_qa_report(landmarks / QA_JSON)
     groups = {"jaw": np.arange(0, 17), "inner": np.arange(17, 68)}
     counts = {g: Counter() for g in groups}
@@ -150,7 +154,7 @@ def detected(data: Path, landmarks: Path) -> None:
         points = np.asarray(found.landmarks.points)[:68]
         truth_path = data / f"{entry.scan_id}.gt.npz"
         with np.load(truth_path) as truth:
-            error = np.linalg.norm(points - truth["annotation_3d"], axis=1)
+            error = np.linalg.norm(points - truth[truth_key], axis=1)
         on = np.array([s != "off_surface" for s in found.status[:68]])
         model = np.array(entry.point_error_mm[:68], dtype=np.float64)
         gross = np.nan_to_num(model, nan=0.0) > gross_thresholds(len(model))
@@ -165,7 +169,7 @@ def detected(data: Path, landmarks: Path) -> None:
             c["in a flagged scan"] += int(on[bad].sum()) if entry.flagged else 0
         worst.append((int((on & (error > GROSS_MM) & ~gross).sum()), entry.scan_id))
     n = sum(1 for e in entries if e.point_error_mm)
-    print(f"{n} landmarked scans under {landmarks} (truth: annotation_3d under {data})")
+    print(f"{n} landmarked scans under {landmarks} (truth: {truth_key} under {data})")
     print(f"points over {GROSS_MM:.0f} mm from the truth, and what the landmark files and QA say:")
     for name, c in counts.items():
         print(
@@ -186,11 +190,15 @@ def main() -> None:
     parser.add_argument("--work", type=Path, default=Path("/tmp/bench_landmark_qa"))
     parser.add_argument("--detected", type=Path, metavar="LANDMARKS",
                         help="measure the QA of this `morphable landmark` output on --data")
+    parser.add_argument("--truth", choices=("annotation_3d", "landmarks_3d"),
+                        default="annotation_3d",
+                        help="with --detected: the iBUG annotation (outline points on the "
+                        "visible outline) or the anatomical points")
     args = parser.parse_args()
     if args.detected is not None:
         if args.data is None:
             parser.error("--detected needs --data (the synthetic scans and their truth)")
-        detected(args.data, args.detected)
+        detected(args.data, args.detected, args.truth)
         return
     data = args.data
     if data is None:
