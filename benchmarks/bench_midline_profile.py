@@ -44,7 +44,7 @@ import numpy as np
 
 from morphable.dataset import find_scans
 from morphable.io.landmarks import read_mesh_csv
-from morphable.landmarks.profile import chin_depth, menton, midline_frame, mouth_offset
+from morphable.landmarks.profile import midline_frame, read_midline
 from morphable.landmarks.qa import CHIN_NECK_MM, NOSE_TIP_MM, nose_tip_offset
 from morphable.landmarks.run import MOUTH_MOVE_MM
 
@@ -83,18 +83,21 @@ def main() -> int:
         with np.load(scan.path.with_name(scan.path.stem + ".gt.npz")) as gt:
             truth = gt["annotation_3d"]
         detected = np.asarray(read_mesh_csv(mesh_path).landmarks.points)
-        found.append(mouth_offset(points, truth, up, forward))
+        # one reading per landmark set: it depends on their nose and eye corners only
+        true_reading = read_midline(points, truth, up, forward)
+        found.append(true_reading.mouth_offset(truth))
         if len(detected) < 68:
             continue
         face_up = midline_frame(detected, up, forward)[0]
         lips = (detected[INNER_LIPS].mean(axis=0) - truth[INNER_LIPS].mean(axis=0)) @ face_up
         true_error.append(float(lips))
         nose_ok = nose_tip_offset(points, detected, forward) <= NOSE_TIP_MM
-        measured.append(mouth_offset(points, detected, up, forward) if nose_ok else np.nan)
-        chin_truth.append(chin_depth(points, truth, up, forward))
-        chin_detected.append(chin_depth(points, detected, up, forward) if nose_ok else np.nan)
+        reading = read_midline(points, detected, up, forward) if nose_ok else None
+        measured.append(np.nan if reading is None else reading.mouth_offset(detected))
+        chin_truth.append(true_reading.chin_depth(truth))
+        chin_detected.append(np.nan if reading is None else reading.chin_depth(detected))
         chin_error.append(float(np.linalg.norm(detected[8] - truth[8])))
-        end = menton(points, truth, up, forward)
+        end = true_reading.menton
         menton_error.append(np.nan if end is None else float(np.linalg.norm(end - truth[8])))
     found, true_error, measured = map(np.asarray, (found, true_error, measured))
     n = len(found)

@@ -121,7 +121,7 @@ from morphable.landmarks.orientation import (
 )
 from morphable.landmarks.outline import JUMP_MM as OUTLINE_JUMP_MM
 from morphable.landmarks.outline import behind_outline
-from morphable.landmarks.profile import read_midline
+from morphable.landmarks.profile import MidlineReading, read_midline
 from morphable.landmarks.qa import (
     CHIN_NECK_MM,
     NOSE_TIP_MM,
@@ -273,6 +273,10 @@ class MeshLandmarking:
         When jaw-contour points detected in the texture lay on a surface behind the
         face's outline and were moved onto it: which, and how far the surface jumped
         (empty otherwise).
+    midline : MidlineReading or None
+        The scan's midline profile as the mouth and chin checks read it (None when they
+        did not: hand-placed points, a nose tip off the scan's); it depends only on the
+        nose and eye corners, which no check moves, so the QA record reuses it.
     """
 
     texture_landmarks: Landmarks | None
@@ -293,6 +297,7 @@ class MeshLandmarking:
     chin_depth_mm: float = float("nan")
     chin_note: str = ""
     outline_note: str = ""
+    midline: MidlineReading | None = None
 
 
 def _failed(error: str) -> MeshLandmarking:
@@ -568,7 +573,7 @@ def _on_midline(mesh: TexturedMesh, result: MeshLandmarking) -> MeshLandmarking:
     if reading is None:
         return result
     offset = reading.mouth_offset(lm.points)
-    result = replace(result, mouth_offset_mm=offset)
+    result = replace(result, mouth_offset_mm=offset, midline=reading)
     if abs(offset) > MOUTH_MOVE_MM:  # NaN: no lip line found, nothing to move
         mouth = _mouth_indices(lm)
         # points off the surface (over an open mouth's gap) are missing downstream
@@ -766,7 +771,9 @@ def scan_result(
         forward = np.asarray(frame.forward)
         nose = nose_tip_offset(points, landmarks, forward)
         if nose <= NOSE_TIP_MM:  # the lip line and the chin are found from the nose down
-            reading = read_midline(points, landmarks, np.asarray(frame.up), forward)
+            reading = result.midline
+            if reading is None:  # not read by the checks (e.g. hand-placed points)
+                reading = read_midline(points, landmarks, np.asarray(frame.up), forward)
             if reading is not None:
                 mouth, chin = reading.mouth_offset(landmarks), reading.chin_depth(landmarks)
     return ScanLandmarks(

@@ -43,6 +43,7 @@ from morphable.landmarks.qa import (
 from morphable.landmarks.render import DEFAULT_SIZE
 from morphable.landmarks.run import (
     SCHEMES,
+    MeshLandmarking,
     is_manual,
     landmark_files,
     landmark_mesh,
@@ -177,23 +178,33 @@ def _landmark_scan(
         scheme=result.mesh_landmarks.n_points,
         coordinates="mm, scan frame",
         view=result.view,
-        **({"view_note": result.note} if result.note else {}),
-        **(
-            {"mouth_offset_mm": round(float(result.mouth_offset_mm), 2)}
-            if np.isfinite(result.mouth_offset_mm)
-            else {}
-        ),
-        **({"mouth_note": result.mouth_note} if result.mouth_note else {}),
-        **(
-            {"chin_depth_mm": round(float(result.chin_depth_mm), 2)}
-            if np.isfinite(result.chin_depth_mm)
-            else {}
-        ),
-        **({"chin_note": result.chin_note} if result.chin_note else {}),
-        **({"outline_note": result.outline_note} if result.outline_note else {}),
+        **_check_records(result),
     )
     files.append(paths["frame"])
     return scan_result(scan.id, mesh, result, manual=manual, files=tuple(files))
+
+
+def _check_records(result: MeshLandmarking) -> dict:
+    """The checks' records for ``frame.json``, in this order: ``view_note``,
+    ``mouth_offset_mm``, ``mouth_note``, ``chin_depth_mm``, ``chin_note``,
+    ``outline_note``; a measure only when measured (mm, 2 decimals), a note only when
+    there is one."""
+    records = {
+        "view_note": result.note,
+        "mouth_offset_mm": result.mouth_offset_mm,
+        "mouth_note": result.mouth_note,
+        "chin_depth_mm": result.chin_depth_mm,
+        "chin_note": result.chin_note,
+        "outline_note": result.outline_note,
+    }
+    out = {}
+    for key, value in records.items():
+        if isinstance(value, str):
+            if value:
+                out[key] = value
+        elif np.isfinite(value):
+            out[key] = round(float(value), 2)
+    return out
 
 
 def _previous_results(root: Path, done: set[str]) -> list[ScanLandmarks]:
