@@ -1,4 +1,4 @@
-"""The cheek contour of 2D landmarks, re-placed where the face turns 60 degrees from front."""
+"""The cheek contour of 2D landmarks, re-placed where the face turns 75 degrees from front."""
 
 import numpy as np
 import pytest
@@ -26,7 +26,7 @@ def clicks(right, left):
 
 def test_clicks_anywhere_on_the_cheek_go_to_the_same_turning_point():
     points, normals = half_cylinder()
-    turn_x = 50 * np.sin(np.deg2rad(60.5))  # the grid's first vertex past 60 degrees
+    turn_x = 50 * np.sin(np.deg2rad(75.5))  # the grid's first vertex past 75 degrees
     for right_x, left_x in [(-25.0, 49.0), (-48.0, 30.0)]:
         right = [right_x, 5.0, np.sqrt(50**2 - right_x**2)]
         left = [left_x, -5.0, np.sqrt(50**2 - left_x**2)]
@@ -81,3 +81,18 @@ def test_nothing_to_march_returns_the_landmarks(contour):
                          Similarity.identity())  # fmt: skip
     np.testing.assert_array_equal(done.points, landmarks)
     assert done.valid.all() and not done.moved.any()
+
+
+def test_a_noisy_normal_inside_the_turn_does_not_stop_the_walk():
+    points, normals = half_cylinder()
+    angle = np.arcsin(np.clip(points[:, 0] / 50.0, -1, 1))
+    # one column of vertices at 55 degrees whose normals a scanner's noise turned sideways
+    spike = np.abs(np.rad2deg(angle) - 55.0) < 0.25
+    normals = normals.copy()
+    normals[spike] = [np.sin(np.deg2rad(85.0)), 0.0, np.cos(np.deg2rad(85.0))]
+    landmarks, contour = clicks([-30.0, 0.0, 40.0], [30.0, 0.0, 40.0])
+    done = march_contour(points, normals, landmarks, np.ones(17, bool), contour,
+                         Similarity.identity())  # fmt: skip
+    turn_x = 50 * np.sin(np.deg2rad(75.5))
+    np.testing.assert_allclose(done.points[14, 0], turn_x, atol=0.3)  # the spiked side
+    np.testing.assert_allclose(done.points[2, 0], -turn_x, atol=0.3)

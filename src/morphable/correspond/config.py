@@ -86,15 +86,16 @@ class CorrespondConfig:
         Landmarks from 2D images (texture clicks or detections, not 3D files): their cheek
         contour points (:data:`~morphable.correspond.inputs.CONTOUR_SEMILANDMARKS`) lie on
         the outline the image shows, which moves around the face as the head turns.
-        ``"slide"`` (the default) lets each slide around the face (along u of the
-        flattened space, at its height) to where the warp bends least
-        (:func:`~morphable.transforms.semilandmarks.slide_semilandmarks`); ``"fixed"``
-        takes them where they were clicked. ``"march"`` first re-places each where its
-        scan's surface, followed outward at the point's height in the aligned frame,
-        turns 60 degrees from the front
-        (:func:`~morphable.correspond.contour.march_contour`; missing where the scan does
-        not reach that far), aligns again, then slides them: a pose-free contour, but a
-        narrower face mask (docs/landmark-input.md). 3D landmark files are never moved.
+        ``"march"`` (the default) first re-places each where its scan's surface,
+        followed outward at the point's height in the aligned frame, turns 75 degrees
+        from the front (:func:`~morphable.correspond.contour.march_contour`; missing where
+        the scan does not reach that far), aligns again, then lets them slide: a contour
+        that does not depend on the photograph's view and lies where 3D landmark files
+        put the jaw (docs/landmark-input.md). ``"slide"`` only lets each slide
+        around the face (along u of the flattened space, at its height) to where the warp
+        bends least (:func:`~morphable.transforms.semilandmarks.slide_semilandmarks`);
+        ``"fixed"`` takes them where they were clicked. 3D landmark files are never
+        moved.
     landmark_smoothing : float
         Landmarks from 2D images: the thin-plate spline approximates them with this
         ``lambda`` (its normalised frame) instead of interpolating every click; 0
@@ -133,7 +134,7 @@ class CorrespondConfig:
     refine: Literal["none", "nicp"] = "none"
     subject_flow: bool = True
     landmark_prior: LandmarkPriorConfig | None = LandmarkPriorConfig()
-    contour: Literal["march", "slide", "fixed"] = "slide"
+    contour: Literal["march", "slide", "fixed"] = "march"
     landmark_smoothing: float = 1.0
     contour_smoothing: float = 100.0
     nicp: NICPConfig = NICPConfig()

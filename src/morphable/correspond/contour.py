@@ -10,9 +10,10 @@ warp pulls their cheeks onto each other's.
 photograph's view (the idea of "landmark marching", Zhu et al., CVPR 2016, run the other
 way: from the image's silhouette to a fixed rule on the face). In the aligned frame (the
 faces' GPA frame: facing +z, y up), it follows the scan's surface outward from the face's
-middle, at the point's height, and takes the first vertex whose normal has turned
-:data:`TURN_NZ` from the frontal direction (``n_z < 0.5``: 60 degrees) while facing
-outward. That is where a frontal photograph's outline begins, on every scan alike. A
+middle, at the point's height, and takes the first vertex whose normal (smoothed over
+:data:`NORMAL_RADIUS_MM`) has turned 75 degrees from the frontal direction
+(``n_z < cos 75° =`` :data:`TURN_NZ`) while facing outward: just inside the outline a
+frontal photograph shows, and where 3D landmark files put the jaw, on every scan alike. A
 point whose turning vertex is farther than :data:`MAX_MOVE_MM` from the click, or that
 the scan does not reach (the far cheek of a turned head, outside the scanner's view), is
 missing.
@@ -26,14 +27,29 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from morphable.transforms.similarity import Similarity
 
-__all__ = ["BAND_MM", "MAX_MOVE_MM", "MIN_SIDE_MM", "TURN_NZ", "ContourMarch", "march_contour"]
+__all__ = [
+    "BAND_MM",
+    "MAX_MOVE_MM",
+    "MIN_SIDE_MM",
+    "NORMAL_RADIUS_MM",
+    "TURN_NZ",
+    "ContourMarch",
+    "march_contour",
+]
 
-#: The turning point: the first vertex outward whose unit normal's z (aligned frame, the
-#: frontal direction) is below this, 60 degrees from frontal.
-TURN_NZ = 0.5
+#: The turning point: the first vertex outward whose smoothed unit normal's z (aligned
+#: frame, the frontal direction) is below this, 75 degrees from frontal (cos 75°). Where
+#: the three synthetic populations' 3D landmark files put the cheek contour: their jaw
+#: points' normals are 72-80 degrees from frontal (docs/landmark-input.md).
+TURN_NZ = float(np.cos(np.deg2rad(75.0)))
+#: Each vertex's normal is the mean of its scan's vertex normals within this radius, mm:
+#: single vertex normals near a grazing silhouette are noisy (a scanner's depth noise,
+#: rim triangles), and the first noisy one would stop the walk short of the turn.
+NORMAL_RADIUS_MM = 3.0
 #: Vertices within this many mm of the point's height (aligned frame) are its cross-section.
 BAND_MM = 1.5
 #: The walk outward starts this many mm from the midline (x = 0 in the aligned frame),
@@ -76,7 +92,7 @@ def march_contour(
     contour: np.ndarray,
     to_aligned: Similarity,
 ) -> ContourMarch:
-    """Re-place a scan's cheek contour points where its face turns 60 degrees from frontal.
+    """Re-place a scan's cheek contour points where its face turns 75 degrees from frontal.
 
     Parameters
     ----------
@@ -102,8 +118,9 @@ def march_contour(
 
     Examples
     --------
-    A half cylinder of radius 50 mm facing +z: the normal's z falls below 0.5 at 60
-    degrees round, x = 50 sin 60 = 43.3 mm, whatever the click said.
+    A half cylinder of radius 50 mm facing +z, a vertex every degree round: the normal
+    turns 75 degrees at x = 50 sin 75 = 48.3 mm; the first vertex past it (76 degrees) is
+    at 48.5 mm, whatever the click said.
 
     >>> angle = np.linspace(-np.pi / 2, np.pi / 2, 181)
     >>> heights = np.arange(-10.0, 11.0)
@@ -116,7 +133,7 @@ def march_contour(
     >>> done = march_contour(points, normals, clicks, np.ones(17, bool), ends,
     ...                      Similarity.identity())
     >>> np.round(done.points[[0, 16], 0], 1).tolist(), np.flatnonzero(done.moved).tolist()
-    ([-43.3, 43.3], [0, 16])
+    ([-48.5, 48.5], [0, 16])
     """
     landmarks = np.asarray(landmarks, dtype=np.float64)
     valid = np.asarray(valid, dtype=bool).copy()
@@ -128,6 +145,7 @@ def march_contour(
         return ContourMarch(points, valid, moved, dropped)
     aligned = to_aligned.apply(np.asarray(scan_points, dtype=np.float64))
     normals = np.asarray(scan_normals, dtype=np.float64) @ to_aligned.rotation.T
+    tree = cKDTree(aligned)
     clicks = to_aligned.apply(landmarks)
     for j in np.flatnonzero(contour):
         side = -1.0 if j <= 8 else 1.0
@@ -138,7 +156,8 @@ def march_contour(
             & (aligned[:, 2] > click[2] - MAX_DEPTH_MM)
         )
         order = band[np.argsort(side * aligned[band, 0], kind="stable")]
-        turned = order[(normals[order, 2] < TURN_NZ) & (side * normals[order, 0] > 0)]
+        smooth = _smoothed(normals, tree.query_ball_point(aligned[order], NORMAL_RADIUS_MM))
+        turned = order[(smooth[:, 2] < TURN_NZ) & (side * smooth[:, 0] > 0)]
         if len(turned) and np.linalg.norm(aligned[turned[0]] - click) <= MAX_MOVE_MM:
             points[j] = scan_points[turned[0]]
             moved[j] = True
@@ -146,3 +165,12 @@ def march_contour(
             valid[j] = False
             dropped[j] = True
     return ContourMarch(points, valid, moved, dropped)
+
+
+def _smoothed(normals: np.ndarray, neighbours) -> np.ndarray:
+    """(k, 3) unit mean of ``normals`` over each list of ``neighbours`` (vertex indices)."""
+    if len(neighbours) == 0:
+        return np.zeros((0, 3))
+    mean = np.stack([normals[n].mean(axis=0) for n in neighbours])
+    length = np.linalg.norm(mean, axis=1, keepdims=True)
+    return np.divide(mean, length, out=np.zeros_like(mean), where=length > 0)
