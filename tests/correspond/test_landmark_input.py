@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from morphable.correspond.checks import check_landmarks, landmark_shortfall
+from morphable.correspond.checks import check_landmarks, landmark_shortfall, outliers_to_keep
 from morphable.correspond.inputs import scan_landmarks
 from morphable.dataset import Scan, find_scans
 from morphable.errors import MorphableError
@@ -136,6 +136,27 @@ def test_the_refusal_rule_per_group():
         "62 of 83 present (needs 75%)"
     )
 
+
+
+def test_a_scan_the_outliers_would_leave_short_keeps_only_the_fewest_of_them():
+    valid = np.ones(68, bool)
+    valid[:8] = False  # half the jaw hidden
+    outliers = np.zeros(68, bool)
+    outliers[8:17] = True  # the rest of the jaw far off (a wrong detection) ...
+    outliers[[48, 54, 57]] = True  # ... and three lip points
+    deviation = np.full(68, 2.0)
+    deviation[8:17] = [40, 35, 50, 22, 60, 30, 45, 41, 38]
+    deviation[[48, 54, 57]] = 25.0
+    keep = outliers_to_keep(valid, outliers, deviation)
+    assert np.flatnonzero(keep).tolist() == [11]  # the jaw's least deviant; lips stay out
+    assert landmark_shortfall(valid & ~(outliers & ~keep)) == ""
+    # 3D files: back up to 75 % present, least deviant first
+    valid3 = np.ones(20, bool)
+    outliers3 = np.zeros(20, bool)
+    outliers3[:8] = True
+    keep3 = outliers_to_keep(valid3, outliers3, np.arange(20.0)[::-1])
+    assert np.flatnonzero(keep3).tolist() == [5, 6, 7]
+    assert not outliers_to_keep(valid, np.zeros(68, bool), deviation).any()
 
 def stage_result(points, status, source) -> MeshLandmarking:
     n = len(points)

@@ -29,6 +29,7 @@ __all__ = [
     "check_scan_mesh",
     "landmark_outliers",
     "landmark_shortfall",
+    "outliers_to_keep",
 ]
 
 #: The landmarks a 68- or 112-point scan needs for its warp: each group's member iBUG
@@ -103,6 +104,63 @@ def landmark_shortfall(valid: np.ndarray) -> str:
             f" (needs {MIN_VALID_FRACTION:.0%})"
         )
     return ""
+
+
+def outliers_to_keep(valid: np.ndarray, outliers: np.ndarray, deviation: np.ndarray) -> np.ndarray:
+    """The fewest outliers to keep so that the warp still has what it needs.
+
+    A scan whose outliers, made missing, would leave it short (:func:`landmark_shortfall`)
+    keeps, in each short group of :data:`REQUIRED_LANDMARKS` (other schemes: over all its
+    landmarks), its least deviant outliers, as many as the group lacks; its other
+    outliers stay missing.
+
+    Parameters
+    ----------
+    valid : (l,) bool
+        Present landmarks, outliers included.
+    outliers : (l,) bool
+        Present landmarks found implausible (:func:`landmark_outliers`).
+    deviation : (l,) float
+        How far each landmark lies from where the others put it, mm (any ordering
+        measure: only its order within a group is used).
+
+    Returns
+    -------
+    (l,) bool
+        The outliers to keep (a subset of ``outliers``); none when the scan is not short.
+
+    Examples
+    --------
+    >>> valid = np.ones(68, bool)
+    >>> outliers = np.zeros(68, bool); outliers[:17] = True  # the whole jaw
+    >>> deviation = np.full(68, 1.0); deviation[:17] = 30.0; deviation[8] = 21.0
+    >>> np.flatnonzero(outliers_to_keep(valid, outliers, deviation)).tolist()
+    [8]
+    """
+    valid = np.asarray(valid, dtype=bool)
+    outliers = np.asarray(outliers, dtype=bool) & valid
+    deviation = np.asarray(deviation, dtype=np.float64)
+    keep = np.zeros(len(valid), dtype=bool)
+    kept = valid & ~outliers
+    if not landmark_shortfall(kept):
+        return keep
+    n = len(valid)
+    if n in (68, 112):
+        groups = SCHEME_112_GROUPS if n == 112 else IBUG_68_GROUPS
+        needs = [
+            (np.concatenate([groups[m] for m in members if m in groups]), minimum)
+            for members, minimum in REQUIRED_LANDMARKS.values()
+        ]
+    else:
+        needs = [(np.arange(n), int(np.ceil(MIN_VALID_FRACTION * n)))]
+    for index, minimum in needs:
+        lacking = minimum - int(kept[index].sum())
+        if lacking <= 0:
+            continue
+        candidates = index[outliers[index]]
+        order = candidates[np.argsort(deviation[candidates], kind="stable")]
+        keep[order[:lacking]] = True
+    return keep
 
 
 def check_scan_mesh(scan: Scan, mesh: TexturedMesh) -> None:

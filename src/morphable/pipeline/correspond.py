@@ -38,7 +38,7 @@ from morphable.correspond.checks import (
     check_landmarks,
     check_scan_mesh,
     landmark_outliers,
-    landmark_shortfall,
+    outliers_to_keep,
 )
 from morphable.correspond.completion import CompletionConfig, fit_completion, training_rows
 from morphable.correspond.config import CorrespondConfig
@@ -259,9 +259,10 @@ def _align(landmarks: dict[str, LandmarkResult], config) -> tuple[IncompleteGPAR
         outliers = landmark_outliers(completion, z=config.outlier_z)
         # never leave a landmark in fewer than two scans or a scan short of landmarks
         outliers[:, rare | mirrored | ((mask & ~outliers).sum(axis=0) < 2)] = False
-        for k, kept in enumerate(mask & ~outliers):
-            if landmark_shortfall(kept):
-                outliers[k] = False
+        # a scan the outliers would leave short keeps the fewest, least deviant of them
+        deviation = np.linalg.norm(completion.result.aligned - completion.result.mean, axis=2)
+        for k in range(len(ids)):
+            outliers[k] &= ~outliers_to_keep(mask[k], outliers[k], deviation[k])
         if outliers.any():
             completion = _symmetric_gpa(shapes, mask & ~outliers, mirrored)
     final = {i: replace(landmarks[i], valid=completion.valid[k]) for k, i in enumerate(ids)}
