@@ -15,8 +15,8 @@ from morphable.geometry.mesh import TexturedMesh
 from morphable.io import write_mesh
 from morphable.io.landmarks import read_landmarks, write_landmarks
 from morphable.landmarks.detect import NO_FACE, DetectionResult
-from morphable.landmarks.render import map_to_surface, render_frontal
 from morphable.landmarks.qa import NOSE_TIP_MM
+from morphable.landmarks.render import map_to_surface, render_frontal
 from morphable.landmarks.run import (
     RETRY_GAIN,
     RETRY_YAWS_DEG,
