@@ -90,10 +90,8 @@ def landmark_shortfall(valid: np.ndarray) -> str:
     valid = np.asarray(valid, dtype=bool)
     n = len(valid)
     if n in (68, 112):
-        groups = SCHEME_112_GROUPS if n == 112 else IBUG_68_GROUPS
         short = []
-        for name, (members, minimum) in REQUIRED_LANDMARKS.items():
-            index = np.concatenate([groups[m] for m in members if m in groups])
+        for name, index, minimum in _required_groups(n):
             have = int(valid[index].sum())
             if have < minimum:
                 short.append(f"{name} {have} of {len(index)} (needs {minimum})")
@@ -104,6 +102,17 @@ def landmark_shortfall(valid: np.ndarray) -> str:
             f" (needs {MIN_VALID_FRACTION:.0%})"
         )
     return ""
+
+
+
+def _required_groups(n: int) -> list[tuple[str, np.ndarray, int]]:
+    """:data:`REQUIRED_LANDMARKS` for a 68- or 112-point scheme: each group's name, its
+    landmark indices and the fewest of them that must be present."""
+    groups = SCHEME_112_GROUPS if n == 112 else IBUG_68_GROUPS
+    return [
+        (name, np.concatenate([groups[m] for m in members if m in groups]), minimum)
+        for name, (members, minimum) in REQUIRED_LANDMARKS.items()
+    ]
 
 
 def outliers_to_keep(valid: np.ndarray, outliers: np.ndarray, deviation: np.ndarray) -> np.ndarray:
@@ -146,11 +155,7 @@ def outliers_to_keep(valid: np.ndarray, outliers: np.ndarray, deviation: np.ndar
         return keep
     n = len(valid)
     if n in (68, 112):
-        groups = SCHEME_112_GROUPS if n == 112 else IBUG_68_GROUPS
-        needs = [
-            (np.concatenate([groups[m] for m in members if m in groups]), minimum)
-            for members, minimum in REQUIRED_LANDMARKS.values()
-        ]
+        needs = [(index, minimum) for _, index, minimum in _required_groups(n)]
     else:
         needs = [(np.arange(n), int(np.ceil(MIN_VALID_FRACTION * n)))]
     for index, minimum in needs:
