@@ -137,7 +137,6 @@ def test_the_refusal_rule_per_group():
     )
 
 
-
 def test_a_scan_the_outliers_would_leave_short_keeps_only_the_fewest_of_them():
     valid = np.ones(68, bool)
     valid[:8] = False  # half the jaw hidden
@@ -157,6 +156,7 @@ def test_a_scan_the_outliers_would_leave_short_keeps_only_the_fewest_of_them():
     keep3 = outliers_to_keep(valid3, outliers3, np.arange(20.0)[::-1])
     assert np.flatnonzero(keep3).tolist() == [5, 6, 7]
     assert not outliers_to_keep(valid, np.zeros(68, bool), deviation).any()
+
 
 def stage_result(points, status, source) -> MeshLandmarking:
     n = len(points)
@@ -334,3 +334,36 @@ def test_contour_march_re_places_the_2d_cheek_contour_and_records_it(small_synth
         assert not set(dropped) & set(marched)
         moved += marched
     assert moved  # the synthetic heads' cheeks turn within reach of the clicks
+
+
+@pytest.fixture(scope="module")
+def hard_synthetic(tmp_path_factory):
+    """Scanner holes over the eyes and a missed jaw underside, with annotator clicks."""
+    data = tmp_path_factory.mktemp("lm-lift") / "scans"
+    synthesise_dataset(
+        data, subjects=2, emotions=("neutral", "happy"), seed=4, workers=1, conditions="hard"
+    )
+    return find_scans(data)
+
+
+def test_2d_clicks_off_the_surface_are_lifted_onto_their_texture_rays(hard_synthetic, tmp_path):
+    common = {"landmark_suffix": ".annot.pts", "grid_step": 3.0, "texture_width": 64}
+    lifted = correspond_dataset(hard_synthetic, tmp_path / "on", CorrespondConfig(**common))
+    plain = correspond_dataset(
+        hard_synthetic, tmp_path / "off", CorrespondConfig(**common, lift_along_rays=False)
+    )
+    assert len(lifted.registered) == len(plain.registered) == len(hard_synthetic)
+    contour = {0, 1, 2, 3, 4, 12, 13, 14, 15, 16}
+    total = 0
+    for scan in hard_synthetic:
+        on = json.loads((tmp_path / "on" / "registered" / f"{scan.id}.json").read_text())
+        off = json.loads((tmp_path / "off" / "registered" / f"{scan.id}.json").read_text())
+        points = set(on["landmarks"].get("lifted", []))
+        assert "lifted" not in off["landmarks"]
+        assert points <= set(on["landmarks"]["off_surface"]) - contour
+        assert points <= set(off["missing_landmarks"])  # missing without the rays
+        assert not points & set(on["missing_landmarks"])  # present with them
+        if points:
+            assert on["landmarks"]["texture_camera_px"] < 0.01  # one camera's photograph
+        total += len(points)
+    assert total  # the hard scanner leaves clicks in holes and below the scanned jaw

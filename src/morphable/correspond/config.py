@@ -55,6 +55,16 @@ class CorrespondConfig:
         pixels of one, and this many mm measured on its surface, is snapped onto it;
         farther off it is missing (:func:`~morphable.correspond.inputs.scan_landmarks`,
         :func:`~morphable.landmarks.texture_to_mesh.texture_to_mesh`).
+    lift_along_rays : bool
+        A 2D texture landmark that is off the surface (the rim of an eye hole, the lip
+        gap, the underside of a jaw the scanner missed) is placed on its pixel's ray,
+        through the texture's own camera
+        (:func:`~morphable.landmarks.texture_camera.fit_texture_camera`), at the point
+        nearest to where the aligned batch's mean puts it; missing as before when the
+        texture is no single camera's view (an atlas), for the cheek contour (which
+        ``contour`` places), and when the ray passes farther than
+        :data:`~morphable.correspond.inputs.LIFT_MAX_MM` from that point. False: every
+        point off the surface is missing.
     fill : {"predict", "template", "harmonic"}
         How unobserved vertices (:func:`~morphable.correspond.dense.observed_vertices`)
         get their position and colour: predicted from the observed part of the same face
@@ -129,6 +139,7 @@ class CorrespondConfig:
     landmark_suffix: str = ".pts"
     snap_tolerance_px: float = SNAP_TOLERANCE_PX
     snap_tolerance_mm: float = SNAP_TOLERANCE_MM
+    lift_along_rays: bool = True
     fill: Literal["predict", "template", "harmonic"] = "predict"
     outlier_z: float | None = 3.5
     refine: Literal["none", "nicp"] = "none"
@@ -175,8 +186,9 @@ class CorrespondConfig:
             raise bad("landmark_suffix", "must be a non-empty file name ending")
         if self.landmarks_dir is not None and not isinstance(self.landmarks_dir, (str, Path)):
             raise bad("landmarks_dir", "must be a folder or None")
-        if not isinstance(self.subject_flow, bool):
-            raise bad("subject_flow", "must be true or false")
+        for name in ("subject_flow", "lift_along_rays"):
+            if not isinstance(getattr(self, name), bool):
+                raise bad(name, "must be true or false")
         for name, kind in (("nicp", NICPConfig), ("flow", FlowConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise bad(name, f"must be a {kind.__name__}")

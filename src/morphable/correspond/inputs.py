@@ -20,10 +20,14 @@ from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE, STATUS_SNAPP
 
 __all__ = [
     "CONTOUR_SEMILANDMARKS",
+    "STATUS_GIVEN",
+    "LIFT_MAX_MM",
+    "STATUS_LIFTED",
     "ScanLandmarks",
     "contour_semilandmarks",
     "landmark_path",
     "landmark_smoothing",
+    "liftable",
     "mesh_landmark_path",
     "scan_landmarks",
     "scan_unit_scale",
@@ -36,6 +40,13 @@ __all__ = [
 CONTOUR_SEMILANDMARKS = (0, 1, 2, 3, 4, 12, 13, 14, 15, 16)
 #: The status of a landmark read from a 3D file (measured on the surface as given).
 STATUS_GIVEN = "given"
+#: The status of a 2D landmark off the textured surface that correspondence placed on its
+#: texture camera's ray (:func:`morphable.pipeline.correspond` ``_lift_along_rays``).
+STATUS_LIFTED = "lifted"
+#: A 2D landmark is lifted onto its ray only when the ray passes within this many mm of
+#: where the aligned batch's mean puts it: a click or detection farther off is not one
+#: the surface merely failed to catch (the landmark QA's gross-error limit).
+LIFT_MAX_MM = 15.0
 
 #: The landmark stage's mesh landmarks beside its ``<base>.pts``: ``<base>.mesh.csv``
 _MESH_CSV = ".mesh.csv"
@@ -96,6 +107,10 @@ class ScanLandmarks:
         ``file`` (a landmark file read as given, or a 2D file mapped here).
     path : Path
         The file read.
+    pixels : (l, 2) float64 or None
+        Each 2D landmark's texture pixel (x right, y down, pixel centres at integers):
+        the ``.pts`` clicks or detections, NaN rows for points that came from a render;
+        None for 3D landmark files.
     """
 
     points: np.ndarray
@@ -103,6 +118,7 @@ class ScanLandmarks:
     status: tuple[str, ...]
     source: tuple[str, ...]
     path: Path
+    pixels: np.ndarray | None = None
 
     def summary(self) -> dict:
         """JSON-ready: the file, points per source, snapped and off-surface points."""
@@ -151,7 +167,8 @@ def scan_landmarks(scan: Scan, mesh: TexturedMesh, config: CorrespondConfig) -> 
         stage = read_mesh_csv(mesh_csv)
         points = stage.landmarks.points
         valid = np.array([s != STATUS_OFF_SURFACE for s in stage.status], dtype=bool)
-        return ScanLandmarks(points, valid, stage.status, stage.source, mesh_csv)
+        pixels = _texture_pixels(path, stage.source)
+        return ScanLandmarks(points, valid, stage.status, stage.source, mesh_csv, pixels)
     if not path.is_file():
         raise MorphableError(f"{path}: landmark file not found (run `morphable landmark`)")
     landmarks = read_landmarks(path)
@@ -173,8 +190,33 @@ def scan_landmarks(scan: Scan, mesh: TexturedMesh, config: CorrespondConfig) -> 
     )
     source = "manual" if path.with_name(path.name + _MANUAL_SUFFIX).exists() else "file"
     return ScanLandmarks(
-        mapping.landmarks.points, ~mapping.off_surface, mapping.status, (source,) * n, path
+        mapping.landmarks.points,
+        ~mapping.off_surface,
+        mapping.status,
+        (source,) * n,
+        path,
+        np.array(landmarks.points, dtype=np.float64),
     )
+
+
+def _texture_pixels(path: Path, sources: tuple[str, ...]) -> np.ndarray | None:
+    """The texture pixels behind a ``.mesh.csv``: its ``.pts`` (``path``), for the points
+    detected or corrected on the texture (NaN for the others); None when there is no
+    readable ``.pts`` with one row per point."""
+    from morphable.errors import FormatError
+    from morphable.io.landmarks import read_landmarks
+
+    if not path.is_file():
+        return None
+    try:
+        found = read_landmarks(path)
+    except FormatError:
+        return None
+    if found.space != "image" or len(found) != len(sources):
+        return None
+    pixels = np.array(found.points, dtype=np.float64)
+    pixels[[s not in ("texture", "manual") for s in sources]] = np.nan
+    return pixels
 
 
 def contour_semilandmarks(status: tuple[str, ...], config: CorrespondConfig) -> np.ndarray:
@@ -196,6 +238,29 @@ def contour_semilandmarks(status: tuple[str, ...], config: CorrespondConfig) -> 
         index = np.array(CONTOUR_SEMILANDMARKS)
         sliding[index] = [status[i] != STATUS_GIVEN for i in index]
     return sliding
+
+
+def liftable(status: tuple[str, ...], valid: np.ndarray, pixels: np.ndarray | None) -> np.ndarray:
+    """``(l,) bool``: the 2D landmarks :attr:`CorrespondConfig.lift_along_rays` may place
+    on their texture rays: off the surface, missing, with a texture pixel, and not on the
+    cheek contour (:data:`CONTOUR_SEMILANDMARKS`, which :attr:`CorrespondConfig.contour`
+    places, and whose outline pixel is not the point on the face it names).
+
+    Examples
+    --------
+    >>> status = ("ok", "off_surface", "off_surface")
+    >>> liftable(status, np.array([True, False, False]),
+    ...          np.array([[1.0, 2.0], [3.0, 4.0], [np.nan, np.nan]])).tolist()
+    [False, True, False]
+    """
+    lift = np.array([s == STATUS_OFF_SURFACE for s in status], dtype=bool)
+    lift &= ~np.asarray(valid, dtype=bool)
+    if pixels is None:
+        return np.zeros(len(status), dtype=bool)
+    lift &= np.isfinite(pixels).all(axis=1)
+    if len(status) >= 68:
+        lift[list(CONTOUR_SEMILANDMARKS)] = False
+    return lift
 
 
 def landmark_smoothing(status: tuple[str, ...], config: CorrespondConfig) -> float | np.ndarray:

@@ -58,9 +58,12 @@ from morphable.correspond.folder import (
     write_summary,
 )
 from morphable.correspond.inputs import (
+    LIFT_MAX_MM,
+    STATUS_LIFTED,
     contour_semilandmarks,
     landmark_path,
     landmark_smoothing,
+    liftable,
     scan_landmarks,
     scan_unit_scale,
 )
@@ -71,6 +74,7 @@ from morphable.flatten.unwrap import fit_cylindrical_unwrap
 from morphable.geometry import TexturedMesh
 from morphable.geometry.landmarks import IBUG_68_MIRROR
 from morphable.geometry.plausibility import PlausibilityCheck
+from morphable.landmarks.texture_camera import fit_texture_camera
 from morphable.pipeline.cache import Cached, digest
 from morphable.pipeline.executor import iter_items, map_items
 from morphable.pipeline.items import (
@@ -174,10 +178,17 @@ def landmark_task(ref: ScanRef, *, config: CorrespondConfig, content: bool = Fal
     check_scan_mesh(scan, mesh)
     found = scan_landmarks(scan, mesh, config)
     check_landmarks(found.points, found.valid, found.path)
+    camera = None
+    if config.lift_along_rays and liftable(found.status, found.valid, found.pixels).any():
+        camera = fit_texture_camera(mesh)
     keep_mesh(ref, mesh)
     key = digest("scan-mesh", mesh_content(mesh)) if content else None
     summary = found.summary() if scale == 1.0 else {**found.summary(), "scale_to_mm": scale}
-    return LandmarkResult(found.points, found.valid, summary, key, found.status, scale)
+    if camera is not None:
+        summary["texture_camera_px"] = camera.residual_px
+    return LandmarkResult(
+        found.points, found.valid, summary, key, found.status, scale, found.pixels, camera
+    )
 
 
 def _landmark_stage(dataset, config, refs, failed, progress, run, cache):
@@ -296,6 +307,37 @@ def _march_contours(found, completion, refs, config) -> tuple[dict, bool]:
         out[scan_id] = replace(result, points=done.points, valid=done.valid, summary=summary)
         changed = True
     return out, changed
+
+
+def _lift_along_rays(landmarks: dict, completion: IncompleteGPAResult) -> dict:
+    """The landmarks with each 2D point off the surface (:func:`liftable`) placed on its
+    texture camera's ray, nearest to the aligned mean's point mapped into the scan
+    (status ``lifted``, valid), where the ray passes within :data:`LIFT_MAX_MM` of it;
+    each scan's summary lists the points lifted and those whose ray passed too far."""
+    mean = completion.result.mean
+    out = {}
+    for k, (scan_id, result) in enumerate(landmarks.items()):
+        lift = liftable(result.status, result.valid, result.pixels) & np.isfinite(mean).all(axis=1)
+        if result.camera is None or not lift.any():
+            out[scan_id] = result
+            continue
+        predicted = completion.result.transforms[k].inverse().apply(mean[lift])
+        on_rays = result.camera.nearest_on_rays(result.pixels[lift], predicted)
+        near = np.linalg.norm(on_rays - predicted, axis=1) <= LIFT_MAX_MM
+        index = np.flatnonzero(lift)[near]
+        points, valid, status = result.points.copy(), result.valid.copy(), list(result.status)
+        points[index], valid[index] = on_rays[near], True
+        for j in index:
+            status[j] = STATUS_LIFTED
+        summary = {
+            **result.summary,
+            "lifted": index.tolist(),
+            "lift_too_far": np.flatnonzero(lift)[~near].tolist(),
+        }
+        out[scan_id] = replace(
+            result, points=points, valid=valid, status=tuple(status), summary=summary
+        )
+    return out
 
 
 def _mirror_seen(support: np.ndarray) -> np.ndarray:
@@ -607,7 +649,9 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, kept)
         found, marched = _march_contours(found, completion, refs, config)
         if marched:  # align again: the mean's contour is the re-placed points'
             completion, landmarks = _align(found, config)
-    inputs = {k: v.summary for k, v in found.items()}  # scan id -> ScanLandmarks.summary()
+    if config.lift_along_rays:
+        landmarks = _lift_along_rays(landmarks, completion)
+    inputs = {k: v.summary for k, v in landmarks.items()}  # scan id -> ScanLandmarks.summary()
     frame = _frame(completion, config)
     result = CorrespondResult(frame.reference, failed=failed)
     ids = list(landmarks)

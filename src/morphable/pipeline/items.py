@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,6 +19,9 @@ from morphable.dataset import Scan
 from morphable.geometry import TexturedMesh
 from morphable.io.atomic import atomic_write
 from morphable.transforms.similarity import Similarity
+
+if TYPE_CHECKING:
+    from morphable.landmarks.texture_camera import TextureCamera
 
 __all__ = [
     "LandmarkResult",
@@ -147,6 +151,12 @@ class LandmarkResult:
     scale : float
         Millimetres per unit of the scan's file
         (:func:`~morphable.correspond.inputs.scan_unit_scale`).
+    pixels : (l, 2) float64 or None
+        :attr:`~morphable.correspond.inputs.ScanLandmarks.pixels`.
+    camera : TextureCamera or None
+        The scan's texture camera
+        (:func:`~morphable.landmarks.texture_camera.fit_texture_camera`), when some
+        texture landmark is off the surface and the texture is one camera's view.
     """
 
     points: np.ndarray
@@ -155,6 +165,8 @@ class LandmarkResult:
     content: str | None = None
     status: tuple[str, ...] = ()
     scale: float = 1.0
+    pixels: np.ndarray | None = None
+    camera: TextureCamera | None = None
 
 
 @dataclass(frozen=True, eq=False)
