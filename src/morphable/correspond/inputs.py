@@ -20,8 +20,8 @@ from morphable.landmarks.texture_to_mesh import STATUS_OFF_SURFACE, STATUS_SNAPP
 
 __all__ = [
     "CONTOUR_SEMILANDMARKS",
-    "STATUS_GIVEN",
     "LIFT_MAX_MM",
+    "STATUS_GIVEN",
     "STATUS_LIFTED",
     "ScanLandmarks",
     "contour_semilandmarks",
@@ -253,11 +253,10 @@ def liftable(status: tuple[str, ...], valid: np.ndarray, pixels: np.ndarray | No
     ...          np.array([[1.0, 2.0], [3.0, 4.0], [np.nan, np.nan]])).tolist()
     [False, True, False]
     """
-    lift = np.array([s == STATUS_OFF_SURFACE for s in status], dtype=bool)
-    lift &= ~np.asarray(valid, dtype=bool)
     if pixels is None:
         return np.zeros(len(status), dtype=bool)
-    lift &= np.isfinite(pixels).all(axis=1)
+    lift = np.array([s == STATUS_OFF_SURFACE for s in status], dtype=bool)
+    lift &= ~np.asarray(valid, dtype=bool) & np.isfinite(pixels).all(axis=1)
     if len(status) >= 68:
         lift[list(CONTOUR_SEMILANDMARKS)] = False
     return lift
