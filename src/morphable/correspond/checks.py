@@ -104,7 +104,6 @@ def landmark_shortfall(valid: np.ndarray) -> str:
     return ""
 
 
-
 def _required_groups(n: int) -> list[tuple[str, np.ndarray, int]]:
     """:data:`REQUIRED_LANDMARKS` for a 68- or 112-point scheme: each group's name, its
     landmark indices and the fewest of them that must be present."""
