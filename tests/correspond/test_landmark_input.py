@@ -367,3 +367,67 @@ def test_2d_clicks_off_the_surface_are_lifted_onto_their_texture_rays(hard_synth
             assert on["landmarks"]["texture_camera_px"] < 0.01  # one camera's photograph
         total += len(points)
     assert total  # the hard scanner leaves clicks in holes and below the scanned jaw
+
+
+def test_points_the_texture_camera_can_lift_count_towards_the_warps_minimum(
+    hard_synthetic, tmp_path
+):
+    """Without snapping, the hard scanner's eye holes leave a scan's eye group short of
+    on-surface clicks; the clicks there can be lifted, so the scan is not refused."""
+    common = {
+        "landmark_suffix": ".annot.pts",
+        "grid_step": 3.0,
+        "texture_width": 64,
+        "snap_tolerance_px": 0.0,
+        "snap_tolerance_mm": 0.0,
+    }
+    # without the rays, 3 of the 4 scans are refused (an eye with 0-1 of 6 points) and
+    # the batch has too few left
+    with pytest.raises(MorphableError, match="need at least 2 landmarked scans, have 1"):
+        correspond_dataset(
+            hard_synthetic, tmp_path / "off", CorrespondConfig(**common, lift_along_rays=False)
+        )
+    lifted = correspond_dataset(hard_synthetic, tmp_path / "on", CorrespondConfig(**common))
+    # one scan's far eye hole opens onto the unscanned side of the head: its clicks are
+    # not inside the textured face, so they do not count, and that scan is still refused
+    assert len(lifted.registered) == 3
+    assert [why.endswith("counting lifted points") for why in lifted.failed.values()] == [True]
+    assert "right eye" in next(iter(lifted.failed.values()))
+    eyes = set(range(36, 48))
+    for scan_id in lifted.registered:
+        meta = json.loads((tmp_path / "on" / "registered" / f"{scan_id}.json").read_text())
+        assert set(meta["landmarks"]["lifted"]) & eyes
+
+
+def test_clicks_in_the_textured_faces_holes_are_enclosed_and_the_background_is_not(
+    hard_synthetic,
+):
+    from morphable.correspond.inputs import enclosed_by_texture
+    from morphable.io import read_mesh
+    from morphable.io.landmarks import read_landmarks
+
+    scan = hard_synthetic.scans[0]
+    mesh = read_mesh(scan.path)
+    clicks = read_landmarks(scan.path.with_name(scan.path.stem + ".annot.pts")).points
+    height, width = mesh.texture.shape[:2]
+    pixels = np.vstack([clicks[27:36], [[0.0, 0.0], [width - 1.0, 0.0], [np.nan, 5.0]]])
+    inside = enclosed_by_texture(mesh, pixels)
+    assert inside[:9].all()  # the nose: on the textured surface
+    assert not inside[9:].any()  # the photograph's corners, a NaN row
+    with np.load(scan.path.with_name(scan.path.stem + ".gt.npz")) as truth:
+        in_holes = ~truth["annotator_on_surface"] & (truth["annotator_offset_px"] > 0)
+    eyes = np.zeros(68, bool)
+    eyes[36:48] = True
+    assert enclosed_by_texture(mesh, clicks)[in_holes & eyes].any()
+
+
+def test_a_scan_short_even_counting_liftable_points_is_refused_saying_so(tmp_path):
+    valid = np.ones(68, bool)
+    valid[36:42] = False
+    lift = np.zeros(68, bool)
+    lift[36] = True
+    points = np.random.default_rng(0).normal(0, 30, (68, 3))
+    with pytest.raises(MorphableError, match="right eye 1 of 6 .*counting lifted points"):
+        check_landmarks(points, valid, tmp_path / "a.pts", liftable=lift)
+    lift[37] = True
+    check_landmarks(points, valid, tmp_path / "a.pts", liftable=lift)  # 2 of 6: enough

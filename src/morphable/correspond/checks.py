@@ -195,7 +195,9 @@ def check_scan_mesh(scan: Scan, mesh: TexturedMesh) -> None:
         raise MorphableError(f"{scan.path}: degenerate mesh, {repeated:.0%} duplicate triangles")
 
 
-def check_landmarks(points: np.ndarray, valid: np.ndarray, path: Path) -> None:
+def check_landmarks(
+    points: np.ndarray, valid: np.ndarray, path: Path, *, liftable: np.ndarray | None = None
+) -> None:
     """Reject landmarks too few for the warp (:func:`landmark_shortfall`), or non-finite,
     coincident or collinear (see the constants).
 
@@ -206,15 +208,22 @@ def check_landmarks(points: np.ndarray, valid: np.ndarray, path: Path) -> None:
     valid : (l,) bool
     path : Path
         The landmark file, for the message.
+    liftable : (l,) bool, optional
+        Missing 2D points correspondence will place on their texture camera's ray
+        (:attr:`~morphable.correspond.config.CorrespondConfig.lift_along_rays`): they
+        count towards each group's minimum, not towards the geometric checks (their
+        place is not known yet).
 
     Raises
     ------
     MorphableError
         Naming ``path`` and, for too few landmarks, the groups short of them.
     """
-    shortfall = landmark_shortfall(valid)
+    valid = np.asarray(valid, dtype=bool)
+    shortfall = landmark_shortfall(valid if liftable is None else valid | liftable)
     if shortfall:
-        raise MorphableError(f"{path}: {shortfall}")
+        lifted = "" if liftable is None or not np.any(liftable) else ", counting lifted points"
+        raise MorphableError(f"{path}: {shortfall}{lifted}")
     present = points[valid]
     if not np.isfinite(present).all():
         raise MorphableError(f"{path}: landmarks hold NaN or inf")

@@ -25,6 +25,7 @@ __all__ = [
     "STATUS_LIFTED",
     "ScanLandmarks",
     "contour_semilandmarks",
+    "enclosed_by_texture",
     "landmark_path",
     "landmark_smoothing",
     "liftable",
@@ -260,6 +261,47 @@ def liftable(status: tuple[str, ...], valid: np.ndarray, pixels: np.ndarray | No
     if len(status) >= 68:
         lift[list(CONTOUR_SEMILANDMARKS)] = False
     return lift
+
+
+def enclosed_by_texture(mesh: TexturedMesh, pixels: np.ndarray) -> np.ndarray:
+    """``(l,) bool``: texture pixels that lie on the mesh's textured footprint or in a hole
+    it encloses (an eye left open, the lip gap), not outside the textured face.
+
+    The footprint is the texture image's pixels covered by a triangle's texture
+    coordinates, its holes filled (:func:`scipy.ndimage.binary_fill_holes`). A 2D
+    landmark off the surface but inside it can be lifted along its texture ray; one
+    outside it (a click on the background, a garbled file) is not counted as liftable by
+    the refusal check (:func:`~morphable.correspond.checks.check_landmarks`).
+
+    Parameters
+    ----------
+    mesh : TexturedMesh
+        With texture coordinates and a texture image.
+    pixels : (l, 2) float
+        Texture pixels, x right and y down from the top-left pixel's centre; NaN rows
+        are outside.
+    """
+    import scipy.ndimage
+
+    from morphable.geometry.conventions import uv_to_pixel
+    from morphable.raster import rasterise
+
+    pixels = np.asarray(pixels, dtype=np.float64)
+    inside = np.zeros(len(pixels), dtype=bool)
+    if mesh.uv is None or mesh.texture is None:
+        return inside
+    height, width = mesh.texture.shape[:2]
+    corners = uv_to_pixel(mesh.corner_uv, width, height).reshape(-1, 2)
+    screen = np.column_stack([corners, np.zeros(len(corners))])
+    triangles = np.arange(len(corners)).reshape(-1, 3)
+    footprint = rasterise(screen, triangles, width, height).triangle >= 0
+    footprint = scipy.ndimage.binary_fill_holes(footprint)
+    finite = np.isfinite(pixels).all(axis=1)
+    x = np.round(np.where(finite, pixels[:, 0], -1)).astype(np.int64)
+    y = np.round(np.where(finite, pixels[:, 1], -1)).astype(np.int64)
+    ok = finite & (x >= 0) & (x < width) & (y >= 0) & (y < height)
+    inside[ok] = footprint[y[ok], x[ok]]
+    return inside
 
 
 def landmark_smoothing(status: tuple[str, ...], config: CorrespondConfig) -> float | np.ndarray:

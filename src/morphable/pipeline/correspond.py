@@ -38,6 +38,7 @@ from morphable.correspond.checks import (
     check_landmarks,
     check_scan_mesh,
     landmark_outliers,
+    landmark_shortfall,
     outliers_to_keep,
 )
 from morphable.correspond.completion import CompletionConfig, fit_completion, training_rows
@@ -61,6 +62,7 @@ from morphable.correspond.inputs import (
     LIFT_MAX_MM,
     STATUS_LIFTED,
     contour_semilandmarks,
+    enclosed_by_texture,
     landmark_path,
     landmark_smoothing,
     liftable,
@@ -177,10 +179,17 @@ def landmark_task(ref: ScanRef, *, config: CorrespondConfig, content: bool = Fal
     mesh = scaled_mesh(scan.load(), scale)
     check_scan_mesh(scan, mesh)
     found = scan_landmarks(scan, mesh, config)
-    check_landmarks(found.points, found.valid, found.path)
-    camera = None
-    if config.lift_along_rays and liftable(found.status, found.valid, found.pixels).any():
-        camera = fit_texture_camera(mesh)
+    camera, lift = None, None
+    if config.lift_along_rays:
+        lift = liftable(found.status, found.valid, found.pixels)
+        camera = fit_texture_camera(mesh) if lift.any() else None
+        if camera is not None:
+            lift &= enclosed_by_texture(mesh, found.pixels)
+    # a point in a hole of the textured face that its texture camera can lift is not
+    # missing (unless its ray then passes too far from the mean: see _placed_landmarks)
+    check_landmarks(
+        found.points, found.valid, found.path, liftable=lift if camera is not None else None
+    )
     keep_mesh(ref, mesh)
     key = digest("scan-mesh", mesh_content(mesh)) if content else None
     summary = found.summary() if scale == 1.0 else {**found.summary(), "scale_to_mm": scale}
@@ -307,6 +316,40 @@ def _march_contours(found, completion, refs, config) -> tuple[dict, bool]:
         out[scan_id] = replace(result, points=done.points, valid=done.valid, summary=summary)
         changed = True
     return out, changed
+
+
+def _placed_landmarks(found: dict, refs, config: CorrespondConfig, failed: dict):
+    """Align the landmarks, march their cheek contour and lift the clicks off the surface
+    (:func:`_align`, :func:`_march_contours`, :func:`_lift_along_rays`). A scan short of
+    landmarks after that (:func:`landmark_task` counted points it could lift whose rays
+    then passed too far from the mean, or the march dropped its only jaw points) goes to
+    ``failed``, and the others are placed again without it."""
+    while True:
+        completion, landmarks = _align(found, config)
+        placed = found
+        if config.contour == "march":
+            placed, marched = _march_contours(found, completion, refs, config)
+            if marched:  # align again: the mean's contour is the re-placed points'
+                completion, landmarks = _align(placed, config)
+        if not config.lift_along_rays:
+            return completion, landmarks
+        landmarks = _lift_along_rays(landmarks, completion)
+        short = {k: landmark_shortfall(v.valid) for k, v in landmarks.items()}
+        short = {k: why for k, why in short.items() if why}
+        if not short:
+            return completion, landmarks
+        for k, why in short.items():
+            failed[k] = (
+                f"{found[k].summary.get('file', k)}: {why}, once the cheek contour was "
+                f"marched and the points off the surface lifted (a ray passing over "
+                f"{LIFT_MAX_MM:g} mm from the mean is not)"
+            )
+        found = {k: v for k, v in found.items() if k not in short}
+        if len(found) < 2:
+            raise MorphableError(
+                f"need at least 2 landmarked scans, have {len(found)} "
+                f"({'; '.join(f'{k}: {v}' for k, v in list(failed.items())[:3])})"
+            )
 
 
 def _lift_along_rays(landmarks: dict, completion: IncompleteGPAResult) -> dict:
@@ -644,13 +687,7 @@ def _correspond(dataset, out, config, progress, workers, scheduler, cache, kept)
     run = {"workers": workers, "scheduler": scheduler}
     refs = {scan.id: ScanRef.of(scan, kept) for scan in dataset}
     found = _landmark_stage(dataset, config, refs, failed, progress, run, cache)
-    completion, landmarks = _align(found, config)
-    if config.contour == "march":
-        found, marched = _march_contours(found, completion, refs, config)
-        if marched:  # align again: the mean's contour is the re-placed points'
-            completion, landmarks = _align(found, config)
-    if config.lift_along_rays:
-        landmarks = _lift_along_rays(landmarks, completion)
+    completion, landmarks = _placed_landmarks(found, refs, config, failed)
     inputs = {k: v.summary for k, v in landmarks.items()}  # scan id -> ScanLandmarks.summary()
     frame = _frame(completion, config)
     result = CorrespondResult(frame.reference, failed=failed)
