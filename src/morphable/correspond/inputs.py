@@ -268,7 +268,7 @@ def enclosed_by_texture(mesh: TexturedMesh, pixels: np.ndarray) -> np.ndarray:
     it encloses (an eye left open, the lip gap), not outside the textured face.
 
     The footprint is the texture image's pixels covered by a triangle's texture
-    coordinates, its holes filled (:func:`scipy.ndimage.binary_fill_holes`). A 2D
+    coordinates, its holes filled (``scipy.ndimage.binary_fill_holes``). A 2D
     landmark off the surface but inside it can be lifted along its texture ray; one
     outside it (a click on the background, a garbled file) is not counted as liftable by
     the refusal check (:func:`~morphable.correspond.checks.check_landmarks`).
