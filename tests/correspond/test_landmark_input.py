@@ -273,6 +273,28 @@ def test_a_landmark_far_from_the_mean_is_an_outlier_even_when_many_scans_share_i
     assert not landmark_outliers(completion, max_mm=None)[:, 15].all()
 
 
+@pytest.mark.parametrize(("status", "dropped"), [("given", False), ("ok", True)])
+def test_3d_landmark_files_are_taken_as_given_and_2d_ones_lose_their_outliers(
+    rng, status, dropped
+):
+    """A broad jaw in a 3D file is that face's own: it stays; the same points from a 2D
+    image are outliers (a hidden jaw point clicked on the cheek) and go missing."""
+    from morphable.pipeline.correspond import _align
+    from morphable.pipeline.items import LandmarkResult
+
+    base = surface(*face_pixels().T) * 2.0
+    shapes = base[None] + rng.normal(scale=1.0, size=(20, 68, 3))
+    shapes[:6, 13:17] += [-30.0, 0.0, 5.0]  # six scans' far jaw 30 mm out
+    found = {
+        f"s{k}": LandmarkResult(points, np.ones(68, bool), {}, None, (status,) * 68, 1.0)
+        for k, points in enumerate(shapes)
+    }
+    _, final = _align(found, CorrespondConfig())
+    kept = np.stack([final[f"s{k}"].valid for k in range(20)])
+    assert kept[:6, 13:17].all() != dropped
+    assert kept[6:].all() and kept[:, :13].all()
+
+
 def test_a_scan_the_landmark_stage_found_in_cm_is_registered_in_mm(small_synthetic, tmp_path):
     """The ``.frame.json`` beside a ``.pts`` gives the scan's unit; the registration is in
     mm whatever the file's unit, as the ``.mesh.csv`` landmarks are."""

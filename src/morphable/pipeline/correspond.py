@@ -60,6 +60,7 @@ from morphable.correspond.folder import (
 )
 from morphable.correspond.inputs import (
     LIFT_MAX_MM,
+    STATUS_GIVEN,
     STATUS_LIFTED,
     contour_semilandmarks,
     enclosed_by_texture,
@@ -277,6 +278,9 @@ def _align(landmarks: dict[str, LandmarkResult], config) -> tuple[IncompleteGPAR
         # head hides, mapped onto the cheek in front of it) is treated as missing.
         mask = completion.valid.copy()
         outliers = landmark_outliers(completion, z=config.outlier_z)
+        # 3D landmark files are taken as given: a point there was measured on the
+        # surface, and one far from the others is that face's own (a broad jaw)
+        outliers &= np.stack([[s != STATUS_GIVEN for s in landmarks[i].status] for i in ids])
         # never leave a landmark in fewer than two scans or a scan short of landmarks
         outliers[:, rare | mirrored | ((mask & ~outliers).sum(axis=0) < 2)] = False
         # a scan the outliers would leave short keeps the fewest, least deviant of them
