@@ -77,7 +77,8 @@ class CorrespondConfig:
         Landmarks whose aligned distance from the mean exceeds the landmark's median by
         this many robust standard deviations are treated as missing
         (:func:`~morphable.correspond.checks.landmark_outliers`); None keeps every
-        landmark on the surface.
+        landmark on the surface. Only landmarks from 2D images: a 3D landmark file's
+        points are taken as given.
     refine : {"none", "nicp"}
         Refine every registration by optimal-step non-rigid ICP onto its raw scan
         (:mod:`morphable.correspond.nicp`; the reference-layout texture stays the TPS
