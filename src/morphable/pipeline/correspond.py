@@ -280,7 +280,7 @@ def _align(landmarks: dict[str, LandmarkResult], config) -> tuple[IncompleteGPAR
         outliers = landmark_outliers(completion, z=config.outlier_z)
         # 3D landmark files are taken as given: a point there was measured on the
         # surface, and one far from the others is that face's own (a broad jaw)
-        outliers &= np.stack([[s != STATUS_GIVEN for s in landmarks[i].status] for i in ids])
+        outliers &= ~np.stack([_from_3d_file(landmarks[i]) for i in ids])
         # never leave a landmark in fewer than two scans or a scan short of landmarks
         outliers[:, rare | mirrored | ((mask & ~outliers).sum(axis=0) < 2)] = False
         # a scan the outliers would leave short keeps the fewest, least deviant of them
@@ -291,6 +291,14 @@ def _align(landmarks: dict[str, LandmarkResult], config) -> tuple[IncompleteGPAR
             completion = _symmetric_gpa(shapes, mask & ~outliers, mirrored)
     final = {i: replace(landmarks[i], valid=completion.valid[k]) for k, i in enumerate(ids)}
     return completion, final
+
+
+def _from_3d_file(result: LandmarkResult) -> np.ndarray:
+    """(l,) bool: the landmarks read from a 3D file (status ``given``)."""
+    given = np.zeros(len(result.points), dtype=bool)
+    if len(result.status) == len(given):
+        given[:] = [s == STATUS_GIVEN for s in result.status]
+    return given
 
 
 def _march_contours(found, completion, refs, config) -> tuple[dict, bool]:
