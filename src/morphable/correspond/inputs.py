@@ -283,7 +283,7 @@ def enclosed_by_texture(mesh: TexturedMesh, pixels: np.ndarray) -> np.ndarray:
     """
     import scipy.ndimage
 
-    from morphable.geometry.conventions import uv_to_pixel
+    from morphable.landmarks.texture_to_mesh import texture_corner_pixels
     from morphable.raster import rasterise
 
     pixels = np.asarray(pixels, dtype=np.float64)
@@ -291,7 +291,7 @@ def enclosed_by_texture(mesh: TexturedMesh, pixels: np.ndarray) -> np.ndarray:
     if mesh.uv is None or mesh.texture is None:
         return inside
     height, width = mesh.texture.shape[:2]
-    corners = uv_to_pixel(mesh.corner_uv, width, height).reshape(-1, 2)
+    corners = texture_corner_pixels(mesh).reshape(-1, 2)
     screen = np.column_stack([corners, np.zeros(len(corners))])
     triangles = np.arange(len(corners)).reshape(-1, 3)
     footprint = rasterise(screen, triangles, width, height).triangle >= 0

@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from morphable.geometry.conventions import uv_to_pixel
 from morphable.geometry.mesh import TexturedMesh
+from morphable.landmarks.texture_to_mesh import texture_corner_pixels
 
 __all__ = ["MAX_RESIDUAL_PX", "FIT_SAMPLES", "TextureCamera", "fit_texture_camera"]
 
@@ -159,8 +159,7 @@ def fit_texture_camera(
     """
     if mesh.uv is None or mesh.texture is None or mesh.n_triangles == 0:
         return None
-    height, width = mesh.texture.shape[:2]
-    pixels = uv_to_pixel(mesh.corner_uv, width, height).reshape(-1, 2)
+    pixels = texture_corner_pixels(mesh).reshape(-1, 2)
     points = mesh.points[mesh.triangles].reshape(-1, 3)
     keep = np.isfinite(pixels).all(axis=1)
     pixels, points = pixels[keep], points[keep]

@@ -55,6 +55,7 @@ __all__ = [
     "SNAP_TOLERANCE_MM",
     "SNAP_TOLERANCE_PX",
     "TextureMapping",
+    "texture_corner_pixels",
     "texture_to_mesh",
 ]
 
@@ -139,8 +140,18 @@ class TextureMapping:
         return np.array([s == STATUS_SNAPPED for s in self.status], dtype=bool)
 
 
-def _uv_pixels(mesh: TexturedMesh, image_size: tuple[int, int] | None) -> np.ndarray:
-    """(m, 3, 2) pixel positions of every triangle corner's texture coordinate."""
+def texture_corner_pixels(
+    mesh: TexturedMesh, image_size: tuple[int, int] | None = None
+) -> np.ndarray:
+    """``(m, 3, 2)`` texture pixel of every triangle corner (x right, y down, pixel centres
+    at integers; :func:`~morphable.geometry.conventions.uv_to_pixel`), in the mesh's
+    texture image or one of ``image_size = (width, height)``.
+
+    Raises
+    ------
+    ValueError
+        No texture coordinates, or neither a texture image nor ``image_size``.
+    """
     if mesh.uv is None:
         raise ValueError("mesh has no texture coordinates: texture landmarks cannot be mapped")
     if image_size is None:
@@ -409,7 +420,7 @@ def texture_to_mesh(
                         ("snap_tolerance_mm", snap_tolerance_mm)):
         if not value >= 0:  # NaN too
             raise ValueError(f"{name} must be >= 0, got {value!r}")
-    corners = _uv_pixels(mesh, image_size)
+    corners = texture_corner_pixels(mesh, image_size)
     pixels = landmarks.points
     if method == "barycentric":
         points, triangle, weights, status, distance, distance_mm = _barycentric(
